@@ -231,6 +231,7 @@ class E2EReceiver:
       takes the received counter as its new reference so the stream recovers
     - lost: frames implied missing by accepted counter gaps (delta - 1 each)
     - unknown: ids not in the database, extended, remote or error frames
+    - superseded: frames overwritten in a one-frame mailbox before they were read
 
     Never raises on a bad frame: a corrupted bus must not stop the simulation.
     """
@@ -246,6 +247,7 @@ class E2EReceiver:
         self.drops_counter = 0
         self.lost = 0
         self.unknown = 0
+        self.superseded_frames = 0
 
     def accept(self, frame_id: int, data: bytes) -> Decoded | None:
         """The decoded frame if it passes the checks, else None (and counted)."""
@@ -268,6 +270,19 @@ class E2EReceiver:
         self.accepted += 1
         return decoded
 
+    def superseded(self, frame_id: int, n: int) -> None:
+        """n frames of frame_id were overwritten in a one-frame receive mailbox before
+        the next one was read: the bus delivered them within one read interval (an FMU
+        input holds one frame per id). They are counted, and the counter reference moves
+        on by n, so the frame read next is judged against the stream the bus carried
+        rather than refused for the gap."""
+        if n <= 0:
+            return
+        self.superseded_frames += n
+        last = self._last_counter.get(frame_id)
+        if last is not None:
+            self._last_counter[frame_id] = (last + n) % COUNTER_MODULO
+
     def receive(self, msg) -> Decoded | None:
         """accept() for a can.Message."""
         if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
@@ -282,4 +297,5 @@ class E2EReceiver:
             "drops_counter": self.drops_counter,
             "lost": self.lost,
             "unknown": self.unknown,
+            "superseded": self.superseded_frames,
         }

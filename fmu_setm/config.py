@@ -136,17 +136,18 @@ def builtin_path(name: str):
 
 def load_scenario(spec: str | Path) -> Scenario:
     """A built-in name ('paper') or a path to a TOML file."""
+    return parse_scenario(*scenario_text(spec))
+
+
+def scenario_text(spec: str | Path) -> tuple[str, str]:
+    """(TOML text, source name) of a built-in name or a TOML file."""
     spec_str = str(spec)
     if spec_str in BUILTIN:
-        text = builtin_path(spec_str).read_text(encoding="utf-8")
-        source = spec_str
-    else:
-        path = Path(spec_str)
-        if not path.is_file():
-            raise SetmError(spec_str, f"no such scenario file; give a TOML file or one of: {', '.join(BUILTIN)}")
-        text = path.read_text(encoding="utf-8")
-        source = path.name
-    return parse_scenario(text, source)
+        return builtin_path(spec_str).read_text(encoding="utf-8"), spec_str
+    path = Path(spec_str)
+    if not path.is_file():
+        raise SetmError(spec_str, f"no such scenario file; give a TOML file or one of: {', '.join(BUILTIN)}")
+    return path.read_text(encoding="utf-8"), path.name
 
 
 def parse_scenario(text: str, source: str = "scenario") -> Scenario:

@@ -102,9 +102,10 @@ class VehicleLaw:
             z1y += w * (ry - doy)
             if kd:
                 d = math.hypot(rx, ry)
-                r = (cm.safe_unconstrained(d, dlo, dhi, 1e-3) - sd_star) * inv_gd_star
-                bx += w * r * rx / d
-                by += w * r * ry / d
+                if d > 0.0:  # coincident positions (a bad sensor sample) have no direction
+                    r = (cm.safe_unconstrained(d, dlo, dhi, 1e-3) - sd_star) * inv_gd_star
+                    bx += w * r * rx / d
+                    by += w * r * ry / d
         m = b.margin_mps
         dv = g.max_relative_speed_mps
         (xlo, xhi), (ylo, yhi) = b.vx_mps, b.vy_mps

@@ -1,4 +1,5 @@
-"""Build the plant FMU from the script in models/fmu and the physics in models/plant.py."""
+"""Build the FMUs from the scripts in models/fmu: the plant (with the physics of
+models/plant.py bundled), and, for one scenario, the ECU and the CAN bus."""
 
 from __future__ import annotations
 
@@ -12,6 +13,12 @@ PLANT_SCRIPT_NAME = "fmu_setm_vehicle_plant.py"
 # The script imports the physics under this name; it must not collide with a module of
 # any other FMU loaded into the same interpreter.
 PLANT_PHYSICS_MODULE = "fmu_setm_plant_physics"
+ECU_FMU_NAME = "FmuSetmEcu.fmu"
+ECU_SCRIPT_NAME = "fmu_setm_ecu.py"
+BUS_FMU_NAME = "FmuSetmCanBus.fmu"
+BUS_SCRIPT_NAME = "fmu_setm_can_bus.py"
+# the file both read their scenario from, in their resources
+SCENARIO_RESOURCE = "fmu_setm_scenario.toml"
 
 _MODELS_DIR = Path(__file__).resolve().parent
 
@@ -41,6 +48,40 @@ def build_plant_fmu(out_dir) -> Path:
         _forget_modules(script_stem)
         try:
             built = FmuBuilder.build_FMU(script, dest=dest, project_files=[physics])
+        finally:
+            sys.path[:] = saved_path
+            _forget_modules(script_stem)
+    return Path(built)
+
+
+def build_ecu_fmu(out_dir, scenario_toml: str) -> Path:
+    """The ECU FMU for the scenario whose TOML text is given (parameter `vehicle`
+    picks the vehicle); it imports this package at run time."""
+    return _build_scenario_fmu(out_dir, ECU_SCRIPT_NAME, ECU_FMU_NAME, scenario_toml)
+
+
+def build_bus_fmu(out_dir, scenario_toml: str) -> Path:
+    """The CAN bus FMU for the scenario whose TOML text is given (its vehicles, bitrate
+    and queue depth); it imports this package at run time."""
+    return _build_scenario_fmu(out_dir, BUS_SCRIPT_NAME, BUS_FMU_NAME, scenario_toml)
+
+
+def _build_scenario_fmu(out_dir, script_name: str, fmu_name: str, scenario_toml: str) -> Path:
+    from pythonfmu.builder import FmuBuilder
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    script_stem = Path(script_name).stem
+    with tempfile.TemporaryDirectory(prefix="fmu_setm_build_") as tmp:
+        project = Path(tmp)
+        script = project / script_name
+        scenario = project / SCENARIO_RESOURCE
+        shutil.copyfile(_MODELS_DIR / "fmu" / script_name, script)
+        scenario.write_text(scenario_toml, encoding="utf-8")
+        saved_path = list(sys.path)
+        _forget_modules(script_stem)
+        try:
+            built = FmuBuilder.build_FMU(script, dest=out_dir / fmu_name, project_files=[scenario])
         finally:
             sys.path[:] = saved_path
             _forget_modules(script_stem)

@@ -14,6 +14,13 @@ def fmu_dir(tmp_path_factory):
     return d
 
 
+@pytest.fixture(scope="session")
+def exported(tmp_path_factory):
+    """`fmu-setm export paper`: FMUs, .ssp, OspSystemStructure.xml, cross-check files."""
+    from fmu_setm.export import export
+    return export("paper", tmp_path_factory.mktemp("export"))
+
+
 @pytest.fixture
 def short_paper():
     """The paper's scenario cut to its first 3 s: the transient, with every mechanism."""

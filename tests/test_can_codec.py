@@ -252,7 +252,7 @@ def test_in_order_stream_accepted(codec):
     frames = _stream(codec, 0, [i % 16 for i in range(40)])
     assert all(rx.accept(fid, data) is not None for fid, data in frames)
     assert rx.stats() == {"accepted": 40, "drops_crc": 0, "drops_counter": 0, "lost": 0,
-                          "unknown": 0}
+                          "unknown": 0, "superseded": 0}
 
 
 def test_first_frame_accepted_with_any_counter(codec):
@@ -332,3 +332,19 @@ def test_receiver_rejects_bad_window():
         E2EReceiver(max_delta=0)
     with pytest.raises(ValueError):
         E2EReceiver(max_delta=16)
+
+
+def test_superseded_frames_move_the_counter_reference_on(codec):
+    """A one-frame mailbox overwrote two frames (counters 1 and 2): the one read next
+    (3) continues the stream; without the note it would be refused as a jump of 3."""
+    frames = _stream(codec, 0, [0, 1, 2, 3, 4])
+    noted, plain = E2EReceiver(codec), E2EReceiver(codec)
+    for rx in (noted, plain):
+        assert rx.accept(*frames[0]) is not None
+    noted.superseded(frames[0][0], 2)
+    assert noted.accept(*frames[3]) is not None
+    assert plain.accept(*frames[3]) is None
+    assert noted.stats()["superseded"] == 2 and noted.stats()["lost"] == 0
+    # a real loss behind the overwritten frames is still seen
+    noted.superseded(frames[0][0], 0)
+    assert noted.accept(*_stream(codec, 5, [5])[0]) is not None and noted.lost == 1

@@ -145,7 +145,11 @@ def test_model_description_lists_exactly_the_interface(md):
             float(experiment.stepSize)) == (0.0, 50.0, 0.001)
 
     by_name = {v.name: v for v in md.modelVariables}
-    assert sorted(by_name) == sorted(REAL_PARAMETERS + INTEGER_PARAMETERS + INPUTS + OUTPUTS)
+    assert sorted(by_name) == sorted(REAL_PARAMETERS + INTEGER_PARAMETERS + INPUTS + OUTPUTS
+                                     + ("sensors_valid",))
+    v = by_name["sensors_valid"]
+    assert (v.causality, v.variability, v.initial, v.type, v.start) == ("output", "discrete", "exact",
+                                                                        "Boolean", "true")
     for name in REAL_PARAMETERS + INTEGER_PARAMETERS:
         v = by_name[name]
         assert v.causality == "parameter"
@@ -158,7 +162,7 @@ def test_model_description_lists_exactly_the_interface(md):
         v = by_name[name]
         assert (v.causality, v.variability, v.initial, v.type) == ("output", "continuous",
                                                                    "exact", "Real")
-    assert [u.variable.name for u in md.outputs] == list(OUTPUTS)
+    assert [u.variable.name for u in md.outputs] == list(OUTPUTS) + ["sensors_valid"]
 
     defaults = PlantParams()
     for name in REAL_PARAMETERS + ("disturbance_seed",):

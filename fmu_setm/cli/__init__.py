@@ -7,9 +7,9 @@ import os
 import sys
 
 from ..errors import SetmError
-from . import bench, build_fmus, busload, compare, ecu, rig, run, scenario
+from . import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario
 
-SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, busload, rig, ecu)
+SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, export, cosim, busload, rig, ecu)
 
 
 class _Parser(argparse.ArgumentParser):

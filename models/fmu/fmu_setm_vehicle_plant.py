@@ -5,8 +5,9 @@ every pythonfmu FMU shares the host's interpreter and sys.modules.
 """
 
 import math
+import sys
 
-from pythonfmu import Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
+from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real
 from pythonfmu.default_experiment import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
@@ -50,6 +51,10 @@ _OUTPUTS = (
     ("force_x_n", "applied longitudinal force after saturation"),
     ("force_y_n", "applied lateral force after saturation"),
 )
+# A signal qualifier: true from initialisation on. A master that passes 0 / false before
+# it has read an output (fmpy's SSP master does) tells a consumer that the position and
+# speed outputs do not hold the plant's state yet.
+_VALIDITY_OUTPUT = ("sensors_valid", "true once the outputs hold the plant's state")
 
 _INF = math.inf
 _NOT_SETTABLE = ("may not be set now: outputs never, parameters only before "
@@ -76,12 +81,21 @@ class _LastValueDisturbance(physics.Disturbance):
         return w
 
 
+def _forget_repeated_sys_path_entry(resources):
+    """pythonfmu puts the resources folder at the front of sys.path on every
+    instantiate: keep its first entry only, so many instances do not grow sys.path."""
+    if resources and sys.path.count(str(resources)) > 1:
+        first = sys.path.index(str(resources))
+        sys.path[:] = sys.path[:first + 1] + [p for p in sys.path[first + 1:] if p != str(resources)]
+
+
 class FmuSetmVehiclePlant(Fmi2Slave):
     """2-D point-mass vehicle with drag, rolling resistance, lateral damping, a seeded
     bounded disturbance and actuator force limits."""
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        _forget_repeated_sys_path_entry(self.resources)
         self.author = "fmu-setm"
         self.description = ("Vehicle plant: 2-D point mass with resistance, bounded "
                             "disturbance and force limits, RK4 over each step")
@@ -113,6 +127,11 @@ class FmuSetmVehiclePlant(Fmi2Slave):
             vr = self._register(Real, name, text, Fmi2Causality.output,
                                 Fmi2Variability.continuous, Fmi2Initial.exact)
             output_names[vr] = name
+
+        self.sensors_valid = True
+        vr = self._register(Boolean, _VALIDITY_OUTPUT[0], _VALIDITY_OUTPUT[1], Fmi2Causality.output,
+                            Fmi2Variability.discrete, Fmi2Initial.exact)
+        self._boolean_names = {vr: _VALIDITY_OUTPUT[0]}
 
         self._real_names = {**parameter_names, **input_names, **output_names}
         self._input_names = input_names
@@ -222,7 +241,9 @@ class FmuSetmVehiclePlant(Fmi2Slave):
                 else self._refuse("getInteger", vr, "not an Integer", 0) for vr in vrs]
 
     def get_boolean(self, vrs):
-        return [self._refuse("getBoolean", vr, "not a Boolean", False) for vr in vrs]
+        names = self._boolean_names
+        return [getattr(self, names[vr]) if vr in names
+                else self._refuse("getBoolean", vr, "not a Boolean", False) for vr in vrs]
 
     def get_string(self, vrs):
         return [self._refuse("getString", vr, "not a String", "") for vr in vrs]
@@ -245,7 +266,7 @@ class FmuSetmVehiclePlant(Fmi2Slave):
 
     def set_boolean(self, vrs, values):
         for vr in vrs:
-            self._refuse("setBoolean", vr, "not a Boolean")
+            self._refuse("setBoolean", vr, _NOT_SETTABLE if vr in self._boolean_names else "not a Boolean")
 
     def set_string(self, vrs, values):
         for vr in vrs:

@@ -1,0 +1,38 @@
+"""fmu-setm cosim SYSTEM.ssp: run an exported system with this package's master."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from ..cosim import ORDERS, simulate_system
+from ..errors import SetmError
+from ..progress import ProgressBar
+
+
+def add_parser(sub):
+    p = sub.add_parser("cosim", help="run an exported system (.ssp) with this package's FMI master")
+    p.add_argument("ssp", type=Path, help="the .ssp that `fmu-setm export` wrote")
+    p.add_argument("--stop-time", type=float, metavar="S", help="stop time in s (default: the SSD's)")
+    p.add_argument("--order", choices=ORDERS, default=ORDERS[0],
+                   help="gauss-seidel: the in-process master's step; jacobi: as fmpy's SSP master and libcosim")
+    p.add_argument("--log", type=Path, metavar="FILE", help="the bus FMU's candump log (default: bus.log here)")
+    p.set_defaults(func=main)
+
+
+def main(args) -> int:
+    if not args.ssp.is_file():
+        raise SetmError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
+    if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
+        raise SetmError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
+    params = {"CAN.log_path": str(args.log)} if args.log else None
+    res = simulate_system(args.ssp, stop_time_s=args.stop_time, order=args.order, parameters=params,
+                          progress=ProgressBar(f"cosim {args.order}"))
+    t_end = res.t_s[-1]
+    updates = [int(res[f"{c.name}.updates"][-1]) for c in res.system.components if f"{c.name}.updates" in res.outputs]
+    frames = int(res["CAN.frames_delivered"][-1]) if "CAN.frames_delivered" in res.outputs else 0
+    busy = float(res["CAN.busy_s"][-1]) if "CAN.busy_s" in res.outputs else 0.0
+    print(f"{args.ssp}: {len(res.t_s) - 1} steps to t = {t_end:g} s ({args.order})")
+    print("control updates per ECU: " + ", ".join(str(u) for u in updates))
+    print(f"frames on the bus: {frames}; bus load {100 * busy / t_end:.2f} % mean")
+    return 0

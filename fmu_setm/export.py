@@ -1,0 +1,146 @@
+"""`export`: everything an external FMI master needs to run a scenario.
+
+    DIR/FmuSetmVehiclePlant.fmu   one instance per vehicle (AV1..)
+    DIR/FmuSetmEcu.fmu            one instance per vehicle (ECU_1..), parameter `vehicle`
+    DIR/FmuSetmCanBus.fmu         one instance (CAN): arbitration, timing, gateway, log
+    DIR/<scenario>.ssp            SystemStructure.ssd + the FMUs under resources/
+    DIR/OspSystemStructure.xml    the same system for OSP libcosim, FMUs beside it
+    DIR/<model>_in.csv, _ref.csv, _ref.opt   cross-check reference results per FMU
+
+Components are listed ECUs, plants, bus: a Gauss-Seidel master stepping them in that
+order reproduces the in-process master step for step (fmu_setm.cosim).
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from can_bus import fmi_frames
+from can_bus.dbc import actuator_name, state_name
+from models.build import build_bus_fmu, build_ecu_fmu, build_plant_fmu
+
+from .config import Scenario, neighbours_of, parse_scenario, scenario_text
+from .errors import SetmError
+from .master import plant_start_values
+from .ssp import Component, Connection, SystemStructure, osp_xml, write_ssp
+
+PLANT_FMU = "FmuSetmVehiclePlant.fmu"
+ECU_FMU = "FmuSetmEcu.fmu"
+BUS_FMU = "FmuSetmCanBus.fmu"
+BUS_COMPONENT = "CAN"
+OSP_NAME = "OspSystemStructure.xml"
+SENSORS = ("x_m", "y_m", "vx_mps", "vy_mps")
+# how long the ECU and bus reference results run: long enough for the start-up
+# transient and hundreds of events, short enough to stay a small file
+CROSS_CHECK_S = 2.0
+
+
+def plant_component(i: int) -> str:
+    return f"AV{i}"
+
+
+def ecu_component(i: int) -> str:
+    return f"ECU_{i}"
+
+
+@dataclass
+class Export:
+    out_dir: Path
+    ssp: Path
+    osp: Path
+    fmus: dict[str, Path]
+    cross_check: dict[str, dict[str, Path]] = field(default_factory=dict)
+    system: SystemStructure | None = None
+
+
+def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure:
+    n = len(sc.vehicles)
+    ecus, plants = [], []
+    connections = []
+    n_slots = max(len(neighbours_of(sc, i)) for i in range(n))
+    bus = Component(BUS_COMPONENT, BUS_FMU, parameters=[
+        ("bitrate_bps", "Integer", int(sc.bus.bitrate_bps)),
+        ("tx_queue_depth", "Integer", int(sc.bus.tx_queue_depth)),
+        ("log_path", "String", log_path)])
+    for i in range(1, n + 1):
+        ecu, plant = ecu_component(i), plant_component(i)
+        e = Component(ecu, ECU_FMU, parameters=[("vehicle", "Integer", i)])
+        e.connectors += [(s, "input", "Real") for s in SENSORS] + [("sensors_valid", "input", "Boolean")]
+        for k in range(1, n_slots + 1):
+            names = fmi_frames.signal_names(f"rx{k}", with_time=True)
+            e.connectors += [(nm, "input", "Integer") for nm in names[:3]] + [(names[3], "input", "Real")]
+        for kind in ("actuator", "state"):
+            e.connectors += [(nm, "output", "Integer") for nm in fmi_frames.signal_names(f"tx_{kind}")]
+        e.connectors += [("updates", "output", "Integer"), ("force_x_cmd_n", "output", "Real"),
+                         ("force_y_cmd_n", "output", "Real")]
+        start = plant_start_values(sc, i - 1)
+        p = Component(plant, PLANT_FMU, parameters=[
+            (name, "Integer" if isinstance(v, int) else "Real", v) for name, v in start.items()])
+        p.connectors += [("force_x_cmd_n", "input", "Real"), ("force_y_cmd_n", "input", "Real")]
+        p.connectors += [(s, "output", "Real") for s in SENSORS] + [("sensors_valid", "output", "Boolean")]
+        connections += [Connection(plant, s, ecu, s) for s in SENSORS + ("sensors_valid",)]
+        for kind in ("actuator", "state"):
+            src = fmi_frames.signal_names(f"tx_{kind}")
+            dst = fmi_frames.signal_names(f"ECU_{i}_{kind}")
+            bus.connectors += [(nm, "input", "Integer") for nm in dst]
+            connections += [Connection(ecu, a, BUS_COMPONENT, b) for a, b in zip(src, dst)]
+        state = fmi_frames.signal_names(state_name(i), with_time=True)
+        bus.connectors += [(nm, "output", "Integer") for nm in state[:3]] + [(state[3], "output", "Real")]
+        force = (f"{actuator_name(i)}_force_x_n", f"{actuator_name(i)}_force_y_n")
+        bus.connectors += [(nm, "output", "Real") for nm in force]
+        connections += [Connection(BUS_COMPONENT, force[0], plant, "force_x_cmd_n"),
+                        Connection(BUS_COMPONENT, force[1], plant, "force_y_cmd_n")]
+        ecus.append(e)
+        plants.append(p)
+    for i in range(1, n + 1):
+        # slot k of ECU_i: the k-th neighbour in ascending number (the ECU FMU's rule)
+        for k, j in enumerate(sorted(neighbours_of(sc, i - 1)), start=1):
+            src = fmi_frames.signal_names(state_name(j + 1), with_time=True)
+            dst = fmi_frames.signal_names(f"rx{k}", with_time=True)
+            connections += [Connection(BUS_COMPONENT, a, ecu_component(i), b) for a, b in zip(src, dst)]
+    bus.connectors += [("frames_delivered", "output", "Integer"), ("frames_dropped", "output", "Integer"),
+                       ("busy_s", "output", "Real")]
+    return SystemStructure(sc.name, ecus + plants + [bus], connections, 0.0, sc.duration_s, sc.step_s)
+
+
+def export(scenario="paper", out_dir="export", *, cross_check: bool = True, progress=None) -> Export:
+    """Write the FMUs, the .ssp, OspSystemStructure.xml and (unless cross_check is False)
+    the cross-check reference results into out_dir."""
+    from fmpy.validation import validate_fmu
+
+    text, source = scenario_text(scenario)
+    sc = parse_scenario(text, source)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise SetmError("--out", f"cannot create {out} ({exc.strerror}); choose a writable directory") from None
+    # build into a scratch folder and move at the end: an interrupted export leaves no
+    # set of files that looks complete
+    with tempfile.TemporaryDirectory(prefix="fmu_setm_export_", dir=out) as tmp:
+        tmp = Path(tmp)
+        fmus = {PLANT_FMU: build_plant_fmu(tmp), ECU_FMU: build_ecu_fmu(tmp, text), BUS_FMU: build_bus_fmu(tmp, text)}
+        for path in fmus.values():
+            problems = validate_fmu(str(path))
+            if problems:
+                raise SetmError(path.name, "the built FMU does not validate: " + "; ".join(problems))
+        system = system_structure(sc)
+        ssp = write_ssp(system, tmp / f"{sc.name}.ssp", tmp)
+        (tmp / OSP_NAME).write_text(osp_xml(system), encoding="utf-8")
+        refs = {}
+        if cross_check:
+            from .crosscheck import write_system_cross_checks
+            refs = write_system_cross_checks(sc, ssp, tmp, stop_s=min(CROSS_CHECK_S, sc.duration_s),
+                                             progress=progress)
+        moved = {}
+        for f in sorted(tmp.iterdir()):
+            dest = out / f.name
+            if dest.is_dir():
+                shutil.rmtree(dest)
+            f.replace(dest)
+            moved[f.name] = dest
+    return Export(out, out / ssp.name, out / OSP_NAME, {k: out / k for k in fmus},
+                  {m: {kind: out / p.name for kind, p in paths.items()} for m, paths in refs.items()}, system)

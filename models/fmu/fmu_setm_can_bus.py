@@ -1,0 +1,163 @@
+"""FMI 2.0 co-simulation wrapper of the simulated CAN bus (can_bus.interfaces.simbus),
+with the actuator gateway and the candump log of the package's own master.
+
+Inputs: every ECU's actuator and state frames as Integer signals (can_bus.fmi_frames).
+Within doStep(t, h) the frames whose count changed are queued at t at their ECU's node;
+the medium then runs to t + h: lowest identifier wins arbitration, each frame takes its
+exact length at bitrate_bps, and is delivered at its end of frame. Outputs at t + h: the
+last delivered state frame of each vehicle with its delivery time, the force of the last
+accepted actuator frame of each vehicle (end-to-end checked, held as the gateway of the
+in-process master holds it), and the bus statistics. Every delivered frame is written to
+log_path in candump -l format.
+
+Needs the fmu-setm package importable in the interpreter that runs the FMU.
+"""
+
+import uuid
+
+from pythonfmu import Fmi2Causality, Integer, Real, String
+
+from can_bus import fmi_frames
+from can_bus.bus import make_message
+from can_bus.codec import E2EReceiver, FrameCodec
+from can_bus.dbc import actuator_frame_id, actuator_name, state_frame_id, state_name
+from can_bus.interfaces.simbus import SimBus, SimChannel
+from can_bus.log import CandumpLogger
+from fmu_setm.fmi_slave import GuardedSlave
+
+_P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output
+
+
+class FmuSetmCanBus(GuardedSlave):
+    """Classic CAN at a fixed bitrate: arbitration, exact frame lengths with stuff bits,
+    transmit queues, delivery at end of frame; the actuator gateway; a candump log."""
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.author = "fmu-setm"
+        self.description = ("CAN bus simulation: arbitration and exact frame timing, actuator "
+                            "gateway and candump log; frames as Integer signals")
+        sc = self._scenario_from_resources()
+        self._n = n = len(sc.vehicles)
+        self.add(Integer, "bitrate_bps", int(sc.bus.bitrate_bps), _P, "bitrate [bit/s]")
+        self.add(Integer, "tx_queue_depth", int(sc.bus.tx_queue_depth), _P,
+                 "transmit queue depth of each node [frames]; a full queue drops")
+        self.add(String, "log_path", "bus.log", _P,
+                 "candump -l log of every delivered frame (relative to the working directory); "
+                 "empty: no log")
+        self._inputs_of = []
+        for i in range(1, n + 1):
+            node = []
+            for kind, frame_id in (("actuator", actuator_frame_id(i)), ("state", state_frame_id(i))):
+                names = fmi_frames.signal_names(f"ECU_{i}_{kind}")
+                self.add(Integer, names[0], 0, _IN, f"{kind} frames ECU_{i} has sent so far")
+                self.add(Integer, names[1], 0, _IN, f"data bytes 0-3 of ECU_{i}'s last {kind} frame")
+                self.add(Integer, names[2], 0, _IN, f"data bytes 4-7 of ECU_{i}'s last {kind} frame")
+                node.append((frame_id, names))
+            self._inputs_of.append(node)
+        self._state_out = {}
+        self._force_out = {}
+        for i in range(1, n + 1):
+            names = fmi_frames.signal_names(state_name(i), with_time=True)
+            self.add(Integer, names[0], 0, _OUT, f"{state_name(i)} frames delivered so far")
+            self.add(Integer, names[1], 0, _OUT, f"data bytes 0-3 of the last {state_name(i)}")
+            self.add(Integer, names[2], 0, _OUT, f"data bytes 4-7 of the last {state_name(i)}")
+            self.add(Real, names[3], 0.0, _OUT, f"delivery time [s] of the last {state_name(i)}")
+            self._state_out[state_frame_id(i)] = names
+            fx, fy = f"{actuator_name(i)}_force_x_n", f"{actuator_name(i)}_force_y_n"
+            self.add(Real, fx, 0.0, _OUT, f"gateway: longitudinal force of the last accepted {actuator_name(i)}")
+            self.add(Real, fy, 0.0, _OUT, f"gateway: lateral force of the last accepted {actuator_name(i)}")
+            self._force_out[actuator_frame_id(i)] = (fx, fy)
+        self.add(Integer, "frames_delivered", 0, _OUT, "frames delivered so far")
+        self.add(Integer, "frames_dropped", 0, _OUT, "frames dropped at full transmit queues so far")
+        self.add(Real, "busy_s", 0.0, _OUT, "time the medium was occupied so far [s]")
+        self._channel = None
+        self._logger = None
+
+    def _initialise(self):
+        problems = []
+        if not 10_000 <= self.bitrate_bps <= 1_000_000:
+            problems.append(f"bitrate_bps must be in 10000..1000000 (classic CAN), got {self.bitrate_bps}")
+        if self.tx_queue_depth < 1:
+            problems.append(f"tx_queue_depth must be >= 1, got {self.tx_queue_depth}")
+        if problems:
+            return problems
+        if self._logger is not None:   # a second initialisation
+            self._finish()
+        if self.log_path:
+            try:
+                self._logger = CandumpLogger(self.log_path)
+            except OSError as err:
+                return [f"cannot write log_path {self.log_path!r}: {err.strerror}"]
+        # a channel of this instance's own: instances in one process never cross-talk
+        self._channel = f"fmu-{uuid.uuid4().hex}"
+        cfg = {"channel": self._channel, "bitrate": self.bitrate_bps, "tx_queue_depth": self.tx_queue_depth}
+        self._monitor = SimBus(node_name="monitor", **cfg)
+        self._nodes = [SimBus(node_name=f"ECU_{i}", **cfg) for i in range(1, self._n + 1)]
+        self._sim = SimChannel.get(self._channel)
+        self._sim.advance(self._start_time_s)
+        codec = FrameCodec()
+        self._gateway = E2EReceiver(codec)
+        self._length = {m.frame_id: m.length for m in codec.db.messages}
+        self._last_count = [[0, 0] for _ in range(self._n)]
+        self._busy_bits = 0
+        self.frames_delivered = self.frames_dropped = 0
+        self.busy_s = 0.0
+        return []
+
+    def _step(self, t_s, h_s):
+        for node, inputs, last in zip(self._nodes, self._inputs_of, self._last_count):
+            for k, (frame_id, (count_name, lo_name, hi_name)) in enumerate(inputs):
+                count = getattr(self, count_name)
+                if count != last[k]:
+                    last[k] = count
+                    data = fmi_frames.unpack(getattr(self, lo_name), getattr(self, hi_name),
+                                             self._length[frame_id])
+                    node.send(make_message(frame_id, data, t_s))
+        sim = self._sim
+        sim.advance(t_s + h_s)
+        for node in self._nodes:
+            # the ECU nodes only transmit here (their ECUs read the outputs); what the
+            # channel hands them would pile up over a long run
+            node.rx_queue.clear()
+        while True:
+            msg = self._monitor.recv(0.0)
+            if msg is None:
+                break
+            if self._logger is not None:
+                self._logger.on_message_received(msg)
+            fid = msg.arbitration_id
+            state = self._state_out.get(fid)
+            if state is not None:
+                count_name, lo_name, hi_name, time_name = state
+                setattr(self, count_name, getattr(self, count_name) + 1)
+                lo, hi = fmi_frames.pack(msg.data)
+                setattr(self, lo_name, lo)
+                setattr(self, hi_name, hi)
+                setattr(self, time_name, msg.timestamp)
+                continue
+            force = self._force_out.get(fid)
+            if force is not None:
+                dec = self._gateway.receive(msg)
+                if dec is not None:   # else dropped and counted; the old command stays held
+                    setattr(self, force[0], dec.values["force_x_n"])
+                    setattr(self, force[1], dec.values["force_y_n"])
+        delivered = sim.stats.delivered
+        self._busy_bits += sum(tr.bits for tr in delivered)
+        self.frames_delivered += len(delivered)
+        # the record of every transmission would grow without bound over a long run;
+        # the counters above are all this FMU puts out
+        delivered.clear()
+        self.frames_dropped = sum(sim.stats.drops.values())
+        self.busy_s = self._busy_bits / sim.bitrate_bps
+        return True
+
+    def _finish(self):
+        if self._logger is not None:
+            self._logger.stop()
+            self._logger = None
+        if self._channel is not None:
+            for bus in [self._monitor, *self._nodes]:
+                bus.shutdown()
+            SimChannel.discard(self._channel)
+            self._channel = None
