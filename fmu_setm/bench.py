@@ -90,7 +90,51 @@ def profile_run(sc: Scenario, fmu_dir: Path, duration_s: float) -> tuple[dict, l
     return shares, rows[:12]
 
 
-def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0) -> dict:
+def exported_runs(spec, sc: Scenario) -> dict[str, float]:
+    """Seconds to run the exported system (fmu-setm export) over the scenario under
+    each master at hand: this package's (Gauss-Seidel, nothing recorded), fmpy's SSP
+    master and, when libcosimpy is installed, OSP libcosim."""
+    import os
+
+    from .cosim import simulate_system
+    from .export import export
+    from .ssp import fmpy_parameter_set
+
+    out: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="fmu_setm_bench_export_") as tmp:
+        tmp = Path(tmp)
+        e = export(spec, tmp / "export", cross_check=False)
+        t0 = time.perf_counter()
+        simulate_system(e.ssp, stop_time_s=sc.duration_s, record=[],
+                        parameters={"CAN.log_path": str(tmp / "cosim.log")})
+        out["fmu-setm cosim"] = time.perf_counter() - t0
+        cwd = os.getcwd()
+        os.chdir(tmp)   # fmpy's SSP master and libcosim leave the bus log in the working directory
+        try:
+            from fmpy.ssp.simulation import simulate_ssp
+            t0 = time.perf_counter()
+            simulate_ssp(str(e.ssp), stop_time=sc.duration_s, step_size=sc.step_s,
+                         parameter_set=fmpy_parameter_set(e.ssp))
+            out["fmpy simulate_ssp"] = time.perf_counter() - t0
+            try:
+                from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+            except ImportError:
+                return out
+            log_output_level(CosimLogLevel.ERROR)
+            from libcosimpy.CosimExecution import CosimExecution
+            t0 = time.perf_counter()
+            ex = CosimExecution.from_osp_config_file(str(e.osp))
+            ex.step(sc.n_steps)
+            out["libcosim"] = time.perf_counter() - t0
+            del ex
+        finally:
+            os.chdir(cwd)
+    return out
+
+
+def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_from=None) -> dict:
+    """exported_from: the scenario's spec (name or TOML path), to also time the exported
+    system under external masters against the in-process run."""
     with tempfile.TemporaryDirectory(prefix="fmu_setm_fmus_") as tmp:
         fmu_dir = Path(tmp)
         fmu_path = ensure_fmu(fmu_dir)
@@ -100,6 +144,7 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0) -> dict:
             fulls.append(full_run(sc, fmu_dir))
         shares, top = profile_run(sc, fmu_dir, profile_s) if profile_s > 0 else ({}, [])
     full, floor = min(fulls), min(floors)
+    exported = exported_runs(exported_from, sc) if exported_from is not None else {}
     return {
         "scenario": sc.name,
         "simulated_s": sc.duration_s,
@@ -113,4 +158,6 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0) -> dict:
         "profile_share_pct": shares,
         "profile_top": [{"tottime_s": tt, "function": f, "calls": nc} for tt, f, nc in top],
         "repeat": repeat,
+        "exported_wall_s": exported,
+        "exported_ratio_to_full": {k: v / full for k, v in exported.items()},
     }

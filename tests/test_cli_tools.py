@@ -76,3 +76,16 @@ def test_bench_reports_wall_time_floor_and_ratio(short_toml):
     assert r["real_time_factor"] == pytest.approx(0.3 / r["wall_s"])
     assert sum(r["profile_share_pct"].values()) == pytest.approx(100.0)
     assert any("plant FMU" in k for k in r["profile_share_pct"])
+
+
+def test_bench_times_the_exported_system_under_each_master(short_toml):
+    proc = cli("bench", short_toml, "--json", "--profile-s", "0", "--exported")
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert set(r["exported_wall_s"]) == {"fmu-setm cosim", "fmpy simulate_ssp", "libcosim"}
+    for master, wall in r["exported_wall_s"].items():
+        assert wall > 0
+        assert r["exported_ratio_to_full"][master] == pytest.approx(wall / r["wall_s"])
+    text = cli("bench", short_toml, "--profile-s", "0", "--exported")
+    assert text.returncode == 0, text.stderr
+    assert text.stdout.count("exported system,") == 3

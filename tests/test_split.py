@@ -42,7 +42,9 @@ def split_run(tmp_path, fmu_dir, kill=None, duration_s=None, drop=()):
 
 
 def test_split_run_holds_the_formation_and_counts_agree(tmp_path, fmu_dir):
-    s, results, logs, rig_log = split_run(tmp_path, fmu_dir, duration_s=2.5)
+    # in-process the formation settles at 2.43 s; wall-clock scheduling of the threads
+    # moves events, so the run leaves a margin past it (a 2.5 s cut once ended at 0.76 m)
+    s, results, logs, rig_log = split_run(tmp_path, fmu_dir, duration_s=3.5)
     assert "every ECU is up" in rig_log
     assert s["constraints"]["violations"] == 0
     for v in range(1, 5):
@@ -50,7 +52,8 @@ def test_split_run_holds_the_formation_and_counts_agree(tmp_path, fmu_dir):
         # every event is one actuator frame the rig saw on the bus
         assert results[v]["events"] == s["vehicles"][v - 1]["control_updates"]
         assert results[v]["silences"] == []
-    assert s["formation"]["settling_time_s"] < 2.5
+    assert s["formation"]["settling_time_s"] < 3.0
+    assert s["formation"]["final_error_m"] < 0.5
 
 
 def test_a_dead_ecu_is_reported_by_its_neighbours_and_the_rig(tmp_path, fmu_dir):

@@ -13,6 +13,9 @@ def add_parser(sub):
     p.add_argument("scenario", nargs="?", default="paper")
     p.add_argument("--repeat", type=int, default=1, help="runs of each, the best is kept (default 1)")
     p.add_argument("--profile-s", type=float, default=5.0, help="simulated seconds to profile (0: none)")
+    p.add_argument("--exported", action="store_true",
+                   help="also run the exported system (fmu-setm export) under this package's master, "
+                        "fmpy's SSP master and libcosim, against the in-process run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=main)
 
@@ -22,7 +25,8 @@ def main(args) -> int:
     if args.repeat < 1:
         from ..errors import SetmError
         raise SetmError("--repeat", "must be >= 1")
-    r = bench(sc, repeat=args.repeat, profile_s=args.profile_s)
+    r = bench(sc, repeat=args.repeat, profile_s=args.profile_s,
+              exported_from=args.scenario if args.exported else None)
     if args.json:
         print(json.dumps(r, indent=2))
         return 0
@@ -30,6 +34,9 @@ def main(args) -> int:
     print(f"  full co-simulation (FMUs + ECUs + bus): {r['wall_s']:8.2f} s wall, {r['real_time_factor']:6.2f} x real time")
     print(f"  floor (plant FMUs through fmpy only):   {r['floor_wall_s']:8.2f} s wall, {r['floor_real_time_factor']:6.2f} x real time")
     print(f"  ratio full / floor: {r['ratio_to_floor']:.2f}")
+    for master, wall in r["exported_wall_s"].items():
+        print(f"  exported system, {master + ':':<22} {wall:8.2f} s wall, "
+              f"{r['simulated_s'] / wall:6.2f} x real time, {r['exported_ratio_to_full'][master]:.2f} x the in-process run")
     if r["profile_share_pct"]:
         print("  where the time goes (share of profiled time):")
         for k, v in r["profile_share_pct"].items():
