@@ -55,7 +55,7 @@ def write_system_cross_checks(sc: Scenario, ssp: Path, out_dir: Path, *, stop_s:
     with tempfile.TemporaryDirectory(prefix="fmu_setm_xcheck_") as tmp:
         result = simulate_system(ssp, stop_time_s=stop_s, progress=progress,
                                  parameters={f"{BUS_COMPONENT}.log_path": str(Path(tmp) / "bus.log")})
-        ecu = ecu_component(1)
+        ecu = ecu_component(1, len(sc.vehicles))
         jobs = [(ECU_FMU, ecu, 0, {"vehicle": 1}), (BUS_FMU, BUS_COMPONENT, 1, {"log_path": ""})]
         for fmu, component, shift, start in jobs:
             model = fmu[:-4]

@@ -38,12 +38,21 @@ SENSORS = ("x_m", "y_m", "vx_mps", "vy_mps")
 CROSS_CHECK_S = 2.0
 
 
-def plant_component(i: int) -> str:
-    return f"AV{i}"
+def _number(i: int, n_vehicles: int) -> str:
+    # zero-padded to the largest number: fmpy's SSP master gives a component every
+    # parameter whose name starts with the component's name, so AV1 must not be a
+    # prefix of AV10
+    return f"{i:0{len(str(n_vehicles))}d}"
 
 
-def ecu_component(i: int) -> str:
-    return f"ECU_{i}"
+def plant_component(i: int, n_vehicles: int) -> str:
+    """The SSP/OSP name of vehicle i's plant (1-based): AV1.. or AV01.. AV16."""
+    return f"AV{_number(i, n_vehicles)}"
+
+
+def ecu_component(i: int, n_vehicles: int) -> str:
+    """The SSP/OSP name of vehicle i's ECU (1-based): ECU_1.. or ECU_01.. ECU_16."""
+    return f"ECU_{_number(i, n_vehicles)}"
 
 
 @dataclass
@@ -66,7 +75,7 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
         ("tx_queue_depth", "Integer", int(sc.bus.tx_queue_depth)),
         ("log_path", "String", log_path)])
     for i in range(1, n + 1):
-        ecu, plant = ecu_component(i), plant_component(i)
+        ecu, plant = ecu_component(i, n), plant_component(i, n)
         e = Component(ecu, ECU_FMU, parameters=[("vehicle", "Integer", i)])
         e.connectors += [(s, "input", "Real") for s in SENSORS] + [("sensors_valid", "input", "Boolean")]
         for k in range(1, n_slots + 1):
@@ -100,7 +109,7 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
         for k, j in enumerate(sorted(neighbours_of(sc, i - 1)), start=1):
             src = fmi_frames.signal_names(state_name(j + 1), with_time=True)
             dst = fmi_frames.signal_names(f"rx{k}", with_time=True)
-            connections += [Connection(BUS_COMPONENT, a, ecu_component(i), b) for a, b in zip(src, dst)]
+            connections += [Connection(BUS_COMPONENT, a, ecu_component(i, n), b) for a, b in zip(src, dst)]
     bus.connectors += [("frames_delivered", "output", "Integer"), ("frames_dropped", "output", "Integer"),
                        ("busy_s", "output", "Real")]
     return SystemStructure(sc.name, ecus + plants + [bus], connections, 0.0, sc.duration_s, sc.step_s)

@@ -165,7 +165,7 @@ def test_sixteen_vehicles_under_overload_match_the_in_process_run(tmp_path):
     queues empty back to back, so several frames of one id arrive within one step and
     the ECU FMU's one-frame mailbox overwrites all but the last (counted, and the E2E
     counter moves on). The exported system still reproduces the in-process run."""
-    from fmu_setm.export import export
+    from fmu_setm.export import export, plant_component
 
     e = export("platoon16", tmp_path / "export", cross_check=False)
     gs = simulate_system(e.ssp, stop_time_s=1.0, parameters={"CAN.log_path": str(tmp_path / "gs.log")})
@@ -174,7 +174,7 @@ def test_sixteen_vehicles_under_overload_match_the_in_process_run(tmp_path):
     frames = log_frames(tmp_path / "gs.log")
     assert frames == log_frames(tmp_path / "inproc" / "bus.log")
     for i in range(16):
-        assert np.array_equal(gs[f"AV{i + 1}.x_m"], ip.plant[:, i, 0]), i
+        assert np.array_equal(gs[f"{plant_component(i + 1, 16)}.x_m"], ip.plant[:, i, 0]), i
     # the case the mailbox handles did occur: one state id delivered twice in one step
     state_ids = {0x100 + i for i in range(1, 17)}
     per_step = {}
@@ -183,3 +183,16 @@ def test_sixteen_vehicles_under_overload_match_the_in_process_run(tmp_path):
             key = (fid, int(np.ceil(t / 0.001 - 1e-9)))
             per_step[key] = per_step.get(key, 0) + 1
     assert max(per_step.values()) >= 2
+    # fmpy's SSP master runs it too (it hands a component every parameter whose name
+    # starts with the component's: AV1 would also get AV10's)
+    from fmpy.ssp.simulation import simulate_ssp
+
+    from fmu_setm.ssp import fmpy_parameter_set
+    cwd = os.getcwd()
+    os.chdir(tmp_path)
+    try:
+        res = simulate_ssp(str(e.ssp), stop_time=0.05, step_size=0.001, parameter_set=fmpy_parameter_set(e.ssp))
+    finally:
+        os.chdir(cwd)
+    x0 = [float(res[f"{plant_component(i, 16)}.x_m"][0]) for i in range(1, 17)]
+    assert np.allclose(x0, ip.plant[1, :, 0], atol=1e-9)
