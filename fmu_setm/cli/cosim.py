@@ -8,6 +8,10 @@ from pathlib import Path
 from ..cosim import ORDERS, simulate_system
 from ..errors import SetmError
 from ..progress import ProgressBar
+from ..ssp import read_ssp
+
+# what the summary prints; everything else is not kept while running
+_PRINTED = ("updates", "frames_delivered", "busy_s")
 
 
 def add_parser(sub):
@@ -26,13 +30,16 @@ def main(args) -> int:
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
         raise SetmError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
     params = {"CAN.log_path": str(args.log)} if args.log else None
+    record = [f"{c.name}.{name}" for c in read_ssp(args.ssp).components
+              for name, causality, _ in c.connectors if causality == "output" and name in _PRINTED]
     res = simulate_system(args.ssp, stop_time_s=args.stop_time, order=args.order, parameters=params,
-                          progress=ProgressBar(f"cosim {args.order}"))
+                          record=record, progress=ProgressBar(f"cosim {args.order}"))
     t_end = res.t_s[-1]
     updates = [int(res[f"{c.name}.updates"][-1]) for c in res.system.components if f"{c.name}.updates" in res.outputs]
     frames = int(res["CAN.frames_delivered"][-1]) if "CAN.frames_delivered" in res.outputs else 0
     busy = float(res["CAN.busy_s"][-1]) if "CAN.busy_s" in res.outputs else 0.0
-    print(f"{args.ssp}: {len(res.t_s) - 1} steps to t = {t_end:g} s ({args.order})")
+    steps = int(round((t_end - res.system.start_s) / res.system.step_s))
+    print(f"{args.ssp}: {steps} steps to t = {t_end:g} s ({args.order})")
     print("control updates per ECU: " + ", ".join(str(u) for u in updates))
     print(f"frames on the bus: {frames}; bus load {100 * busy / t_end:.2f} % mean")
     return 0
