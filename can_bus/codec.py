@@ -122,6 +122,10 @@ class FrameCodec:
     def frame_id(self, kind: str, vehicle: int) -> int:
         return self._spec(kind, vehicle).frame_id
 
+    def length_bytes(self, frame_id: int) -> int:
+        """The data length of frame_id in the database (KeyError for an unknown id)."""
+        return self._by_id[frame_id].length_bytes
+
     @property
     def frame_ids(self) -> tuple[int, ...]:
         return tuple(sorted(self._by_id))

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from models.reference import SpeedProfile
+
 from .errors import SetmError
 from .trigger import MODES
 
@@ -367,6 +369,22 @@ def neighbours_of(sc: Scenario, i: int) -> list[int]:
         elif b - 1 == i:
             out.append(a - 1)
     return out
+
+
+def reference_profile(sc: Scenario) -> SpeedProfile:
+    """The scenario's reference speed profile, integrated exactly for its position."""
+    return SpeedProfile(tuple(sc.reference.times_s), tuple(sc.reference.speeds_mps))
+
+
+def neighbour_slots(sc: Scenario, i: int) -> list[int]:
+    """0-based neighbours of 0-based vehicle i in slot order (ascending): slot k + 1 of
+    its ECU FMU carries the state frames of the k-th of them."""
+    return sorted(neighbours_of(sc, i))
+
+
+def slot_count(sc: Scenario) -> int:
+    """Neighbour slots of the ECU FMU: the most neighbours any vehicle has."""
+    return max(len(neighbours_of(sc, i)) for i in range(len(sc.vehicles)))
 
 
 def with_trigger_mode(sc: Scenario, mode: str, **overrides) -> Scenario:

@@ -19,10 +19,9 @@ from __future__ import annotations
 import shutil
 import tempfile
 import zipfile
+from ctypes import byref
 from dataclasses import dataclass
 from pathlib import Path
-
-from ctypes import byref
 
 import numpy as np
 from fmpy import calloc, extract, free, read_model_description
@@ -49,6 +48,18 @@ class SystemResult:
         return self.outputs[key]
 
 
+def logging_callbacks(on_message) -> fmi2CallbackFunctions:
+    """FMI 2.0 callbacks that hand every message the FMU logs to on_message(status,
+    text). Keep the returned object alive as long as the instance."""
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(
+        lambda env, instance, status, category, message: on_message(status, message.decode(errors="replace")))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(callbacks))  # the FMI logger is variadic: fmpy formats in C
+    return callbacks
+
+
 class _Instance:
     def __init__(self, name: str, unzipdir: str, md, parameters):
         self.name = name
@@ -60,23 +71,16 @@ class _Instance:
         self.parameters = parameters
         self.errors: list[str] = []
 
-    def _callbacks(self):
-        """FMI callbacks whose logger keeps the FMU's error messages, so a refused call
-        can say why."""
-        def log(env, instance, status, category, message):
-            if status >= fmi2Error:
-                self.errors.append(message.decode(errors="replace"))
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = fmi2CallbackLoggerTYPE(log)
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(callbacks))  # the FMI logger is variadic: fmpy formats in C
-        self._keep = callbacks            # ctypes callbacks must outlive the instance
-        return callbacks
+    def _keep_error(self, status: int, message: str) -> None:
+        if status >= fmi2Error:
+            self.errors.append(message)
 
     def start(self, start_s: float, stop_s: float) -> None:
         fmu = self.fmu
-        fmu.instantiate(callbacks=self._callbacks(), loggingOn=True)
+        # the FMU's error messages are kept, so a refused call can say why; ctypes
+        # callbacks must outlive the instance
+        self._callbacks = logging_callbacks(self._keep_error)
+        fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         fmu.setupExperiment(startTime=start_s, stopTime=stop_s)
         fmu.enterInitializationMode()
         for name, kind, value in self.parameters:

@@ -15,16 +15,11 @@ from pathlib import Path
 
 import numpy as np
 
-from models.crosscheck import write_cross_check
+from models.crosscheck import write_cross_check, write_opt
 
 from .config import Scenario
 from .cosim import simulate_system
 from .export import BUS_COMPONENT, BUS_FMU, CROSS_CHECK_S, ECU_FMU, PLANT_FMU, ecu_component
-
-
-def _opt(path: Path, stop_s: float, step_s: float) -> None:
-    path.write_text(f"StartTime, 0.0\nStopTime, {stop_s}\nStepSize, {step_s}\nRelTol, 1e-06\n"
-                    f"OutputInterval, {step_s}\n")
 
 
 def component_inputs(result, component: str, shift: int) -> np.ndarray:
@@ -68,6 +63,6 @@ def write_system_cross_checks(sc: Scenario, ssp: Path, out_dir: Path, *, stop_s:
                      "opt": out_dir / f"{model}_ref.opt"}
             write_csv(str(paths["in"]), inputs)
             write_csv(str(paths["ref"]), ref)
-            _opt(paths["opt"], stop_s, sc.step_s)
+            write_opt(paths["opt"], stop_s, sc.step_s, sc.step_s)
             refs[model] = paths
     return refs

@@ -20,16 +20,16 @@ from pathlib import Path
 
 from can_bus import fmi_frames
 from can_bus.dbc import actuator_name, state_name
+from models.build import BUS_FMU_NAME as BUS_FMU
+from models.build import ECU_FMU_NAME as ECU_FMU
+from models.build import PLANT_FMU_NAME as PLANT_FMU
 from models.build import build_bus_fmu, build_ecu_fmu, build_plant_fmu
 
-from .config import Scenario, neighbours_of, parse_scenario, scenario_text
+from .config import Scenario, neighbour_slots, parse_scenario, scenario_text, slot_count
 from .errors import SetmError
 from .master import plant_start_values
 from .ssp import Component, Connection, SystemStructure, osp_xml, write_ssp
 
-PLANT_FMU = "FmuSetmVehiclePlant.fmu"
-ECU_FMU = "FmuSetmEcu.fmu"
-BUS_FMU = "FmuSetmCanBus.fmu"
 BUS_COMPONENT = "CAN"
 OSP_NAME = "OspSystemStructure.xml"
 SENSORS = ("x_m", "y_m", "vx_mps", "vy_mps")
@@ -69,7 +69,7 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
     n = len(sc.vehicles)
     ecus, plants = [], []
     connections = []
-    n_slots = max(len(neighbours_of(sc, i)) for i in range(n))
+    n_slots = slot_count(sc)
     bus = Component(BUS_COMPONENT, BUS_FMU, parameters=[
         ("bitrate_bps", "Integer", int(sc.bus.bitrate_bps)),
         ("tx_queue_depth", "Integer", int(sc.bus.tx_queue_depth)),
@@ -105,8 +105,7 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
         ecus.append(e)
         plants.append(p)
     for i in range(1, n + 1):
-        # slot k of ECU_i: the k-th neighbour in ascending number (the ECU FMU's rule)
-        for k, j in enumerate(sorted(neighbours_of(sc, i - 1)), start=1):
+        for k, j in enumerate(neighbour_slots(sc, i - 1), start=1):
             src = fmi_frames.signal_names(state_name(j + 1), with_time=True)
             dst = fmi_frames.signal_names(f"rx{k}", with_time=True)
             connections += [Connection(BUS_COMPONENT, a, ecu_component(i, n), b) for a, b in zip(src, dst)]
@@ -144,12 +143,10 @@ def export(scenario="paper", out_dir="export", *, cross_check: bool = True, prog
             from .crosscheck import write_system_cross_checks
             refs = write_system_cross_checks(sc, ssp, tmp, stop_s=min(CROSS_CHECK_S, sc.duration_s),
                                              progress=progress)
-        moved = {}
         for f in sorted(tmp.iterdir()):
             dest = out / f.name
             if dest.is_dir():
                 shutil.rmtree(dest)
             f.replace(dest)
-            moved[f.name] = dest
     return Export(out, out / ssp.name, out / OSP_NAME, {k: out / k for k in fmus},
                   {m: {kind: out / p.name for kind, p in paths.items()} for m, paths in refs.items()}, system)

@@ -74,9 +74,10 @@ class GuardedSlave(Fmi2Slave):
             self._parameters[kind][vr] = name
         elif causality == Fmi2Causality.input:
             self._inputs[kind][vr] = name
-        # settable from instantiation on: masters set parameters before
-        # enterInitializationMode as well as in it
-        self._settable = self._parameters_and_inputs()
+        if causality in (Fmi2Causality.parameter, Fmi2Causality.input):
+            # settable from instantiation on: masters set parameters before
+            # enterInitializationMode as well as in it
+            self._settable[kind][vr] = name
         return vr
 
     def _scenario_from_resources(self):

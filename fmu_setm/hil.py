@@ -27,13 +27,12 @@ from can_bus.codec import CLOCK, POSITION, E2EReceiver, FrameCodec, TxCounter, u
 from can_bus.dbc import (CLOCK_FRAME_ID, SENSOR_POSX_RANGE_M, actuator_frame_id, position_frame_id,
                          state_frame_id, velocity_frame_id)
 from can_bus.log import CandumpLogger
-from models.reference import SpeedProfile
 
-from .config import Scenario, initial_position, initial_velocity, neighbours_of
+from .config import Scenario, initial_position, initial_velocity, neighbours_of, reference_profile
 from .ecu import Ecu
 from .errors import SetmError
-from .master import (X, Y, VX, VY, PlantInstance, RunResult, build_laws, ensure_fmu, initial_estimates,
-                     plant_start_values, trigger_config, wall_clock_pacer)
+from .master import (X, Y, VX, VY, PlantInstance, RunResult, build_laws, drain_monitor, ensure_fmu,
+                     initial_estimates, plant_start_values, trigger_config, wall_clock_pacer)
 from .trigger import Trigger
 
 
@@ -129,9 +128,7 @@ def run_rig(sc: Scenario, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: 
                     p.step(t, dt)
         sensors.send(make_message(CLOCK_FRAME_ID, codec.encode_clock(n, False, tx.next(CLOCK_FRAME_ID)), n * dt))
         time.sleep(0.1)
-        while (msg := formation.recv(0.0)) is not None:
-            logger.on_message_received(msg)
-            frames.append((n * dt, msg.arbitration_id, bytes(msg.data)))
+        drain_monitor(formation, logger, frames, n * dt)
         logger.stop()
         plant_arr = np.array(plant_rows)
         nan = np.full((n + 1, n_veh, 2), np.nan)
@@ -160,7 +157,7 @@ def run_ecu(sc: Scenario, vehicle: int, *, bus: dict, sensor_bus: dict, idle_tim
     i = vehicle - 1
     codec = FrameCodec()
     law = build_laws(sc)[i]
-    reference = SpeedProfile(tuple(sc.reference.times_s), tuple(sc.reference.speeds_mps))
+    reference = reference_profile(sc)
     # kernel-side filters: an ECU reads only its neighbours' states, its own sensors and
     # the clock, so a busy bus cannot overflow its socket with frames it would discard
     neighbour_states = [{"can_id": state_frame_id(j + 1), "can_mask": 0x7FF, "extended": False}

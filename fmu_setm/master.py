@@ -31,9 +31,8 @@ from can_bus.codec import E2EReceiver, FrameCodec
 from can_bus.dbc import actuator_frame_id
 from can_bus.log import CandumpLogger
 from models.build import PLANT_FMU_NAME, build_plant_fmu
-from models.reference import SpeedProfile
 
-from .config import Scenario, initial_position, initial_velocity, neighbours_of
+from .config import Scenario, initial_position, initial_velocity, neighbours_of, reference_profile
 from .controller import Bounds, Gains, Neighbour, VehicleLaw
 from .ecu import Ecu, NeighbourEstimate
 from .errors import SetmError
@@ -217,7 +216,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, fmu_dir: Path | None = None,
     n_veh = len(sc.vehicles)
     n = sc.n_steps
     dt = sc.step_s
-    reference = SpeedProfile(tuple(sc.reference.times_s), tuple(sc.reference.speeds_mps))
+    reference = reference_profile(sc)
     laws = build_laws(sc)
     codec = FrameCodec()
     cfg = bus_settings(sc, bus_spec)
@@ -261,7 +260,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, fmu_dir: Path | None = None,
                 if pending:
                     # commands delivered by t are at the plant's input for this step
                     _drain_gateway(gateway, gw_rx, act_ids, plants)
-                    _drain_monitor(monitor, logger, frames)
+                    drain_monitor(monitor, logger, frames)
             outs = [p.outputs() for p in plants]
             errs = []
             fired_any = False
@@ -280,7 +279,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, fmu_dir: Path | None = None,
                 # python-can's virtual bus (and a real one) deliver at once
                 if fired_any or not exclusive:
                     _drain_gateway(gateway, gw_rx, act_ids, plants)
-                    _drain_monitor(monitor, logger, frames, None if exclusive else t)
+                    drain_monitor(monitor, logger, frames, None if exclusive else t)
                 pending = fired_any
             if pace is not None:
                 pace(t)
@@ -302,7 +301,7 @@ def run_scenario(sc: Scenario, out_dir: Path, *, fmu_dir: Path | None = None,
             if not exclusive:
                 time.sleep(0.05)  # a real bus: let the kernel deliver the last frames
             _drain_gateway(gateway, gw_rx, act_ids, plants)
-            _drain_monitor(monitor, logger, frames, None if exclusive else n * dt)
+            drain_monitor(monitor, logger, frames, None if exclusive else n * dt)
             sim_stats = None
         else:
             # the run ends at t_end: frames still queued or on the wire stay there
@@ -351,7 +350,7 @@ def _drain_gateway(bus, rx: E2EReceiver, act_ids: dict, plants: list) -> None:
         plants[i].set_command(dec.values["force_x_n"], dec.values["force_y_n"])
 
 
-def _drain_monitor(bus, logger: CandumpLogger, frames: list, t_s: float | None = None) -> None:
+def drain_monitor(bus, logger: CandumpLogger, frames: list, t_s: float | None = None) -> None:
     """Log every frame as the bus stamped it; keep (time, id, data) for the metrics in
     simulation time: the frame's own stamp on a simulated bus, else t_s, the simulation
     time at which the monitor read it (a real bus stamps with the kernel's clock)."""

@@ -12,9 +12,8 @@ from can_bus.dbc import (ACTUATOR_LENGTH_BYTES, DBC_PATH, STATE_LENGTH_BYTES, ac
                          state_frame_id)
 from can_bus.rta import Message as RtaMessage
 from can_bus.rta import analyse
-from models.reference import SpeedProfile
 
-from .config import Scenario
+from .config import Scenario, reference_profile
 from .master import AX, AY, IN_PROCESS, VX, VY, X, Y, RunResult
 
 SETTLING_THRESHOLD_M = 0.5
@@ -41,7 +40,7 @@ def formation_errors_m(r: RunResult) -> np.ndarray:
     lead = leader_index(sc)
     rel = (p - p[:, lead:lead + 1, :]) - (off - off[lead])
     err = np.linalg.norm(rel, axis=2)
-    ref = SpeedProfile(tuple(sc.reference.times_s), tuple(sc.reference.speeds_mps))
+    ref = reference_profile(sc)
     p_ref = np.array([ref.position_m(t) for t in r.t_s])
     err[:, lead] = np.hypot(p[:, lead, 0] - off[lead, 0] - p_ref, p[:, lead, 1] - off[lead, 1])
     return err

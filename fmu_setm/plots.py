@@ -10,8 +10,7 @@ matplotlib.use("Agg")  # files only: no display needed, in CI or over ssh
 import matplotlib.pyplot as plt
 import numpy as np
 
-from models.reference import SpeedProfile
-
+from .config import reference_profile
 from .master import VX, VY, X, Y, RunResult
 from .metrics import edge_distances_m, frame_times
 from can_bus.dbc import actuator_frame_id
@@ -29,7 +28,7 @@ FIGURES = {
 def write_figures(r: RunResult, out_dir: Path) -> list[str]:
     sc = r.scenario
     t = r.t_s
-    ref = SpeedProfile(tuple(sc.reference.times_s), tuple(sc.reference.speeds_mps))
+    ref = reference_profile(sc)
     p_ref = np.array([ref.position_m(x) for x in t])
     v_ref = np.array([ref.speed_mps(x) for x in t])
     names = [v.name for v in sc.vehicles]

@@ -7,8 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.reference import SpeedProfile
-
+from .config import reference_profile
 from .master import FX, FY, VX, VY, X, Y, RunResult
 
 COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "ref_x_m", "ref_y_m", "ref_vx_mps",
@@ -19,7 +18,7 @@ def write_trace(r: RunResult, path: Path, every_steps: int) -> int:
     """Write every `every_steps`-th sample (1: every step); `events` counts the ECU's
     events since the previous row. Returns the number of rows."""
     sc = r.scenario
-    ref = SpeedProfile(tuple(sc.reference.times_s), tuple(sc.reference.speeds_mps))
+    ref = reference_profile(sc)
     idx = np.arange(0, len(r.t_s), every_steps)
     cum = np.cumsum(r.events, axis=0)
     ev = np.diff(np.concatenate([np.zeros((1, cum.shape[1])), cum[idx]]), axis=0)

@@ -29,44 +29,25 @@ def build_plant_fmu(out_dir) -> Path:
     The FMU carries its own copy of the physics, so it needs neither numpy nor this
     package at run time.
     """
-    from pythonfmu.builder import FmuBuilder
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    dest = out_dir / PLANT_FMU_NAME
-    script_stem = Path(PLANT_SCRIPT_NAME).stem
-    with tempfile.TemporaryDirectory(prefix="fmu_setm_build_") as tmp:
-        project = Path(tmp)
-        script = project / PLANT_SCRIPT_NAME
-        physics = project / f"{PLANT_PHYSICS_MODULE}.py"
-        shutil.copyfile(_MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, script)
-        shutil.copyfile(_MODELS_DIR / "plant.py", physics)
-        saved_path = list(sys.path)
-        # The builder imports the script (and through it the physics) into this
-        # interpreter and leaves its folder on sys.path: a stale copy from an earlier
-        # build would otherwise be used for the model description.
-        _forget_modules(script_stem)
-        try:
-            built = FmuBuilder.build_FMU(script, dest=dest, project_files=[physics])
-        finally:
-            sys.path[:] = saved_path
-            _forget_modules(script_stem)
-    return Path(built)
+    physics = (_MODELS_DIR / "plant.py").read_text(encoding="utf-8")
+    return _build_fmu(out_dir, PLANT_SCRIPT_NAME, PLANT_FMU_NAME, {f"{PLANT_PHYSICS_MODULE}.py": physics})
 
 
 def build_ecu_fmu(out_dir, scenario_toml: str) -> Path:
     """The ECU FMU for the scenario whose TOML text is given (parameter `vehicle`
     picks the vehicle); it imports this package at run time."""
-    return _build_scenario_fmu(out_dir, ECU_SCRIPT_NAME, ECU_FMU_NAME, scenario_toml)
+    return _build_fmu(out_dir, ECU_SCRIPT_NAME, ECU_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
 
 
 def build_bus_fmu(out_dir, scenario_toml: str) -> Path:
     """The CAN bus FMU for the scenario whose TOML text is given (its vehicles, bitrate
     and queue depth); it imports this package at run time."""
-    return _build_scenario_fmu(out_dir, BUS_SCRIPT_NAME, BUS_FMU_NAME, scenario_toml)
+    return _build_fmu(out_dir, BUS_SCRIPT_NAME, BUS_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
 
 
-def _build_scenario_fmu(out_dir, script_name: str, fmu_name: str, scenario_toml: str) -> Path:
+def _build_fmu(out_dir, script_name: str, fmu_name: str, resources: dict[str, str]) -> Path:
+    """Build models/fmu/<script_name> into out_dir/<fmu_name>, with the given files
+    (name -> text) in its resources."""
     from pythonfmu.builder import FmuBuilder
 
     out_dir = Path(out_dir)
@@ -75,13 +56,18 @@ def _build_scenario_fmu(out_dir, script_name: str, fmu_name: str, scenario_toml:
     with tempfile.TemporaryDirectory(prefix="fmu_setm_build_") as tmp:
         project = Path(tmp)
         script = project / script_name
-        scenario = project / SCENARIO_RESOURCE
         shutil.copyfile(_MODELS_DIR / "fmu" / script_name, script)
-        scenario.write_text(scenario_toml, encoding="utf-8")
+        files = []
+        for name, text in resources.items():
+            files.append(project / name)
+            files[-1].write_text(text, encoding="utf-8")
         saved_path = list(sys.path)
+        # The builder imports the script (and through it the physics) into this
+        # interpreter and leaves its folder on sys.path: a stale copy from an earlier
+        # build would otherwise be used for the model description.
         _forget_modules(script_stem)
         try:
-            built = FmuBuilder.build_FMU(script, dest=out_dir / fmu_name, project_files=[scenario])
+            built = FmuBuilder.build_FMU(script, dest=out_dir / fmu_name, project_files=files)
         finally:
             sys.path[:] = saved_path
             _forget_modules(script_stem)

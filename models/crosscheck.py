@@ -42,6 +42,11 @@ def write_cross_check(fmu_path, out_dir, stop_s: float = 10.0, step_s: float = 0
              "opt": out_dir / f"{model}_ref.opt"}
     write_csv(str(paths["in"]), inputs)
     write_csv(str(paths["ref"]), result)
-    paths["opt"].write_text(f"StartTime, 0.0\nStopTime, {stop_s}\nStepSize, {step_s}\nRelTol, 1e-06\n"
-                            f"OutputInterval, {output_interval_s}\n")
+    write_opt(paths["opt"], stop_s, step_s, output_interval_s)
     return paths
+
+
+def write_opt(path, stop_s: float, step_s: float, output_interval_s: float) -> None:
+    """<model>_ref.opt: the experiment the reference results were computed with."""
+    Path(path).write_text(f"StartTime, 0.0\nStopTime, {stop_s}\nStepSize, {step_s}\nRelTol, 1e-06\n"
+                          f"OutputInterval, {output_interval_s}\n")

@@ -3,23 +3,15 @@
 import contextlib
 import gc
 import math
-from ctypes import byref
 
 import numpy as np
 import pytest
-from fmpy import calloc, extract, free, read_model_description, simulate_fmu
+from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (
-    FMU2Slave,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-    fmi2Discard,
-    fmi2Error,
-)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error
 from fmpy.validation import validate_fmu
+
+from fmu_setm.cosim import logging_callbacks
 
 from models.build import PLANT_FMU_NAME, build_plant_fmu
 from models.plant import (
@@ -63,14 +55,7 @@ def vr(md):
 
 def collecting_callbacks(messages):
     """FMI callbacks whose logger appends (status, message) to messages."""
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(
-        lambda env, instance, status, category, message:
-        messages.append((status, message.decode())))
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(callbacks))  # the FMI logger is variadic: fmpy formats in C
-    return callbacks
+    return logging_callbacks(lambda status, message: messages.append((status, message)))
 
 
 @contextlib.contextmanager

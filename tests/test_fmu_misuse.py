@@ -6,15 +6,13 @@ C++ wrapper (what a Python exception in a pythonfmu FMU leads to) would crash he
 import contextlib
 import gc
 import math
-from ctypes import byref
 
 import pytest
-from fmpy import calloc, extract, free, read_model_description
+from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Discard, fmi2Error)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error
 
+from fmu_setm.cosim import logging_callbacks
 from fmu_setm.export import BUS_FMU, ECU_FMU, PLANT_FMU
 
 DT_S = 0.001
@@ -34,21 +32,12 @@ def unzipped(exported, tmp_path_factory):
     return out
 
 
-def callbacks_into(messages):
-    cb = fmi2CallbackFunctions()
-    cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: messages.append((status, msg.decode())))
-    cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(cb))
-    return cb
-
-
 @contextlib.contextmanager
-def instance(unzipped, name, messages, initialise=True, integers=None, tmp_path=None):
+def instance(unzipped, name, messages, initialise=True, integers=None):
     md, unzipdir, vr = unzipped[name]
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
                     instanceName="misuse")
-    cb = callbacks_into(messages)
+    cb = logging_callbacks(lambda status, message: messages.append((status, message)))
     fmu.instantiate(callbacks=cb, loggingOn=True)
     try:
         if name == BUS_FMU:
@@ -139,7 +128,6 @@ def test_bad_parameters_are_reported_and_no_step_is_taken(unzipped, name, intege
 
 def test_unwritable_log_path_is_reported(unzipped, tmp_path):
     messages = []
-    md, unzipdir, vr = unzipped[BUS_FMU]
     with instance(unzipped, BUS_FMU, messages, initialise=False) as (fmu, vr):
         fmu.setupExperiment(startTime=0.0)
         fmu.enterInitializationMode()

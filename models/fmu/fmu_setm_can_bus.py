@@ -96,9 +96,8 @@ class FmuSetmCanBus(GuardedSlave):
         self._nodes = [SimBus(node_name=f"ECU_{i}", **cfg) for i in range(1, self._n + 1)]
         self._sim = SimChannel.get(self._channel)
         self._sim.advance(self._start_time_s)
-        codec = FrameCodec()
+        self._codec = codec = FrameCodec()
         self._gateway = E2EReceiver(codec)
-        self._length = {m.frame_id: m.length for m in codec.db.messages}
         self._last_count = [[0, 0] for _ in range(self._n)]
         self._busy_bits = 0
         self.frames_delivered = self.frames_dropped = 0
@@ -112,7 +111,7 @@ class FmuSetmCanBus(GuardedSlave):
                 if count != last[k]:
                     last[k] = count
                     data = fmi_frames.unpack(getattr(self, lo_name), getattr(self, hi_name),
-                                             self._length[frame_id])
+                                             self._codec.length_bytes(frame_id))
                     node.send(make_message(frame_id, data, t_s))
         sim = self._sim
         sim.advance(t_s + h_s)

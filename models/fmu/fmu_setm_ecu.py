@@ -20,12 +20,11 @@ from pythonfmu.enums import Fmi2Status
 from can_bus import fmi_frames
 from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
-from fmu_setm.config import neighbours_of
+from fmu_setm.config import neighbour_slots, reference_profile, slot_count
 from fmu_setm.ecu import Ecu
 from fmu_setm.fmi_slave import GuardedSlave
 from fmu_setm.master import build_laws, initial_estimates, trigger_config
 from fmu_setm.trigger import Trigger
-from models.reference import SpeedProfile
 
 _P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output
 _SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),
@@ -63,7 +62,7 @@ class FmuSetmEcu(GuardedSlave):
         self.description = ("Vehicle ECU: state-constrained formation control with a switched "
                             "event-triggered mechanism; frames as Integer signals")
         self._scenario = sc = self._scenario_from_resources()
-        n_slots = max(len(neighbours_of(sc, i)) for i in range(len(sc.vehicles)))
+        n_slots = slot_count(sc)
         self.add(Integer, "vehicle", 1, _P, f"which vehicle of the scenario (1..{len(sc.vehicles)})")
         for name, text in _SENSORS:
             self.add(Real, name, 0.0, _IN, text)
@@ -99,16 +98,14 @@ class FmuSetmEcu(GuardedSlave):
         law = build_laws(sc)[i]
         self._codec = codec = FrameCodec()
         self._bus = _SlotBus()
-        reference = SpeedProfile(tuple(sc.reference.times_s), tuple(sc.reference.speeds_mps))
+        reference = reference_profile(sc)
         self._ecu = Ecu(self.vehicle, law, Trigger(trigger_config(sc)), self._bus,
                         initial_estimates(sc, i), codec, reference, sc.bus.state_timeout_s,
                         sc.trigger.max_silence_s, bus_time_is_simulation=True)
-        # slot k carries the state frames of the k-th neighbour (ascending number)
-        self._slot_ids = [state_frame_id(j + 1) for j in sorted(neighbours_of(sc, i))]
+        self._slot_ids = [state_frame_id(j + 1) for j in neighbour_slots(sc, i)]
         self._last_count = [0] * len(self._slot_ids)
         self._act_id = actuator_frame_id(self.vehicle)
         self._kind_of = {self._act_id: "actuator", state_frame_id(self.vehicle): "state"}
-        self._length = {m.frame_id: m.length for m in codec.db.messages}
         self._warned_invalid = False
         return []
 
@@ -133,7 +130,7 @@ class FmuSetmEcu(GuardedSlave):
                                            timestamp=getattr(self, time_name),
                                            data=fmi_frames.unpack(getattr(self, lo_name),
                                                                   getattr(self, hi_name),
-                                                                  self._length[frame_id])))
+                                                                  self._codec.length_bytes(frame_id))))
         # the bus delivered them in time order
         bus.rx.extend(sorted(arrived, key=lambda m: m.timestamp))
         ecu.receive(t_s, self.x_m)
