@@ -7,8 +7,8 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from .bus import make_message, open_bus, parse_bus_spec, resolve_bus_config
-    from .codec import (ACTUATOR, STATE, Decoded, E2EReceiver, FrameCodec, TxCounter,
-                        load_database, unwrap_x, wrap_x)
+    from .codec import ACTUATOR, STATE, Decoded, FrameCodec, load_database, unwrap_x, wrap_x
+    from .e2e import E2EReceiver, TxCounter
     from .crc import crc8_sae_j1850, e2e_crc
     from .dbc import DBC_PATH, POSX_RANGE_M, actuator_frame_id, build_database, state_frame_id
     from .log import CandumpLogger, open_log, read_log
@@ -26,9 +26,9 @@ _EXPORTS = {
     "ACTUATOR": "codec",
     "STATE": "codec",
     "Decoded": "codec",
-    "E2EReceiver": "codec",
+    "E2EReceiver": "e2e",
     "FrameCodec": "codec",
-    "TxCounter": "codec",
+    "TxCounter": "e2e",
     "load_database": "codec",
     "unwrap_x": "codec",
     "wrap_x": "codec",

@@ -11,6 +11,9 @@ import can.util
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_CHANNEL = "fmu-setm"
 BUS_SPEC_FORM = "INTERFACE:CHANNEL"
+# interfaces that live in one process, whose frames carry the time their sender stamped
+# (simulation time); every other bus stamps frames with the kernel's clock
+SIMULATED_INTERFACES = ("simbus", "virtual")
 
 
 def interface_configured(given: dict | None = None, context: str | None = None) -> bool:

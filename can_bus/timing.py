@@ -26,6 +26,9 @@ CRC17_POLY = 0x1685B
 CRC21_POLY = 0x102899
 
 STD_ID_MAX = 0x7FF
+# classic CAN (ISO 11898): the bitrates every runtime of the package accepts
+CLASSIC_BITRATE_MIN_BPS = 10_000
+CLASSIC_BITRATE_MAX_BPS = 1_000_000
 EXT_ID_MAX = 0x1FFFFFFF
 CLASSIC_MAX_BYTES = 8
 
@@ -413,3 +416,12 @@ def fd_worst_case_duration_s(n_bytes: int, extended: bool = False, brs: bool = T
     nominal_bitrate_bps, data_bitrate_bps = _fd_rates(brs, nominal_bitrate_bps, data_bitrate_bps)
     arbitration, data_phase = fd_worst_case_bits(n_bytes, extended, brs)
     return _fd_duration_s(arbitration, data_phase, nominal_bitrate_bps, data_bitrate_bps)
+
+
+def classic_bitrate_problem(bitrate_bps) -> str | None:
+    """None for a classic CAN bitrate every runtime accepts, else what is wrong."""
+    if isinstance(bitrate_bps, bool) or not isinstance(bitrate_bps, int) \
+            or not CLASSIC_BITRATE_MIN_BPS <= bitrate_bps <= CLASSIC_BITRATE_MAX_BPS:
+        return (f"classic CAN runs at {CLASSIC_BITRATE_MIN_BPS:,} .. {CLASSIC_BITRATE_MAX_BPS:,} bit/s "
+                f"(got {bitrate_bps!r})")
+    return None

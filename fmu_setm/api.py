@@ -8,13 +8,14 @@ import math
 import os
 from pathlib import Path
 
-from can_bus.bus import parse_bus_spec
+from can_bus.timing import classic_bitrate_problem
 
-from .config import Scenario, load_scenario
-from .errors import SetmError
-from .master import bus_settings, run_scenario
-from .metrics import summarize
-from .trace import write_trace
+from .errors import InputError
+from .results.summary import summarize
+from .results.trace import write_trace
+from .scenario import Scenario, load_scenario
+from .sim.buses import bus_settings, parse_bus
+from .sim.run import run_scenario
 
 SUMMARY = "summary.json"
 
@@ -22,23 +23,15 @@ SUMMARY = "summary.json"
 def scenario_with(spec, bitrate_bps: int | None = None) -> Scenario:
     sc = spec if isinstance(spec, Scenario) else load_scenario(spec)
     if bitrate_bps is not None:
-        if not 0 < bitrate_bps <= 1_000_000:
-            raise SetmError("--bitrate", f"classic CAN runs at 1 .. 1,000,000 bit/s (got {bitrate_bps})")
+        problem = classic_bitrate_problem(bitrate_bps)
+        if problem:
+            raise InputError("bitrate_bps", problem)
         sc = dataclasses.replace(sc, bus=dataclasses.replace(sc.bus, bitrate_bps=int(bitrate_bps)))
     return sc
 
 
 def default_out_dir(sc: Scenario) -> Path:
     return Path("results") / sc.name
-
-
-def _bus(bus: str | None):
-    if bus is None:
-        return None
-    try:
-        return parse_bus_spec(bus)
-    except ValueError as exc:
-        raise SetmError("--bus", str(exc)) from None
 
 
 def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s: float | None = None,
@@ -51,9 +44,9 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc)
     every_s = sc.trace_every_s if trace_every_s is None else trace_every_s
     if not every_s > 0:
-        raise SetmError("--trace-every", f"must be > 0 s (got {every_s})")
+        raise InputError("trace_every_s", f"must be > 0 s (got {every_s})")
     every = max(int(round(every_s / sc.step_s)), 1)
-    bus_spec = _bus(bus)
+    bus_spec = parse_bus(bus)
     _prepare(out)
     result = run_scenario(sc, out, fmu_dir=Path(fmu_dir) if fmu_dir else None, bus_spec=bus_spec,
                           progress=progress, realtime=realtime)
@@ -62,7 +55,7 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     summary["trace"] = {"file": "trace.csv", "every_s": every * sc.step_s,
                         "rows": write_trace(result, out / "trace.csv", every)}
     if figures:
-        from .plots import write_figures  # matplotlib only when there is something to draw
+        from .results.plots import write_figures  # matplotlib only when there is something to draw
         summary["figures"] = write_figures(result, out)
     else:
         summary["figures"] = []
@@ -76,9 +69,9 @@ def _prepare(out: Path) -> None:
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise SetmError("--out", f"cannot create {out} ({exc.strerror}); choose a writable folder") from None
+        raise InputError("out_dir", f"cannot create {out} ({exc.strerror}); choose a writable folder") from None
     if not os.access(out, os.W_OK):
-        raise SetmError("--out", f"{out} is not writable; choose a writable folder")
+        raise InputError("out_dir", f"{out} is not writable; choose a writable folder")
     (out / SUMMARY).unlink(missing_ok=True)
 
 
@@ -118,7 +111,7 @@ def compare(scenario="paper", out_dir=None, *, modes=None, fmu_dir=None, progres
     names = list(modes or COMPARE_MODES)
     for m in names:
         if m not in COMPARE_MODES:
-            raise SetmError("--modes", f"unknown rule {m!r}; use some of {', '.join(COMPARE_MODES)}")
+            raise InputError("modes", f"unknown rule {m!r}; use some of {', '.join(COMPARE_MODES)}")
     _prepare(out)
     fmu_dir = Path(fmu_dir) if fmu_dir else out / "fmus"
     rows = {}
@@ -177,16 +170,16 @@ def _write_json(path: Path, data) -> None:
 
 def _split_buses(sc: Scenario, bus: str, sensor_bus: str | None) -> tuple[dict, dict]:
     """The formation bus and the rig's sensor bus (the formation bus when none is given)."""
-    bus_cfg = bus_settings(sc, _bus(bus))
-    return bus_cfg, (bus_settings(sc, _bus(sensor_bus)) if sensor_bus else bus_cfg)
+    bus_cfg = bus_settings(sc, parse_bus(bus))
+    return bus_cfg, (bus_settings(sc, parse_bus(sensor_bus, "sensor_bus")) if sensor_bus else bus_cfg)
 
 
 def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = None, speed: float = 1.0,
         fmu_dir=None, command_timeout_s: float = 1.0, start_delay_s: float = 0.2,
         start_timeout_s: float = 300.0, drop=(), log=None) -> dict:
-    """The plant side of a split run (see fmu_setm.hil); writes summary.json and bus.log
+    """The plant side of a split run (see fmu_setm.sim.rig); writes summary.json and bus.log
     like run() and returns the summary."""
-    from .hil import run_rig
+    from .sim.rig import run_rig
     sc = scenario_with(scenario)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "rig"
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
@@ -206,7 +199,7 @@ def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = No
 def ecu(scenario="paper", vehicle: int = 1, *, bus: str, sensor_bus: str | None = None, report=None,
         log=None, stop=None) -> dict:
     """One vehicle's ECU of a split run, until the rig ends the run."""
-    from .hil import run_ecu
+    from .sim.ecu_process import run_ecu
     sc = scenario_with(scenario)
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
     kw = {"log": log} if log is not None else {}

@@ -67,7 +67,7 @@ class Rig:
         s_interface, s_channel = parse_bus_spec(sensor_bus)
         self._clock = open_bus(s_interface, s_channel, can_filters=[
             {"can_id": CLOCK_FRAME_ID, "can_mask": 0x7FF, "extended": False}])
-        from fmu_setm.config import load_scenario
+        from fmu_setm.scenario import load_scenario
         self.step_s = load_scenario(scenario).step_s
 
     def expect(self, frame_id: int, within_s: float):
@@ -130,7 +130,7 @@ def can_rig(tmp_path):
               speed: float = 0.1, vehicles: int | None = None, drop=()) -> Rig:
         """drop: (frame_id, from_s, to_s) windows in which the rig's gateway loses that
         frame (simulation time)."""
-        from fmu_setm.config import load_scenario
+        from fmu_setm.scenario import load_scenario
         n = vehicles or len(load_scenario(scenario).vehicles)
         rig = Rig(str(scenario), tmp_path, bus, sensor_bus, speed, n, drop=drop)
         rigs.append(rig)

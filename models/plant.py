@@ -32,6 +32,54 @@ class PlantParams:
     force_y_max_n: float = 3000.0        # symmetric lateral limit
 
 
+# ---- the plant FMU's interface: the one list every runtime and the export read ----------
+# (name, start, description); REAL_PARAMETERS are exactly PlantParams' Real fields
+_D = PlantParams()
+REAL_PARAMETERS = (
+    ("mass_kg", _D.mass_kg, "vehicle mass"),
+    ("drag_area_m2", _D.drag_area_m2, "drag coefficient times frontal area"),
+    ("air_density_kgpm3", _D.air_density_kgpm3, "air density"),
+    ("rolling_coeff", _D.rolling_coeff, "rolling resistance coefficient"),
+    ("lateral_damping_nspm", _D.lateral_damping_nspm, "lateral damping"),
+    ("disturbance_n", _D.disturbance_n, "bound of the disturbance force per axis"),
+    ("force_x_min_n", _D.force_x_min_n, "braking force limit (negative)"),
+    ("force_x_max_n", _D.force_x_max_n, "traction force limit"),
+    ("force_y_max_n", _D.force_y_max_n, "symmetric lateral force limit"),
+)
+INITIAL_STATE_PARAMETERS = (
+    ("x0_m", 0.0, "initial longitudinal position"),
+    ("y0_m", 0.0, "initial lateral position"),
+    ("vx0_mps", 12.0, "initial longitudinal speed"),
+    ("vy0_mps", 0.0, "initial lateral speed"),
+)
+INTEGER_PARAMETERS = (
+    ("disturbance_seed", _D.disturbance_seed, "seed of the disturbance tones"),
+    ("substeps", 1, "RK4 steps per communication step"),
+)
+INPUTS = (
+    ("force_x_cmd_n", 0.0, "commanded longitudinal force, held over the step"),
+    ("force_y_cmd_n", 0.0, "commanded lateral force, held over the step"),
+)
+OUTPUTS = (
+    ("x_m", "longitudinal position"),
+    ("y_m", "lateral position"),
+    ("vx_mps", "longitudinal speed"),
+    ("vy_mps", "lateral speed"),
+    ("ax_mps2", "longitudinal acceleration at the end of the step"),
+    ("ay_mps2", "lateral acceleration at the end of the step"),
+    ("force_x_n", "applied longitudinal force after saturation"),
+    ("force_y_n", "applied lateral force after saturation"),
+)
+# A signal qualifier: true from initialisation on. A master that passes 0 / false before
+# it has read an output (fmpy's SSP master does) tells a consumer that the position and
+# speed outputs do not hold the plant's state yet.
+VALIDITY_OUTPUT = ("sensors_valid", "true once the outputs hold the plant's state")
+
+INPUT_NAMES = tuple(name for name, _, _ in INPUTS)
+OUTPUT_NAMES = tuple(name for name, _ in OUTPUTS)
+PARAMETER_NAMES = tuple(name for name, _, _ in REAL_PARAMETERS + INITIAL_STATE_PARAMETERS + INTEGER_PARAMETERS)
+
+
 class Disturbance:
     """Bounded gusts: per axis a sum of three sinusoids with seeded frequencies and
     phases. |w| <= disturbance_n per axis at all times (amplitudes sum to the bound)."""

@@ -3,8 +3,8 @@ import shutil
 
 import pytest
 
-from fmu_setm.config import load_scenario
-from models.build import build_plant_fmu
+from fmu_setm.scenario import load_scenario
+from fmu_setm.fmi.build import build_plant_fmu
 
 
 @pytest.fixture(scope="session")
@@ -17,7 +17,7 @@ def fmu_dir(tmp_path_factory):
 @pytest.fixture(scope="session")
 def exported(tmp_path_factory):
     """`fmu-setm export paper`: FMUs, .ssp, OspSystemStructure.xml, cross-check files."""
-    from fmu_setm.export import export
+    from fmu_setm.fmi.export import export
     return export("paper", tmp_path_factory.mktemp("export"))
 
 

@@ -6,7 +6,7 @@ import dataclasses
 import pytest
 
 from fmu_setm import api
-from fmu_setm.config import load_scenario, with_trigger_mode
+from fmu_setm.scenario import load_scenario, with_trigger_mode
 
 
 @pytest.fixture(scope="module")

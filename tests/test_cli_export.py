@@ -7,8 +7,8 @@ import zipfile
 import can
 import pytest
 
-from fmu_setm.config import builtin_path
-from fmu_setm.ssp import read_ssp
+from fmu_setm.scenario import builtin_path
+from fmu_setm.fmi.ssp import read_ssp
 
 
 def cli(*args, cwd=None, timeout=300):

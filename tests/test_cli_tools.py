@@ -9,7 +9,7 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from fmu_setm import api
-from fmu_setm.config import builtin_path
+from fmu_setm.scenario import builtin_path
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import sys
 
 import pytest
 
-from fmu_setm.config import builtin_path, load_scenario, parse_scenario
+from fmu_setm.scenario import builtin_path, load_scenario, parse_scenario
 from fmu_setm.errors import SetmError
 
 PAPER = builtin_path("paper").read_text()

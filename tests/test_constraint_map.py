@@ -3,7 +3,7 @@ import math
 import numpy as np
 import pytest
 
-from fmu_setm import constraint_map as cm
+from fmu_setm.control import constraint_map as cm
 
 LO, HI = 3.0, 16.0
 

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from fmu_setm import constraint_map as cm
-from fmu_setm.controller import Bounds, Gains, Neighbour, VehicleLaw
+from fmu_setm.control import constraint_map as cm
+from fmu_setm.control.law import Bounds, Gains, Neighbour, VehicleLaw
 
 OFF = {0: (0.0, 0.0), 1: (12.0, 0.0), 3: (0.0, 12.0)}
 

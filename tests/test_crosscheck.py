@@ -8,7 +8,7 @@ import pytest
 from fmpy import simulate_fmu
 from fmpy.util import read_csv
 
-from models.crosscheck import OUTPUT_NAMES, write_cross_check
+from fmu_setm.fmi.crosscheck import OUTPUT_NAMES, write_cross_check
 from models.plant import Disturbance, PlantParams, step_rk4
 
 

@@ -5,12 +5,13 @@ import uuid
 import pytest
 
 from can_bus.bus import make_message, open_bus
-from can_bus.codec import FrameCodec, E2EReceiver, TxCounter
+from can_bus.codec import FrameCodec
+from can_bus.e2e import E2EReceiver, TxCounter
 from can_bus.dbc import actuator_frame_id, state_frame_id
-from fmu_setm.config import load_scenario
-from fmu_setm.ecu import Ecu, NeighbourEstimate
-from fmu_setm.master import build_laws, trigger_config
-from fmu_setm.trigger import Trigger
+from fmu_setm.scenario import load_scenario
+from fmu_setm.nodes.ecu import Ecu, NeighbourEstimate
+from fmu_setm.scenario import build_laws, trigger_config
+from fmu_setm.control.trigger import Trigger
 from models.reference import paper_profile
 
 

@@ -13,14 +13,14 @@ import pytest
 from can_bus.dbc import DBC_PATH, actuator_frame_id, state_frame_id
 from can_bus.timing import frame_bits
 from fmu_setm import api
-from fmu_setm.plots import FIGURES
+from fmu_setm.results.plots import FIGURES
 
 from conftest import tool
 
 
 @pytest.fixture(scope="module")
 def short_run(tmp_path_factory, fmu_dir):
-    import fmu_setm.config as config
+    import fmu_setm.scenario as config
     sc = dataclasses.replace(config.load_scenario("paper"), duration_s=3.0)
     out = tmp_path_factory.mktemp("run")
     summary = api.run(sc, out, fmu_dir=fmu_dir)
@@ -102,7 +102,7 @@ def test_constraints_hold_through_the_transient(short_run):
 
 
 def test_periodic_rule_updates_every_step(tmp_path, fmu_dir):
-    import fmu_setm.config as config
+    import fmu_setm.scenario as config
     sc = config.with_trigger_mode(dataclasses.replace(config.load_scenario("paper"), duration_s=0.1), "periodic")
     s = api.run(sc, tmp_path, fmu_dir=fmu_dir, figures=False, trace_every_s=0.001)
     # 8 frames of about 115 bits each ms offered to a 500 kbit/s bus: the bus carries
@@ -114,7 +114,7 @@ def test_periodic_rule_updates_every_step(tmp_path, fmu_dir):
 
 def test_cli_run_writes_a_complete_result(tmp_path):
     f = tmp_path / "short.toml"
-    from fmu_setm.config import builtin_path
+    from fmu_setm.scenario import builtin_path
     f.write_text(builtin_path("paper").read_text().replace("duration_s = 50.0", "duration_s = 0.5"))
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(f), "--out", str(tmp_path / "o"),
                            "--no-figures"], capture_output=True, text=True, timeout=300)
@@ -139,7 +139,7 @@ def test_busload_cli_reads_the_run_log_like_the_run_counted_it(short_run):
 def test_realtime_paces_the_run_to_the_wall_clock(tmp_path, fmu_dir):
     """--realtime SPEED: simulated time never runs ahead of SPEED x the wall clock."""
     import time
-    import fmu_setm.config as config
+    import fmu_setm.scenario as config
     sc = dataclasses.replace(config.load_scenario("paper"), duration_s=0.3)
     t0 = time.perf_counter()
     s = api.run(sc, tmp_path, fmu_dir=fmu_dir, figures=False, realtime=0.5)

@@ -11,10 +11,10 @@ from fmpy.ssp.ssd import read_ssd
 from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
-from fmu_setm.config import load_scenario, neighbours_of
-from fmu_setm.cosim import simulate_system
-from fmu_setm.export import BUS_FMU, CROSS_CHECK_S, ECU_FMU, PLANT_FMU
-from fmu_setm.ssp import OSP_NS, read_ssp
+from fmu_setm.scenario import load_scenario, neighbours_of
+from fmu_setm.fmi.master import simulate_system
+from fmu_setm.fmi.export import BUS_FMU, CROSS_CHECK_S, ECU_FMU, PLANT_FMU
+from fmu_setm.fmi.ssp import OSP_NS, read_ssp
 
 FMUS = (PLANT_FMU, ECU_FMU, BUS_FMU)
 

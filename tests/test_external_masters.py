@@ -24,10 +24,10 @@ import can
 import numpy as np
 import pytest
 
-from fmu_setm.config import load_scenario
-from fmu_setm.cosim import simulate_system
-from fmu_setm.master import run_scenario
-from fmu_setm.metrics import summarize
+from fmu_setm.scenario import load_scenario
+from fmu_setm.fmi.master import simulate_system
+from fmu_setm.sim.run import run_scenario
+from fmu_setm.results.summary import summarize
 
 STOP_S = 10.0
 N = int(round(STOP_S / 0.001))
@@ -81,7 +81,7 @@ def runs(exported, tmp_path_factory):
                           parameters={"CAN.log_path": str(root / "jacobi.log")})
     from fmpy.ssp.simulation import simulate_ssp
 
-    from fmu_setm.ssp import fmpy_parameter_set
+    from fmu_setm.fmi.ssp import fmpy_parameter_set
     cwd = os.getcwd()
     plants = [f"AV{i}" for i in range(1, 5)]
     try:
@@ -165,7 +165,8 @@ def test_sixteen_vehicles_under_overload_match_the_in_process_run(tmp_path):
     queues empty back to back, so several frames of one id arrive within one step and
     the ECU FMU's one-frame mailbox overwrites all but the last (counted, and the E2E
     counter moves on). The exported system still reproduces the in-process run."""
-    from fmu_setm.export import export, plant_component
+    from fmu_setm.fmi.export import export
+    from fmu_setm.fmi.system import plant_component
 
     e = export("platoon16", tmp_path / "export", cross_check=False)
     gs = simulate_system(e.ssp, stop_time_s=1.0, parameters={"CAN.log_path": str(tmp_path / "gs.log")})
@@ -187,7 +188,7 @@ def test_sixteen_vehicles_under_overload_match_the_in_process_run(tmp_path):
     # starts with the component's: AV1 would also get AV10's)
     from fmpy.ssp.simulation import simulate_ssp
 
-    from fmu_setm.ssp import fmpy_parameter_set
+    from fmu_setm.fmi.ssp import fmpy_parameter_set
     cwd = os.getcwd()
     os.chdir(tmp_path)
     try:

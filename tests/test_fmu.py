@@ -11,9 +11,9 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error
 from fmpy.validation import validate_fmu
 
-from fmu_setm.cosim import logging_callbacks
+from fmu_setm.fmi.master import logging_callbacks
 
-from models.build import PLANT_FMU_NAME, build_plant_fmu
+from fmu_setm.fmi.build import PLANT_FMU_NAME, build_plant_fmu
 from models.plant import (
     Disturbance,
     PlantParams,

@@ -12,8 +12,8 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error
 
-from fmu_setm.cosim import logging_callbacks
-from fmu_setm.export import BUS_FMU, ECU_FMU, PLANT_FMU
+from fmu_setm.fmi.master import logging_callbacks
+from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU
 
 DT_S = 0.001
 UNKNOWN_VR = 987654

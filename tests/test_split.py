@@ -16,7 +16,7 @@ HIL = str(Path(__file__).parent / "data" / "hil.toml")
 
 def split_run(tmp_path, fmu_dir, kill=None, duration_s=None, drop=()):
     import dataclasses
-    from fmu_setm.config import load_scenario
+    from fmu_setm.scenario import load_scenario
     sc = load_scenario(HIL)
     if duration_s:
         sc = dataclasses.replace(sc, duration_s=duration_s)

@@ -1,6 +1,6 @@
 import pytest
 
-from fmu_setm.trigger import Trigger, TriggerConfig, mixed_fires, switched_fires, switched_sigma
+from fmu_setm.control.trigger import Trigger, TriggerConfig, mixed_fires, switched_fires, switched_sigma
 
 D1, D2, EPS = 0.01, 0.5, 0.05
 

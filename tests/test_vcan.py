@@ -13,7 +13,7 @@ import can
 import pytest
 
 from can_bus.dbc import DBC_PATH
-from fmu_setm.config import load_scenario
+from fmu_setm.scenario import load_scenario
 from fmu_setm.testing import socketcan_available
 
 HIL = Path(__file__).parent / "data" / "hil.toml"

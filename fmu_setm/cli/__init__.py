@@ -6,8 +6,8 @@ import argparse
 import os
 import sys
 
-from ..errors import SetmError
-from . import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario
+from fmu_setm.errors import SetmError
+from fmu_setm.cli import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario
 
 SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, export, cosim, busload, rig, ecu)
 

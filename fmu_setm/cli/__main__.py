@@ -1,3 +1,3 @@
-from . import entry
+from fmu_setm.cli import entry
 
 entry()

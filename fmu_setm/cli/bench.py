@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import json
 
-from ..bench import bench
-from ..config import load_scenario
+from fmu_setm.sim.bench import bench
+from fmu_setm.scenario import load_scenario
 
 
 def add_parser(sub):
@@ -23,8 +23,8 @@ def add_parser(sub):
 def main(args) -> int:
     sc = load_scenario(args.scenario)
     if args.repeat < 1:
-        from ..errors import SetmError
-        raise SetmError("--repeat", "must be >= 1")
+        from fmu_setm.errors import InputError
+        raise InputError("--repeat", "must be >= 1")
     r = bench(sc, repeat=args.repeat, profile_s=args.profile_s,
               exported_from=args.scenario if args.exported else None)
     if args.json:

@@ -7,11 +7,11 @@ from pathlib import Path
 
 from fmpy.validation import validate_fmu
 
-from models.build import build_plant_fmu
-from models.crosscheck import write_cross_check
+from fmu_setm.fmi.build import build_plant_fmu
+from fmu_setm.fmi.crosscheck import write_cross_check
 
-from ..config import load_scenario
-from ..errors import SetmError
+from fmu_setm.scenario import load_scenario
+from fmu_setm.errors import ExportError, InputError
 
 
 def add_parser(sub):
@@ -26,11 +26,11 @@ def main(args) -> int:
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise SetmError("--out", f"cannot create {args.out} ({exc.strerror})") from None
+        raise InputError("--out", f"cannot create {args.out} ({exc.strerror})") from None
     path = build_plant_fmu(args.out)
     problems = validate_fmu(str(path))
     if problems:
-        raise SetmError(str(path), "the built FMU does not validate: " + "; ".join(problems))
+        raise ExportError(str(path), "the built FMU does not validate: " + "; ".join(problems))
     refs = write_cross_check(path, args.out)
     print(f"{path} ({len(sc.vehicles)} instances in scenario {sc.name}; fmpy validate: no problems)")
     print("cross-check reference: " + ", ".join(p.name for p in refs.values()))

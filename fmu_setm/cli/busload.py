@@ -9,8 +9,8 @@ import sys
 
 from can_bus.busload import LogReadError, busload
 
-from ..errors import SetmError
-from .table import render
+from fmu_setm.errors import InputError
+from fmu_setm.cli.table import render
 
 
 def add_parser(sub):
@@ -32,9 +32,9 @@ def _bitrate(option: str, text: str | None) -> float | None:
     try:
         value = float(text)
     except ValueError:
-        raise SetmError(option, f"must be a number of bit/s (got {text!r})") from None
+        raise InputError(option, f"must be a number of bit/s (got {text!r})") from None
     if not (value > 0 and math.isfinite(value)):
-        raise SetmError(option, f"must be > 0 bit/s (got {text})")
+        raise InputError(option, f"must be > 0 bit/s (got {text})")
     return value
 
 
@@ -44,12 +44,12 @@ def main(args) -> int:
     try:
         res = busload(args.file, bitrate_bps, fd_bitrate_bps, exact=not args.worst_case)
     except FileNotFoundError:
-        raise SetmError(args.file, "no such file") from None
+        raise InputError(args.file, "no such file") from None
     except LogReadError as exc:
-        raise SetmError(args.file, str(exc)) from None
+        raise InputError(args.file, str(exc)) from None
     except ValueError as exc:
         # a frame the timing model rejects, e.g. FD with bit rate switch and no --fd-bitrate
-        raise SetmError(args.file, str(exc)) from None
+        raise InputError(args.file, str(exc)) from None
     try:
         print(json.dumps(res, indent=2) if args.json else report(args.file, res), flush=True)
     except BrokenPipeError:

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .. import api
-from ..progress import ProgressBar
-from .table import fmt, render
+from fmu_setm import api
+from fmu_setm.cli.progress import ProgressBar
+from fmu_setm.cli.table import fmt, render
 
 
 def add_parser(sub):

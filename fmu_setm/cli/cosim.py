@@ -5,10 +5,10 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from ..cosim import ORDERS, simulate_system
-from ..errors import SetmError
-from ..progress import ProgressBar
-from ..ssp import read_ssp
+from fmu_setm.fmi.master import ORDERS, simulate_system
+from fmu_setm.errors import InputError
+from fmu_setm.cli.progress import ProgressBar
+from fmu_setm.fmi.ssp import read_ssp
 
 # what the summary prints; everything else is not kept while running
 _PRINTED = ("updates", "frames_delivered", "busy_s")
@@ -26,9 +26,9 @@ def add_parser(sub):
 
 def main(args) -> int:
     if not args.ssp.is_file():
-        raise SetmError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
+        raise InputError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
-        raise SetmError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
+        raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
     params = {"CAN.log_path": str(args.log)} if args.log else None
     record = [f"{c.name}.{name}" for c in read_ssp(args.ssp).components
               for name, causality, _ in c.connectors if causality == "output" and name in _PRINTED]

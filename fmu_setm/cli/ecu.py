@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from .. import api
+from fmu_setm import api
 
 
 def add_parser(sub):

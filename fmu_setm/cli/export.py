@@ -5,8 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..export import export
-from ..progress import ProgressBar
+from fmu_setm.fmi.export import export
+from fmu_setm.cli.progress import ProgressBar
 
 
 def add_parser(sub):

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .. import api
-from ..errors import SetmError
-from .run import report
+from fmu_setm import api
+from fmu_setm.errors import InputError
+from fmu_setm.cli.run import report
 
 
 def add_parser(sub):
@@ -30,9 +30,9 @@ def parse_drop(spec: str) -> tuple[int, float, float]:
         fid, lo, hi = spec.split(":")
         window = (int(fid, 16), float(lo), float(hi))
     except ValueError:
-        raise SetmError("--drop", f"{spec!r} is not ID:FROM:TO, e.g. 0x082:1.0:1.5") from None
+        raise InputError("--drop", f"{spec!r} is not ID:FROM:TO, e.g. 0x082:1.0:1.5") from None
     if not window[1] <= window[2]:
-        raise SetmError("--drop", f"{spec!r}: FROM must not be after TO")
+        raise InputError("--drop", f"{spec!r}: FROM must not be after TO")
     return window
 
 

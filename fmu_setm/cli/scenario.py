@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from ..config import BUILTIN, builtin_path, load_scenario
-from ..errors import SetmError
+from fmu_setm.scenario import BUILTIN, builtin_path, load_scenario
+from fmu_setm.errors import InputError
 
 
 def add_parser(sub):
@@ -21,7 +21,7 @@ def add_parser(sub):
 
 def main_show(args) -> int:
     if args.name not in BUILTIN:
-        raise SetmError(args.name, f"no built-in scenario of that name; use one of {', '.join(BUILTIN)}")
+        raise InputError(args.name, f"no built-in scenario of that name; use one of {', '.join(BUILTIN)}")
     print(builtin_path(args.name).read_text(encoding="utf-8"), end="")
     return 0
 

@@ -13,48 +13,13 @@ from pythonfmu.enums import Fmi2Status
 
 import fmu_setm_plant_physics as physics
 
-_DEFAULTS = physics.PlantParams()
-
-# (name, start, description); the first ones are exactly PlantParams' Real fields
-_PLANT_REAL_PARAMETERS = (
-    ("mass_kg", _DEFAULTS.mass_kg, "vehicle mass"),
-    ("drag_area_m2", _DEFAULTS.drag_area_m2, "drag coefficient times frontal area"),
-    ("air_density_kgpm3", _DEFAULTS.air_density_kgpm3, "air density"),
-    ("rolling_coeff", _DEFAULTS.rolling_coeff, "rolling resistance coefficient"),
-    ("lateral_damping_nspm", _DEFAULTS.lateral_damping_nspm, "lateral damping"),
-    ("disturbance_n", _DEFAULTS.disturbance_n, "bound of the disturbance force per axis"),
-    ("force_x_min_n", _DEFAULTS.force_x_min_n, "braking force limit (negative)"),
-    ("force_x_max_n", _DEFAULTS.force_x_max_n, "traction force limit"),
-    ("force_y_max_n", _DEFAULTS.force_y_max_n, "symmetric lateral force limit"),
-)
-_INITIAL_STATE_PARAMETERS = (
-    ("x0_m", 0.0, "initial longitudinal position"),
-    ("y0_m", 0.0, "initial lateral position"),
-    ("vx0_mps", 12.0, "initial longitudinal speed"),
-    ("vy0_mps", 0.0, "initial lateral speed"),
-)
-_INTEGER_PARAMETERS = (
-    ("disturbance_seed", _DEFAULTS.disturbance_seed, "seed of the disturbance tones"),
-    ("substeps", 1, "RK4 steps per communication step"),
-)
-_INPUTS = (
-    ("force_x_cmd_n", 0.0, "commanded longitudinal force, held over the step"),
-    ("force_y_cmd_n", 0.0, "commanded lateral force, held over the step"),
-)
-_OUTPUTS = (
-    ("x_m", "longitudinal position"),
-    ("y_m", "lateral position"),
-    ("vx_mps", "longitudinal speed"),
-    ("vy_mps", "lateral speed"),
-    ("ax_mps2", "longitudinal acceleration at the end of the step"),
-    ("ay_mps2", "lateral acceleration at the end of the step"),
-    ("force_x_n", "applied longitudinal force after saturation"),
-    ("force_y_n", "applied lateral force after saturation"),
-)
-# A signal qualifier: true from initialisation on. A master that passes 0 / false before
-# it has read an output (fmpy's SSP master does) tells a consumer that the position and
-# speed outputs do not hold the plant's state yet.
-_VALIDITY_OUTPUT = ("sensors_valid", "true once the outputs hold the plant's state")
+# the interface is declared once, beside the physics
+_PLANT_REAL_PARAMETERS = physics.REAL_PARAMETERS
+_INITIAL_STATE_PARAMETERS = physics.INITIAL_STATE_PARAMETERS
+_INTEGER_PARAMETERS = physics.INTEGER_PARAMETERS
+_INPUTS = physics.INPUTS
+_OUTPUTS = physics.OUTPUTS
+_VALIDITY_OUTPUT = physics.VALIDITY_OUTPUT
 
 _INF = math.inf
 _NOT_SETTABLE = ("may not be set now: outputs never, parameters only before "

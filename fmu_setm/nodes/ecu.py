@@ -4,6 +4,11 @@ The ECU reads its own plant's outputs as sensors, learns about its neighbours on
 state frames it has received (extrapolated between frames, gap 6), and commands its
 actuator only by frames. On each event it sends two frames: the actuator command and its
 own state broadcast, so neighbours hear about it exactly when its control changes.
+
+A neighbour whose last state frame is older than state_timeout_s is reported once and
+dropped from the law (its weight a_ij set to 0: the remaining graph carries the
+formation) until its next frame arrives, when its weight comes back. This is the one
+rule for every runtime: in-process, split, and inside the ECU FMU.
 """
 
 from __future__ import annotations
@@ -14,11 +19,14 @@ from dataclasses import dataclass, field
 import can
 
 from can_bus.bus import make_message
-from can_bus.codec import E2EReceiver, FrameCodec, TxCounter, unwrap_x
+from can_bus.codec import FrameCodec, unwrap_x
+from can_bus.e2e import E2EReceiver, TxCounter
 from can_bus.dbc import actuator_frame_id, state_frame_id
 
-from .controller import Errors, VehicleLaw
-from .trigger import Trigger
+from ..control.law import Errors, VehicleLaw
+from ..control.trigger import Trigger
+from ..scenario import (build_law, initial_position, initial_velocity, neighbours_of, reference_profile,
+                        trigger_config)
 
 
 @dataclass
@@ -35,11 +43,22 @@ class NeighbourEstimate:
         return self.x_m + self.vx_mps * h, self.y_m + self.vy_mps * h
 
 
+def initial_estimates(sc, i: int) -> dict[int, NeighbourEstimate]:
+    """The start-up exchange: what vehicle i's (0-based) ECU knows of its neighbours at
+    t = 0, keyed by their 1-based numbers."""
+    out = {}
+    for j in neighbours_of(sc, i):
+        (xj, yj), (vxj, vyj) = initial_position(sc, j), initial_velocity(sc, j)
+        out[j + 1] = NeighbourEstimate(0.0, xj, yj, vxj, vyj)
+    return out
+
+
 @dataclass
 class EcuStats:
     events: int = 0
     frames_sent: int = 0
     silences: list[tuple[float, int]] = field(default_factory=list)  # (t_s, neighbour vehicle)
+    returns: list[tuple[float, int]] = field(default_factory=list)   # (t_s, neighbour vehicle) heard again
 
 
 class Ecu:
@@ -69,11 +88,21 @@ class Ecu:
         self._act_id = actuator_frame_id(vehicle)
         self._state_id = state_frame_id(vehicle)
         self._silent: set[int] = set()
+        self._weight_of = {n.index + 1: n.weight for n in law.neighbours}
         self._next_silence_check_s = 0.0
         self.z2_event: tuple[float, float] | None = None
         self.t_event_s = 0.0
         self.stats = EcuStats()
         self.last_errors: Errors | None = None
+
+    @classmethod
+    def from_scenario(cls, sc, vehicle: int, bus: can.BusABC, *, codec: FrameCodec | None = None,
+                      bus_time_is_simulation: bool = True) -> "Ecu":
+        """Vehicle `vehicle`'s (1-based) ECU as the scenario configures it, on `bus`."""
+        i = vehicle - 1
+        return cls(vehicle, build_law(sc, i), Trigger(trigger_config(sc)), bus, initial_estimates(sc, i),
+                   codec or FrameCodec(), reference_profile(sc), sc.bus.state_timeout_s,
+                   sc.trigger.max_silence_s, bus_time_is_simulation=bus_time_is_simulation)
 
     def receive(self, t_s: float, own_x_m: float) -> None:
         """Drain the bus of frames already delivered; keep neighbours' state frames."""
@@ -94,6 +123,8 @@ class Ecu:
                                                   v["y_m"], v["vx_mps"], v["vy_mps"])
             if j in self._silent:
                 self._silent.discard(j)
+                self.law.set_neighbour_weight(j - 1, self._weight_of[j])
+                self.stats.returns.append((t_s, j))
             self._next_silence_check_s = min(self._next_silence_check_s, t_frame + self.state_timeout_s)
 
     def step(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> bool:
@@ -154,6 +185,7 @@ class Ecu:
             if t_s - last > self.state_timeout_s:
                 self._silent.add(j)
                 self.stats.silences.append((t_s, j))
+                self.law.set_neighbour_weight(j - 1, 0.0)
             else:
                 deadline = min(deadline, last + self.state_timeout_s)
         self._next_silence_check_s = deadline

@@ -10,21 +10,23 @@ import tempfile
 import time
 from pathlib import Path
 
-from fmpy import extract, read_model_description
+from contextlib import ExitStack
 
-from .config import Scenario
-from .master import PlantInstance, ensure_fmu, plant_start_values, run_scenario
+from ..fmi.build import ensure_plant_fmu
+from ..scenario import Scenario
+from .run import run_scenario
+from .stepper import open_plants, run_steps
 
 # where a profiled function's file lives -> what the time is spent on
 CATEGORIES = (
     ("fmu_setm_", "plant FMU (Python inside the FMU)"),
     ("pythonfmu", "plant FMU (pythonfmu glue)"),
     ("fmpy", "fmpy (FMI calls)"),
-    ("fmu_setm/controller", "controller law"),
-    ("fmu_setm/constraint_map", "controller law"),
-    ("fmu_setm/rbf", "controller law"),
-    ("fmu_setm/trigger", "trigger"),
-    ("fmu_setm/ecu", "ECU (frames in/out)"),
+    ("fmu_setm/control/law", "controller law"),
+    ("fmu_setm/control/constraint_map", "controller law"),
+    ("fmu_setm/control/rbf", "controller law"),
+    ("fmu_setm/control/trigger", "trigger"),
+    ("fmu_setm/nodes", "ECU, gateway, monitor (frames in/out)"),
     ("models/reference", "reference profile"),
     ("can_bus", "frame codec and E2E"),
     ("cantools", "frame codec and E2E"),
@@ -33,33 +35,23 @@ CATEGORIES = (
     ("queue.py", "python-can bus"),
     ("copy.py", "python-can bus"),
     ("threading.py", "python-can bus"),
-    ("fmu_setm/master", "master loop"),
+    ("fmu_setm/sim", "master loop"),
+    ("fmu_setm/fmi/host", "master loop"),
     ("numpy", "master loop"),
 )
 
 
-def floor_run(sc: Scenario, fmu_path: Path) -> float:
+def floor_run(sc, fmu_path: Path) -> float:
     """Seconds to step every plant instance through the scenario with a constant
-    command, reading the same outputs the master reads."""
-    md = read_model_description(str(fmu_path))
-    unzip = extract(str(fmu_path))
-    plants = [PlantInstance(unzip, md, v.name, plant_start_values(sc, i)) for i, v in enumerate(sc.vehicles)]
-    try:
+    command, reading the same outputs the in-process run reads: the same stepper with no
+    stage."""
+    with ExitStack() as stack:
+        plants = open_plants(stack, sc, fmu_path)
         for p in plants:
             p.set_command(280.0, 0.0)  # about the resistance at 12 m/s: speeds stay sane
-        n, dt = sc.n_steps, sc.step_s
         t0 = time.perf_counter()
-        for k in range(n + 1):
-            t = k * dt
-            for p in plants:
-                p.outputs()
-            if k < n:
-                for p in plants:
-                    p.step(t, dt)
+        run_steps(plants, sc.n_steps, sc.step_s)
         return time.perf_counter() - t0
-    finally:
-        for p in plants:
-            p.close()
 
 
 def full_run(sc: Scenario, fmu_dir: Path) -> float:
@@ -96,9 +88,9 @@ def exported_runs(spec, sc: Scenario) -> dict[str, float]:
     master and, when libcosimpy is installed, OSP libcosim."""
     import os
 
-    from .cosim import simulate_system
-    from .export import export
-    from .ssp import fmpy_parameter_set
+    from ..fmi.export import export
+    from ..fmi.master import simulate_system
+    from ..fmi.ssp import fmpy_parameter_set
 
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="fmu_setm_bench_export_") as tmp:
@@ -137,7 +129,7 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_fro
     system under external masters against the in-process run."""
     with tempfile.TemporaryDirectory(prefix="fmu_setm_fmus_") as tmp:
         fmu_dir = Path(tmp)
-        fmu_path = ensure_fmu(fmu_dir)
+        fmu_path = ensure_plant_fmu(fmu_dir)
         floors, fulls = [], []
         for _ in range(repeat):
             floors.append(floor_run(sc, fmu_path))

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import reference_profile
-from .master import FX, FY, VX, VY, X, Y, RunResult
+from ..nodes.sensors import FX, FY, VX, VY, X, Y
+from ..scenario import reference_profile
+from .record import RunResult
 
 COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "ref_x_m", "ref_y_m", "ref_vx_mps",
            "z1_x_m", "z1_y_m", "z2_x", "z2_y", "u_x_n", "u_y_n", "events")
@@ -16,11 +17,13 @@ COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "ref_x_m", "ref_y_m", "ref_vx_mps",
 
 def write_trace(r: RunResult, path: Path, every_steps: int) -> int:
     """Write every `every_steps`-th sample (1: every step); `events` counts the ECU's
-    events since the previous row. Returns the number of rows."""
+    events since the previous row (where the ECUs run in other processes: the commands
+    the gateway applied). Returns the number of rows."""
     sc = r.scenario
     ref = reference_profile(sc)
     idx = np.arange(0, len(r.t_s), every_steps)
-    cum = np.cumsum(r.events, axis=0)
+    events = r.fired if r.fired is not None else r.applied
+    cum = np.cumsum(events, axis=0)
     ev = np.diff(np.concatenate([np.zeros((1, cum.shape[1])), cum[idx]]), axis=0)
     p_ref = np.array([ref.position_m(t) for t in r.t_s[idx]])
     v_ref = np.array([ref.speed_mps(t) for t in r.t_s[idx]])

@@ -1,5 +1,6 @@
-"""Build the FMUs from the scripts in models/fmu: the plant (with the physics of
-models/plant.py bundled), and, for one scenario, the ECU and the CAN bus."""
+"""Build the FMUs with pythonfmu: the plant from models/fmu (with the physics of
+models/plant.py bundled), and, for one scenario, the ECU and the CAN bus from
+fmu_setm/fmi/fmus."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import shutil
 import sys
 import tempfile
 from pathlib import Path
+
+import models
 
 PLANT_FMU_NAME = "FmuSetmVehiclePlant.fmu"
 PLANT_SCRIPT_NAME = "fmu_setm_vehicle_plant.py"
@@ -20,7 +23,8 @@ BUS_SCRIPT_NAME = "fmu_setm_can_bus.py"
 # the file both read their scenario from, in their resources
 SCENARIO_RESOURCE = "fmu_setm_scenario.toml"
 
-_MODELS_DIR = Path(__file__).resolve().parent
+_MODELS_DIR = Path(models.__file__).resolve().parent
+_SCRIPTS_DIR = Path(__file__).resolve().parent / "fmus"
 
 
 def build_plant_fmu(out_dir) -> Path:
@@ -30,33 +34,43 @@ def build_plant_fmu(out_dir) -> Path:
     package at run time.
     """
     physics = (_MODELS_DIR / "plant.py").read_text(encoding="utf-8")
-    return _build_fmu(out_dir, PLANT_SCRIPT_NAME, PLANT_FMU_NAME, {f"{PLANT_PHYSICS_MODULE}.py": physics})
+    return _build_fmu(out_dir, _MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, PLANT_FMU_NAME,
+                      {f"{PLANT_PHYSICS_MODULE}.py": physics})
+
+
+def ensure_plant_fmu(fmu_dir) -> Path:
+    """The plant FMU in fmu_dir, built there first if it is missing."""
+    path = Path(fmu_dir) / PLANT_FMU_NAME
+    if not path.is_file():
+        path = build_plant_fmu(fmu_dir)
+    return path
 
 
 def build_ecu_fmu(out_dir, scenario_toml: str) -> Path:
     """The ECU FMU for the scenario whose TOML text is given (parameter `vehicle`
     picks the vehicle); it imports this package at run time."""
-    return _build_fmu(out_dir, ECU_SCRIPT_NAME, ECU_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
+    return _build_fmu(out_dir, _SCRIPTS_DIR / ECU_SCRIPT_NAME, ECU_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
 
 
 def build_bus_fmu(out_dir, scenario_toml: str) -> Path:
     """The CAN bus FMU for the scenario whose TOML text is given (its vehicles, bitrate
     and queue depth); it imports this package at run time."""
-    return _build_fmu(out_dir, BUS_SCRIPT_NAME, BUS_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
+    return _build_fmu(out_dir, _SCRIPTS_DIR / BUS_SCRIPT_NAME, BUS_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
 
 
-def _build_fmu(out_dir, script_name: str, fmu_name: str, resources: dict[str, str]) -> Path:
-    """Build models/fmu/<script_name> into out_dir/<fmu_name>, with the given files
-    (name -> text) in its resources."""
+def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, str]) -> Path:
+    """Build the pythonfmu script at script_path into out_dir/<fmu_name>, with the given
+    files (name -> text) in its resources."""
     from pythonfmu.builder import FmuBuilder
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    script_stem = Path(script_name).stem
+    script_name = script_path.name
+    script_stem = script_path.stem
     with tempfile.TemporaryDirectory(prefix="fmu_setm_build_") as tmp:
         project = Path(tmp)
         script = project / script_name
-        shutil.copyfile(_MODELS_DIR / "fmu" / script_name, script)
+        shutil.copyfile(script_path, script)
         files = []
         for name, text in resources.items():
             files.append(project / name)

@@ -16,8 +16,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import constraint_map as cm
-from .rbf import RbfConfig, RbfNetwork
+from fmu_setm.control import constraint_map as cm
+from fmu_setm.control.rbf import RbfConfig, RbfNetwork
 
 
 @dataclass(frozen=True)

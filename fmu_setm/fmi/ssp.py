@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-from .errors import SetmError
+from fmu_setm.errors import InputError
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -159,11 +159,11 @@ def read_ssp(path) -> SystemStructure:
             text = path.read_text(encoding="utf-8")
         root = ET.fromstring(text)
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as exc:
-        raise SetmError(str(path), f"not a readable SSP ({exc}); give the .ssp that "
+        raise InputError(str(path), f"not a readable SSP ({exc}); give the .ssp that "
                                    "`fmu-setm export` wrote") from None
     sys_el = root.find("ssd:System", NS)
     if sys_el is None:
-        raise SetmError(str(path), "the SSD has no ssd:System")
+        raise InputError(str(path), "the SSD has no ssd:System")
     components = []
     for el in sys_el.findall("ssd:Elements/ssd:Component", NS):
         source = el.get("source", "")

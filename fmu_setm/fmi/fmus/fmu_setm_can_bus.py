@@ -13,22 +13,26 @@ log_path in candump -l format.
 Needs the fmu-setm package importable in the interpreter that runs the FMU.
 """
 
+import os
 import uuid
 
 from pythonfmu import Fmi2Causality, Integer, Real, String
+from pythonfmu.enums import Fmi2Status
 
 from can_bus import fmi_frames
 from can_bus.bus import make_message
-from can_bus.codec import E2EReceiver, FrameCodec
+from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, actuator_name, state_frame_id, state_name
 from can_bus.interfaces.simbus import SimBus, SimChannel
-from can_bus.log import CandumpLogger
-from fmu_setm.fmi_slave import GuardedSlave
+from can_bus.timing import classic_bitrate_problem
+from fmu_setm.fmi.slave import ScenarioSlave
+from fmu_setm.nodes.gateway import Gateway
+from fmu_setm.nodes.monitor import Monitor
 
 _P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output
 
 
-class FmuSetmCanBus(GuardedSlave):
+class FmuSetmCanBus(ScenarioSlave):
     """Classic CAN at a fixed bitrate: arbitration, exact frame lengths with stuff bits,
     transmit queues, delivery at end of frame; the actuator gateway; a candump log."""
 
@@ -56,7 +60,7 @@ class FmuSetmCanBus(GuardedSlave):
                 node.append((frame_id, names))
             self._inputs_of.append(node)
         self._state_out = {}
-        self._force_out = {}
+        self._force_out = []
         for i in range(1, n + 1):
             names = fmi_frames.signal_names(state_name(i), with_time=True)
             self.add(Integer, names[0], 0, _OUT, f"{state_name(i)} frames delivered so far")
@@ -67,26 +71,32 @@ class FmuSetmCanBus(GuardedSlave):
             fx, fy = f"{actuator_name(i)}_force_x_n", f"{actuator_name(i)}_force_y_n"
             self.add(Real, fx, 0.0, _OUT, f"gateway: longitudinal force of the last accepted {actuator_name(i)}")
             self.add(Real, fy, 0.0, _OUT, f"gateway: lateral force of the last accepted {actuator_name(i)}")
-            self._force_out[actuator_frame_id(i)] = (fx, fy)
+            self._force_out.append((fx, fy))
         self.add(Integer, "frames_delivered", 0, _OUT, "frames delivered so far")
         self.add(Integer, "frames_dropped", 0, _OUT, "frames dropped at full transmit queues so far")
         self.add(Real, "busy_s", 0.0, _OUT, "time the medium was occupied so far [s]")
         self._channel = None
-        self._logger = None
+        self._monitor_log = None
 
     def _initialise(self):
         problems = []
-        if not 10_000 <= self.bitrate_bps <= 1_000_000:
-            problems.append(f"bitrate_bps must be in 10000..1000000 (classic CAN), got {self.bitrate_bps}")
+        problem = classic_bitrate_problem(self.bitrate_bps)
+        if problem:
+            problems.append(f"bitrate_bps: {problem}")
         if self.tx_queue_depth < 1:
             problems.append(f"tx_queue_depth must be >= 1, got {self.tx_queue_depth}")
         if problems:
             return problems
-        if self._logger is not None:   # a second initialisation
+        if self._monitor_log is not None:   # a second initialisation
             self._finish()
         if self.log_path:
+            if not os.path.isabs(self.log_path):
+                # a master that cannot set Strings (fmpy's SSP master) leaves the default:
+                # say where the log goes
+                self.log(f"log_path {self.log_path!r} is relative: the candump log goes to "
+                         f"{os.path.abspath(self.log_path)}", Fmi2Status.ok)
             try:
-                self._logger = CandumpLogger(self.log_path)
+                self._monitor_log = Monitor(self.log_path, keep=False)
             except OSError as err:
                 return [f"cannot write log_path {self.log_path!r}: {err.strerror}"]
         # a channel of this instance's own: instances in one process never cross-talk
@@ -97,7 +107,7 @@ class FmuSetmCanBus(GuardedSlave):
         self._sim = SimChannel.get(self._channel)
         self._sim.advance(self._start_time_s)
         self._codec = codec = FrameCodec()
-        self._gateway = E2EReceiver(codec)
+        self._gateway = Gateway(self._n, self._apply_force, codec=codec)
         self._last_count = [[0, 0] for _ in range(self._n)]
         self._busy_bits = 0
         self.frames_delivered = self.frames_dropped = 0
@@ -123,8 +133,8 @@ class FmuSetmCanBus(GuardedSlave):
             msg = self._monitor.recv(0.0)
             if msg is None:
                 break
-            if self._logger is not None:
-                self._logger.on_message_received(msg)
+            if self._monitor_log is not None:
+                self._monitor_log.on_frame(msg, msg.timestamp)
             fid = msg.arbitration_id
             state = self._state_out.get(fid)
             if state is not None:
@@ -135,12 +145,7 @@ class FmuSetmCanBus(GuardedSlave):
                 setattr(self, hi_name, hi)
                 setattr(self, time_name, msg.timestamp)
                 continue
-            force = self._force_out.get(fid)
-            if force is not None:
-                dec = self._gateway.receive(msg)
-                if dec is not None:   # else dropped and counted; the old command stays held
-                    setattr(self, force[0], dec.values["force_x_n"])
-                    setattr(self, force[1], dec.values["force_y_n"])
+            self._gateway.on_frame(msg, msg.timestamp)
         delivered = sim.stats.delivered
         self._busy_bits += sum(tr.bits for tr in delivered)
         self.frames_delivered += len(delivered)
@@ -151,10 +156,15 @@ class FmuSetmCanBus(GuardedSlave):
         self.busy_s = self._busy_bits / sim.bitrate_bps
         return True
 
+    def _apply_force(self, i, fx_n, fy_n):
+        fx, fy = self._force_out[i]
+        setattr(self, fx, fx_n)
+        setattr(self, fy, fy_n)
+
     def _finish(self):
-        if self._logger is not None:
-            self._logger.stop()
-            self._logger = None
+        if self._monitor_log is not None:
+            self._monitor_log.stop()
+            self._monitor_log = None
         if self._channel is not None:
             for bus in [self._monitor, *self._nodes]:
                 bus.shutdown()

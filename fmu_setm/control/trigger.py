@@ -17,7 +17,7 @@ class TriggerConfig:
     delta1: float = 0.01     # threshold while |z2| >= eps (transient)
     delta2: float = 0.5      # threshold while |z2| < eps (near steady state)
     eps: float = 0.05        # switching level on |z2| (z2 is dimensionless)
-    mu: float = 0.0          # absolute term of the mixed rule (dimensionless, like z2)
+    mu: float = 0.005        # absolute term of the mixed rule (dimensionless, like z2)
     fixed_delta: float = 0.01  # the one threshold of the fixed rule
     period_s: float = 0.001  # period of the periodic rule
 

@@ -7,7 +7,7 @@ crashes later, far from the cause. Misuse is therefore logged as an fmi2Error me
 and refused (the value stays, the getter answers NaN / 0 / False / ""), and doStep, the
 one call whose status a pythonfmu slave controls, answers fmi2Discard and does not
 advance. The plant FMU has the same rules written out on its own, because it must run
-without this package.
+without this package. Standard library and pythonfmu only: nothing of fmu_setm.
 """
 
 from __future__ import annotations
@@ -79,23 +79,6 @@ class GuardedSlave(Fmi2Slave):
             # enterInitializationMode as well as in it
             self._settable[kind][vr] = name
         return vr
-
-    def _scenario_from_resources(self):
-        """The scenario the FMU was exported for, from its resources; sets the default
-        experiment to the scenario's."""
-        from pathlib import Path
-
-        from pythonfmu.default_experiment import DefaultExperiment
-
-        from models.build import SCENARIO_RESOURCE
-
-        from .config import parse_scenario
-
-        text = (Path(self.resources) / SCENARIO_RESOURCE).read_text(encoding="utf-8")
-        sc = parse_scenario(text, SCENARIO_RESOURCE)
-        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=sc.duration_s,
-                                                    step_size=sc.step_s)
-        return sc
 
     def _parameters_and_inputs(self):
         return {k: {**self._parameters[k], **self._inputs[k]} for k in self._names}

@@ -1,4 +1,4 @@
-"""FMI 2.0 co-simulation wrapper of one vehicle's ECU (fmu_setm.ecu.Ecu).
+"""FMI 2.0 co-simulation wrapper of one vehicle's ECU (fmu_setm.nodes.ecu.Ecu).
 
 Sensors in (the plant's position and speed), the event-triggered frames out, and the
 neighbours' state frames in, as Integer signals (can_bus.fmi_frames). The scenario the
@@ -20,11 +20,9 @@ from pythonfmu.enums import Fmi2Status
 from can_bus import fmi_frames
 from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
-from fmu_setm.config import neighbour_slots, reference_profile, slot_count
-from fmu_setm.ecu import Ecu
-from fmu_setm.fmi_slave import GuardedSlave
-from fmu_setm.master import build_laws, initial_estimates, trigger_config
-from fmu_setm.trigger import Trigger
+from fmu_setm.fmi.slave import ScenarioSlave
+from fmu_setm.nodes.ecu import Ecu
+from fmu_setm.scenario import neighbour_slots, slot_count
 
 _P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output
 _SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),
@@ -52,7 +50,7 @@ class _SlotBus:
         self.sent.append(msg)
 
 
-class FmuSetmEcu(GuardedSlave):
+class FmuSetmEcu(ScenarioSlave):
     """One vehicle's ECU of the platoon: RBF-adaptive backstepping through the
     constraint map, switched event-triggered updates, frames as Integer signals."""
 
@@ -95,13 +93,9 @@ class FmuSetmEcu(GuardedSlave):
         if not 1 <= self.vehicle <= len(sc.vehicles):
             return [f"vehicle must be in 1..{len(sc.vehicles)}, got {self.vehicle}"]
         i = self.vehicle - 1
-        law = build_laws(sc)[i]
         self._codec = codec = FrameCodec()
         self._bus = _SlotBus()
-        reference = reference_profile(sc)
-        self._ecu = Ecu(self.vehicle, law, Trigger(trigger_config(sc)), self._bus,
-                        initial_estimates(sc, i), codec, reference, sc.bus.state_timeout_s,
-                        sc.trigger.max_silence_s, bus_time_is_simulation=True)
+        self._ecu = Ecu.from_scenario(sc, self.vehicle, self._bus, codec=codec, bus_time_is_simulation=True)
         self._slot_ids = [state_frame_id(j + 1) for j in neighbour_slots(sc, i)]
         self._last_count = [0] * len(self._slot_ids)
         self._act_id = actuator_frame_id(self.vehicle)

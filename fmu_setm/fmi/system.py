@@ -1,41 +1,23 @@
-"""`export`: everything an external FMI master needs to run a scenario.
-
-    DIR/FmuSetmVehiclePlant.fmu   one instance per vehicle (AV1..)
-    DIR/FmuSetmEcu.fmu            one instance per vehicle (ECU_1..), parameter `vehicle`
-    DIR/FmuSetmCanBus.fmu         one instance (CAN): arbitration, timing, gateway, log
-    DIR/<scenario>.ssp            SystemStructure.ssd + the FMUs under resources/
-    DIR/OspSystemStructure.xml    the same system for OSP libcosim, FMUs beside it
-    DIR/<model>_in.csv, _ref.csv, _ref.opt   cross-check reference results per FMU
+"""The exported system: component names, connectors and connections of the plant, ECU and
+bus FMUs of a scenario, as an SSP/OSP system structure.
 
 Components are listed ECUs, plants, bus: a Gauss-Seidel master stepping them in that
-order reproduces the in-process master step for step (fmu_setm.cosim).
+order reproduces the in-process run step for step (fmi.master).
 """
 
 from __future__ import annotations
 
-import shutil
-import tempfile
-from dataclasses import dataclass, field
-from pathlib import Path
-
 from can_bus import fmi_frames
 from can_bus.dbc import actuator_name, state_name
-from models.build import BUS_FMU_NAME as BUS_FMU
-from models.build import ECU_FMU_NAME as ECU_FMU
-from models.build import PLANT_FMU_NAME as PLANT_FMU
-from models.build import build_bus_fmu, build_ecu_fmu, build_plant_fmu
 
-from .config import Scenario, neighbour_slots, parse_scenario, scenario_text, slot_count
-from .errors import SetmError
-from .master import plant_start_values
-from .ssp import Component, Connection, SystemStructure, osp_xml, write_ssp
+from ..scenario import Scenario, neighbour_slots, plant_start_values, slot_count
+from .build import BUS_FMU_NAME as BUS_FMU
+from .build import ECU_FMU_NAME as ECU_FMU
+from .build import PLANT_FMU_NAME as PLANT_FMU
+from .ssp import Component, Connection, SystemStructure
 
 BUS_COMPONENT = "CAN"
-OSP_NAME = "OspSystemStructure.xml"
 SENSORS = ("x_m", "y_m", "vx_mps", "vy_mps")
-# how long the ECU and bus reference results run: long enough for the start-up
-# transient and hundreds of events, short enough to stay a small file
-CROSS_CHECK_S = 2.0
 
 
 def _number(i: int, n_vehicles: int) -> str:
@@ -53,16 +35,6 @@ def plant_component(i: int, n_vehicles: int) -> str:
 def ecu_component(i: int, n_vehicles: int) -> str:
     """The SSP/OSP name of vehicle i's ECU (1-based): ECU_1.. or ECU_01.. ECU_16."""
     return f"ECU_{_number(i, n_vehicles)}"
-
-
-@dataclass
-class Export:
-    out_dir: Path
-    ssp: Path
-    osp: Path
-    fmus: dict[str, Path]
-    cross_check: dict[str, dict[str, Path]] = field(default_factory=dict)
-    system: SystemStructure | None = None
 
 
 def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure:
@@ -112,41 +84,3 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
     bus.connectors += [("frames_delivered", "output", "Integer"), ("frames_dropped", "output", "Integer"),
                        ("busy_s", "output", "Real")]
     return SystemStructure(sc.name, ecus + plants + [bus], connections, 0.0, sc.duration_s, sc.step_s)
-
-
-def export(scenario="paper", out_dir="export", *, cross_check: bool = True, progress=None) -> Export:
-    """Write the FMUs, the .ssp, OspSystemStructure.xml and (unless cross_check is False)
-    the cross-check reference results into out_dir."""
-    from fmpy.validation import validate_fmu
-
-    text, source = scenario_text(scenario)
-    sc = parse_scenario(text, source)
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise SetmError("--out", f"cannot create {out} ({exc.strerror}); choose a writable directory") from None
-    # build into a scratch folder and move at the end: an interrupted export leaves no
-    # set of files that looks complete
-    with tempfile.TemporaryDirectory(prefix="fmu_setm_export_", dir=out) as tmp:
-        tmp = Path(tmp)
-        fmus = {PLANT_FMU: build_plant_fmu(tmp), ECU_FMU: build_ecu_fmu(tmp, text), BUS_FMU: build_bus_fmu(tmp, text)}
-        for path in fmus.values():
-            problems = validate_fmu(str(path))
-            if problems:
-                raise SetmError(path.name, "the built FMU does not validate: " + "; ".join(problems))
-        system = system_structure(sc)
-        ssp = write_ssp(system, tmp / f"{sc.name}.ssp", tmp)
-        (tmp / OSP_NAME).write_text(osp_xml(system), encoding="utf-8")
-        refs = {}
-        if cross_check:
-            from .crosscheck import write_system_cross_checks
-            refs = write_system_cross_checks(sc, ssp, tmp, stop_s=min(CROSS_CHECK_S, sc.duration_s),
-                                             progress=progress)
-        for f in sorted(tmp.iterdir()):
-            dest = out / f.name
-            if dest.is_dir():
-                shutil.rmtree(dest)
-            f.replace(dest)
-    return Export(out, out / ssp.name, out / OSP_NAME, {k: out / k for k in fmus},
-                  {m: {kind: out / p.name for kind, p in paths.items()} for m, paths in refs.items()}, system)

@@ -10,10 +10,12 @@ matplotlib.use("Agg")  # files only: no display needed, in CI or over ssh
 import matplotlib.pyplot as plt
 import numpy as np
 
-from .config import reference_profile
-from .master import VX, VY, X, Y, RunResult
-from .metrics import edge_distances_m, frame_times
 from can_bus.dbc import actuator_frame_id
+
+from ..nodes.sensors import VX, VY, X, Y
+from ..scenario import reference_profile
+from .record import RunResult
+from .summary import edge_distances_m, frame_times
 
 FIGURES = {
     "fig1a_longitudinal_tracking.png": "Longitudinal tracking",

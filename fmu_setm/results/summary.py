@@ -13,8 +13,11 @@ from can_bus.dbc import (ACTUATOR_LENGTH_BYTES, DBC_PATH, STATE_LENGTH_BYTES, ac
 from can_bus.rta import Message as RtaMessage
 from can_bus.rta import analyse
 
-from .config import Scenario, reference_profile
-from .master import AX, AY, IN_PROCESS, VX, VY, X, Y, RunResult
+from can_bus.bus import SIMULATED_INTERFACES
+
+from ..nodes.sensors import AX, AY, VX, VY, X, Y
+from ..scenario import Scenario, reference_profile
+from .record import RunResult
 
 SETTLING_THRESHOLD_M = 0.5
 PERIODIC_RATE_HZ = 1000.0
@@ -215,7 +218,7 @@ def summarize(r: RunResult) -> dict:
             "dbc": str(DBC_PATH),
             "interface": cfg.get("interface"),
             "channel": str(cfg.get("channel")),
-            "time_base": "simulation" if cfg.get("interface") in IN_PROCESS else "kernel",
+            "time_base": "simulation" if cfg.get("interface") in SIMULATED_INTERFACES else "kernel",
             "frames_by_id": {f"0x{fid:03X}": int(len(t)) for fid, t in sorted(times.items())},
             "gateway": r.gateway_stats,
             "neighbour_silences": [{"t_s": t, "vehicle": a, "neighbour": b} for t, a, b in r.neighbour_silences],

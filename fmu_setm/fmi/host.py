@@ -1,0 +1,171 @@
+"""The one FMU host of the package: an FMI 2.0 co-simulation FMU extracted once, and its
+instances stepped through fmpy. The in-process run, the split rig, the bench floor and
+the master for exported systems all use these two classes.
+
+An extracted FMU is removed when it is closed (use `with`), on every path: a normal
+end, an error, Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from ctypes import byref
+from pathlib import Path
+
+from fmpy import calloc, extract, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Error, fmi2Integer, fmi2Real,
+                       fmi2True, fmi2ValueReference, fmi2Warning)
+from fmpy.logging import addLoggerProxy
+
+from ..errors import InputError, SimulationError
+
+_CTYPE = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
+
+
+def logging_callbacks(on_message) -> fmi2CallbackFunctions:
+    """FMI 2.0 callbacks that hand every message the FMU logs to on_message(status,
+    text). Keep the returned object alive as long as the instance."""
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(
+        lambda env, instance, status, category, message: on_message(status, message.decode(errors="replace")))
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(callbacks))  # the FMI logger is variadic: fmpy formats in C
+    return callbacks
+
+
+class ExtractedFmu:
+    """An FMU file unpacked into a folder of its own, with its model description."""
+
+    def __init__(self, path, unzipdir=None):
+        self.path = Path(path)
+        self.md = read_model_description(str(self.path))
+        self._own_dir = unzipdir is None
+        self.unzipdir = unzipdir or tempfile.mkdtemp(prefix="fmu_setm_fmu_")
+        try:
+            extract(str(self.path), unzipdir=self.unzipdir)
+        except BaseException:
+            self.close()
+            raise
+        self.variables = {v.name: v for v in self.md.modelVariables}
+
+    def instance(self, name: str) -> FmuInstance:
+        return FmuInstance(self, name)
+
+    def close(self) -> None:
+        shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class FmuInstance:
+    """One instance of an extracted FMU. Values are read and written by name; a reader or
+    writer for a fixed list of names (`reader`, `writer`) calls the FMI function fmpy
+    loaded directly with buffers built once: fmpy's own getReal/doStep rebuild them and
+    go through a logging wrapper on every call, and this runs every step."""
+
+    def __init__(self, fmu: ExtractedFmu, name: str):
+        self.fmu = fmu
+        self.name = name
+        self.errors: list[str] = []
+        md = fmu.md
+        self.slave = FMU2Slave(guid=md.guid, unzipDirectory=fmu.unzipdir,
+                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        # the FMU's error messages are kept, so a refused call can say why; the ctypes
+        # callbacks must outlive the instance
+        self._callbacks = logging_callbacks(self._keep_error)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=True)
+        self._live = True
+
+    def _keep_error(self, status: int, message: str) -> None:
+        if status >= fmi2Error:
+            self.errors.append(message)
+
+    def why(self) -> str:
+        return "; ".join(self.errors) or "no message"
+
+    def variable(self, name: str):
+        v = self.fmu.variables.get(name)
+        if v is None:
+            raise InputError(f"{self.name}.{name}", "the FMU has no variable of that name; check the name")
+        return v
+
+    def start(self, values: dict, start_s: float = 0.0, stop_s: float | None = None) -> None:
+        """Set up the experiment, set `values` (name -> value, typed by the model
+        description) in initialisation mode, and leave it."""
+        s = self.slave
+        try:
+            s.setupExperiment(startTime=start_s, stopTime=stop_s)
+            s.enterInitializationMode()
+            for name, value in values.items():
+                self.set(name, value)
+            s.exitInitializationMode()
+        except FMICallException as exc:
+            raise SimulationError(self.name, f"{exc}: {self.why()}") from None
+
+    def set(self, name: str, value) -> None:
+        v = self.variable(name)
+        vr = [v.valueReference]
+        if v.type == "Real":
+            self.slave.setReal(vr, [float(value)])
+        elif v.type == "Integer":
+            self.slave.setInteger(vr, [int(value)])
+        elif v.type == "Boolean":
+            self.slave.setBoolean(vr, [bool(value)])
+        else:
+            self.slave.setString(vr, [str(value)])
+
+    def reader(self, names, kind: str = "Real"):
+        """A function that returns the current values of `names` (all of one kind)."""
+        vrs = [self.variable(n).valueReference for n in names]
+        n = len(vrs)
+        vr_buf = (fmi2ValueReference * n)(*vrs)
+        val_buf = (_CTYPE[kind] * n)()
+        get = getattr(self.slave.dll, f"fmi2Get{kind}")
+        component = self.slave.component
+
+        def read() -> list:
+            status = get(component, vr_buf, n, val_buf)
+            if status > fmi2Warning:
+                raise SimulationError(self.name, f"fmi2Get{kind} failed: {self.why()}")
+            return val_buf[:]
+
+        return read
+
+    def writer(self, names, kind: str = "Real"):
+        """A function that sets `names` (all of one kind) to the values it is given."""
+        vrs = [self.variable(n).valueReference for n in names]
+        n = len(vrs)
+        vr_buf = (fmi2ValueReference * n)(*vrs)
+        ctype = _CTYPE[kind]
+        set_ = getattr(self.slave.dll, f"fmi2Set{kind}")
+        component = self.slave.component
+
+        def write(values) -> None:
+            status = set_(component, vr_buf, n, (ctype * n)(*values))
+            if status > fmi2Warning:
+                raise SimulationError(self.name, f"fmi2Set{kind} failed: {self.why()}")
+
+        return write
+
+    def step(self, t_s: float, h_s: float) -> None:
+        status = self.slave.dll.fmi2DoStep(self.slave.component, t_s, h_s, fmi2True)
+        if status > fmi2Warning:
+            raise SimulationError(f"{self.name} at t = {t_s:g} s", f"fmi2DoStep refused: {self.why()}")
+
+    def close(self) -> None:
+        if not self._live:
+            return
+        self._live = False
+        try:
+            self.slave.terminate()
+        except FMICallException:
+            pass  # freeing is what matters now
+        self.slave.freeInstance()

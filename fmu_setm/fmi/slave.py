@@ -1,0 +1,24 @@
+"""The slave base of this package's ECU and bus FMUs: the never-raising base of
+models.fmi_slave, plus the scenario the FMU was exported for, read from its resources."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from pythonfmu.default_experiment import DefaultExperiment
+
+from models.fmi_slave import GuardedSlave
+
+from ..scenario import parse_scenario
+from .build import SCENARIO_RESOURCE
+
+
+class ScenarioSlave(GuardedSlave):
+    def _scenario_from_resources(self):
+        """The scenario the FMU was exported for, from its resources; sets the default
+        experiment to the scenario's."""
+        text = (Path(self.resources) / SCENARIO_RESOURCE).read_text(encoding="utf-8")
+        sc = parse_scenario(text, SCENARIO_RESOURCE)
+        self.default_experiment = DefaultExperiment(start_time=0.0, stop_time=sc.duration_s,
+                                                    step_size=sc.step_s)
+        return sc

@@ -1,0 +1,99 @@
+"""The sensors: what each vehicle's ECU measures of its own plant.
+
+In-process and in the FMUs, a sample is read straight from the plant's outputs
+(models.plant.OUTPUT_NAMES). In a split run the rig puts them on its own sensor bus each
+step (a RigClock frame, then every vehicle's PlantPosition and PlantVelocity), and each
+ECU process turns its own frames back into a sample (SensorReader).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from can_bus.bus import make_message
+from can_bus.codec import CLOCK, POSITION, FrameCodec, unwrap_x
+from can_bus.dbc import CLOCK_FRAME_ID, SENSOR_POSX_RANGE_M, position_frame_id, velocity_frame_id
+from can_bus.e2e import E2EReceiver, TxCounter
+from models.plant import OUTPUT_NAMES
+
+# where each measured quantity sits in a row of plant outputs
+X, Y, VX, VY, AX, AY, FX, FY = (OUTPUT_NAMES.index(n) for n in
+                                ("x_m", "y_m", "vx_mps", "vy_mps", "ax_mps2", "ay_mps2", "force_x_n", "force_y_n"))
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """One sensor sample: position [m] and velocity [m/s]."""
+    x_m: float
+    y_m: float
+    vx_mps: float
+    vy_mps: float
+
+
+def sample(outputs) -> Sample:
+    """The sample in a row of plant outputs."""
+    return Sample(outputs[X], outputs[Y], outputs[VX], outputs[VY])
+
+
+def sensor_filters(vehicle: int) -> list[dict]:
+    """python-can filters for what vehicle's ECU reads on the sensor bus: the clock and
+    its own sensors (kernel-side on SocketCAN, so a busy bus cannot fill the socket)."""
+    return [{"can_id": fid, "can_mask": 0x7FF, "extended": False}
+            for fid in (CLOCK_FRAME_ID, position_frame_id(vehicle), velocity_frame_id(vehicle))]
+
+
+class SensorPublisher:
+    """The rig's side: every step a clock frame, then each vehicle's sensor frames."""
+
+    def __init__(self, bus, codec: FrameCodec):
+        self.bus = bus
+        self.codec = codec
+        self.tx = TxCounter()
+
+    def _send(self, frame_id: int, data: bytes, t_s: float) -> None:
+        self.bus.send(make_message(frame_id, data, t_s))
+
+    def publish(self, k: int, t_s: float, rows) -> None:
+        c, tx = self.codec, self.tx
+        self._send(CLOCK_FRAME_ID, c.encode_clock(k, True, tx.next(CLOCK_FRAME_ID)), t_s)
+        for i, o in enumerate(rows):
+            fid = position_frame_id(i + 1)
+            self._send(fid, c.encode_position(i + 1, o[X], o[Y], tx.next(fid)), t_s)
+            fid = velocity_frame_id(i + 1)
+            self._send(fid, c.encode_velocity(i + 1, o[VX], o[VY], tx.next(fid)), t_s)
+
+    def stop(self, n_steps: int, t_s: float) -> None:
+        """The clock frame that tells every ECU the run is over."""
+        self._send(CLOCK_FRAME_ID, self.codec.encode_clock(n_steps, False, self.tx.next(CLOCK_FRAME_ID)), t_s)
+
+
+class SensorReader:
+    """An ECU process's side: feed it the frames of the sensor bus; it says what they
+    mean. on_frame returns ("clock", step) or ("stop", step) for clock frames, ("sample",
+    Sample) when a step's position and velocity are both in, else None (a frame of
+    another vehicle, a failed E2E check, a velocity without this step's position)."""
+
+    def __init__(self, vehicle: int, codec: FrameCodec, x0_m: float):
+        self.codec = codec
+        self.rx = E2EReceiver(codec)
+        self._mine = (CLOCK_FRAME_ID, position_frame_id(vehicle), velocity_frame_id(vehicle))
+        self._pos: tuple[float, float] | None = None
+        self._own_x_m = x0_m
+
+    def on_frame(self, msg):
+        if msg.arbitration_id not in self._mine:
+            return None
+        dec = self.rx.receive(msg)
+        if dec is None:
+            return None
+        v = dec.values
+        if dec.kind == CLOCK:
+            return ("clock" if v["running"] else "stop", int(v["step"]))
+        if dec.kind == POSITION:
+            self._pos = (unwrap_x(v["x_wrapped_m"], self._own_x_m, SENSOR_POSX_RANGE_M), v["y_m"])
+            return None
+        if self._pos is None:
+            return None
+        (x, y), self._pos = self._pos, None
+        self._own_x_m = x
+        return ("sample", Sample(x, y, v["vx_mps"], v["vy_mps"]))

@@ -1,0 +1,99 @@
+"""Loading scenarios: the built-in ones by name, any other from a TOML file, with every
+key checked against the dataclasses of scenario.model."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import typing
+from importlib import resources
+from pathlib import Path
+
+from ..errors import InputError
+from .model import Scenario
+
+BUILTIN = ("paper", "platoon16")
+
+
+def builtin_path(name: str):
+    return resources.files("fmu_setm.scenario") / "builtin" / f"{name}.toml"
+
+
+def load_scenario(spec: str | Path) -> Scenario:
+    """A built-in name ('paper') or a path to a TOML file."""
+    return parse_scenario(*scenario_text(spec))
+
+
+def scenario_text(spec: str | Path) -> tuple[str, str]:
+    """(TOML text, source name) of a built-in name or a TOML file."""
+    spec_str = str(spec)
+    if spec_str in BUILTIN:
+        return builtin_path(spec_str).read_text(encoding="utf-8"), spec_str
+    path = Path(spec_str)
+    if not path.is_file():
+        raise InputError(spec_str, f"no such scenario file; give a TOML file or one of: {', '.join(BUILTIN)}")
+    try:
+        return path.read_text(encoding="utf-8"), path.name
+    except UnicodeDecodeError as exc:
+        raise InputError(spec_str, f"not UTF-8 text ({exc.reason} at byte {exc.start}); "
+                                   "save the scenario as UTF-8 TOML") from None
+    except OSError as exc:
+        raise InputError(spec_str, f"cannot read it ({exc.strerror})") from None
+
+
+def parse_scenario(text: str, source: str = "scenario") -> Scenario:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(source, f"invalid TOML ({exc}); fix the syntax") from None
+    sc = _build(Scenario, data, "")
+    sc.validate()
+    return sc
+
+
+def _build(cls, data, prefix: str):
+    if not isinstance(data, dict):
+        raise InputError(prefix.rstrip(".") or "scenario", "must be a table")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            raise InputError(prefix + key, f"unknown key; known keys here: {', '.join(sorted(names))}")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name in data:
+            kwargs[f.name] = _coerce(hints[f.name], data[f.name], prefix + f.name)
+    return cls(**kwargs)
+
+
+def _coerce(tp, value, key: str):
+    origin = typing.get_origin(tp)
+    if dataclasses.is_dataclass(tp):
+        return _build(tp, value, key + ".")
+    if origin is list:
+        (item,) = typing.get_args(tp)
+        if not isinstance(value, list):
+            raise InputError(key, "must be an array")
+        if dataclasses.is_dataclass(item):
+            return [_build(item, v, f"{key}[{i}].") for i, v in enumerate(value)]
+        return [_coerce(item, v, f"{key}[{i}]") for i, v in enumerate(value)]
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise InputError(key, "must be a number")
+        if not math.isfinite(value):
+            raise InputError(key, "must be finite")
+        return float(value)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InputError(key, "must be an integer")
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise InputError(key, "must be a string")
+        return value
+    raise TypeError(f"unsupported config type {tp}")  # a programming error, not input
+
+
+def with_trigger_mode(sc: Scenario, mode: str, **overrides) -> Scenario:
+    return dataclasses.replace(sc, trigger=dataclasses.replace(sc.trigger, mode=mode, **overrides))

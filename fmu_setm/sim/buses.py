@@ -1,0 +1,65 @@
+"""Which bus a run uses, and the bus nodes of a run.
+
+--bus (bus_spec) wins, then the scenario's [bus], then python-can's own configuration
+(CAN_INTERFACE, ~/.canrc, ...), else the in-process simulated bus `simbus` at
+[bus].bitrate_bps.
+"""
+
+from __future__ import annotations
+
+import uuid
+
+import can
+
+from can_bus.bus import SIMULATED_INTERFACES, interface_configured, open_bus, parse_bus_spec, resolve_bus_config
+
+from ..errors import InputError
+
+# buses that live in this process: nothing arrives on them unless one of our nodes sent
+# it, and their frames carry simulation time
+IN_PROCESS = SIMULATED_INTERFACES
+
+
+def parse_bus(spec: str | None, key: str = "bus") -> tuple[str, str] | None:
+    """'socketcan:vcan0' -> ('socketcan', 'vcan0'); None stays None."""
+    if spec is None:
+        return None
+    try:
+        return parse_bus_spec(spec)
+    except ValueError as exc:
+        raise InputError(key, str(exc)) from None
+
+
+def bus_settings(sc, bus_spec: tuple[str, str] | None) -> dict:
+    """The keyword arguments of open_bus for this run. An in-process bus without a
+    channel name gets one of its own, so runs in one process never cross-talk."""
+    interface, channel = (bus_spec if bus_spec else (sc.bus.interface or None, sc.bus.channel or None))
+    try:
+        if interface is None and not interface_configured():
+            interface = "simbus"
+        cfg = resolve_bus_config(interface, channel)
+    except Exception as exc:  # python-can raises several types for a bad configuration
+        raise InputError("bus", f"cannot resolve the CAN bus configuration ({exc}); "
+                                "check the bus given, [bus] or CAN_INTERFACE/CAN_CHANNEL") from None
+    if cfg["interface"] in IN_PROCESS and channel is None:
+        cfg["channel"] = f"fmu-setm-{uuid.uuid4().hex[:8]}"
+    if cfg["interface"] == "simbus":
+        cfg["bitrate"] = sc.bus.bitrate_bps
+        cfg["tx_queue_depth"] = sc.bus.tx_queue_depth
+    return cfg
+
+
+def is_simulated(cfg: dict) -> bool:
+    """True for a bus whose frames carry simulation time."""
+    return cfg["interface"] in IN_PROCESS
+
+
+def open_node(cfg: dict, name: str, **kwargs):
+    """One node on the bus of cfg; on simbus it carries `name` (its transmit queue)."""
+    extra = {"node_name": name} if cfg["interface"] == "simbus" else {}
+    try:
+        return open_bus(**cfg, **extra, **kwargs)
+    except (OSError, ImportError, ValueError, can.CanError) as exc:   # no such interface or channel
+        where = f"{cfg['interface']}:{cfg.get('channel')}"
+        raise InputError("bus", f"cannot open {where} ({exc}); on Linux create it first "
+                                "(ip link add dev vcan0 type vcan), or run on the simulated bus") from None

@@ -1,0 +1,94 @@
+"""The one fixed-step loop every runtime is built on, and the plants it steps.
+
+Order within one step at t_k:
+  1. before(k, t): every stage takes what the bus delivered by t_k (the gateway puts
+     commands at the plants' inputs, the monitor logs);
+  2. the plants' outputs at t_k are sampled (the sensors);
+  3. after(k, t, rows): every stage acts on the samples (ECUs evaluate their triggers
+     and send, the rig publishes sensor frames);
+  4. the run is paced to the wall clock, if asked;
+  5. every plant FMU steps from t_k to t_{k+1}.
+
+The in-process run, the split rig and the bench's floor are this loop with different
+stages (sim.run, sim.rig, sim.bench).
+"""
+
+from __future__ import annotations
+
+from contextlib import ExitStack
+from typing import Protocol
+
+from models.plant import INPUT_NAMES, OUTPUT_NAMES
+
+from ..fmi.host import ExtractedFmu
+from ..scenario import plant_start_values
+
+
+class Stage(Protocol):
+    def before(self, k: int, t_s: float) -> None: ...
+
+    def after(self, k: int, t_s: float, rows: list[list[float]]) -> None: ...
+
+
+class Plant:
+    """One vehicle's plant FMU instance: outputs in models.plant.OUTPUT_NAMES order, the
+    force command in, one step."""
+
+    def __init__(self, fmu: ExtractedFmu, name: str, start_values: dict):
+        self.instance = inst = fmu.instance(name)
+        try:
+            inst.start(start_values)
+        except BaseException:
+            inst.close()
+            raise
+        self.outputs = inst.reader(OUTPUT_NAMES)
+        self._write = inst.writer(INPUT_NAMES)
+        self.step = inst.step
+
+    def set_command(self, fx_n: float, fy_n: float) -> None:
+        self._write((fx_n, fy_n))
+
+    def close(self) -> None:
+        self.instance.close()
+
+
+def open_plants(stack: ExitStack, sc, fmu_path) -> list[Plant]:
+    """Every vehicle's plant of the scenario, closed (and the FMU's folder removed) when
+    `stack` closes."""
+    fmu = stack.enter_context(ExtractedFmu(fmu_path))
+    plants = []
+    for i, v in enumerate(sc.vehicles):
+        p = Plant(fmu, v.name, plant_start_values(sc, i))
+        stack.callback(p.close)
+        plants.append(p)
+    return plants
+
+
+def run_steps(plants: list[Plant], n_steps: int, step_s: float, stages=(), *, pace=None,
+              progress=None) -> list[list[list[float]]]:
+    """Step the plants n_steps times; return the plant outputs at every step (n + 1 rows
+    of one row per plant)."""
+    rows = []
+    outputs = [p.outputs for p in plants]
+    steps = [p.step for p in plants]
+    befores = [s.before for s in stages]
+    afters = [s.after for s in stages]
+    progress_every = max(n_steps // 200, 1)
+    # plain lists in the loop, arrays at the end: an append costs a tenth of a numpy
+    # element assignment, and this loop runs n x N times
+    for k in range(n_steps + 1):
+        t = k * step_s
+        for before in befores:
+            before(k, t)
+        outs = [read() for read in outputs]
+        rows.append(outs)
+        for after in afters:
+            after(k, t, outs)
+        if pace is not None:
+            pace(t)
+        if k < n_steps:
+            for step in steps:
+                step(t, step_s)
+        if progress is not None and k % progress_every == 0:
+            progress(k, n_steps)
+    return rows
