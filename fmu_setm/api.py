@@ -11,6 +11,7 @@ from pathlib import Path
 from can_bus.timing import classic_bitrate_problem
 
 from .errors import InputError
+from .results.compare import Comparison, comparison, headline
 from .results.summary import summarize
 from .results.trace import write_trace
 from .scenario import Scenario, load_scenario
@@ -103,7 +104,7 @@ COMPARE_MODES = {
 
 
 def compare(scenario="paper", out_dir=None, *, modes=None, fmu_dir=None, progress_factory=None,
-            bitrate_bps: int | None = None) -> dict:
+            bitrate_bps: int | None = None) -> Comparison:
     """Run the same scenario under each triggering rule; one summary per rule plus the
     paper's claim checked on the numbers."""
     sc = scenario_with(scenario, bitrate_bps)
@@ -123,41 +124,10 @@ def compare(scenario="paper", out_dir=None, *, modes=None, fmu_dir=None, progres
         variant = dataclasses.replace(sc, trigger=dataclasses.replace(sc.trigger, **spec))
         progress = progress_factory(m) if progress_factory else None
         s = run(variant, out / m, figures=False, fmu_dir=fmu_dir, progress=progress)
-        rows[m] = {
-            "updates": sum(v["control_updates"] for v in s["vehicles"]),
-            "updates_per_vehicle": [v["control_updates"] for v in s["vehicles"]],
-            "frames": s["bus"]["frames"],
-            "integrated_error_m_s": s["formation"]["integrated_error_m_s"],
-            "settling_time_s": s["formation"]["settling_time_s"],
-            "final_error_m": s["formation"]["final_error_m"],
-            "peak_accel_mps2": max(v["peak_accel_mps2"] for v in s["vehicles"]),
-            "violations": s["constraints"]["violations"],
-            "bitrate_bps": s["bus"]["bitrate_bps"],
-            "offered_load_pct": s["bus"]["offered_load_pct"],
-            "load_pct_mean": s["bus"]["load_pct_mean"],
-            "load_pct_peak_10ms": s["bus"]["load_pct_peak_10ms"],
-            "latency_s": s["bus"]["latency_s"],
-            "drops": s["bus"]["drops"],
-            "max_error_m": s["formation"]["max_error_after_settling_m"],
-            "rta": s["bus"]["rta"],
-        }
-    result = {"scenario": sc.name, "rules": rows, "claim": paper_claim(rows)}
+        rows[m] = headline(s)
+    result = comparison(sc.name, rows)
     _write_json(out / "compare.json", result)
     return result
-
-
-def paper_claim(rows: dict) -> dict:
-    """The paper: the switched rule needs fewer updates than delta1 alone and has a
-    faster transient than delta2 alone. Checked, not forced."""
-    need = ("switched", "fixed-delta1", "fixed-delta2")
-    if not all(k in rows for k in need):
-        return {"checked": False}
-    sw, d1, d2 = rows["switched"], rows["fixed-delta1"], rows["fixed-delta2"]
-    fewer = sw["updates"] < d1["updates"]
-    ts = lambda r: r["settling_time_s"] if r["settling_time_s"] is not None else math.inf
-    faster = ts(sw) < ts(d2)
-    return {"checked": True, "fewer_updates_than_delta1": fewer,
-            "faster_transient_than_delta2": faster, "holds": fewer and faster}
 
 
 def _write_json(path: Path, data) -> None:
@@ -171,7 +141,9 @@ def _write_json(path: Path, data) -> None:
 def _split_buses(sc: Scenario, bus: str, sensor_bus: str | None) -> tuple[dict, dict]:
     """The formation bus and the rig's sensor bus (the formation bus when none is given)."""
     bus_cfg = bus_settings(sc, parse_bus(bus))
-    return bus_cfg, (bus_settings(sc, parse_bus(sensor_bus, "sensor_bus")) if sensor_bus else bus_cfg)
+    if not sensor_bus:
+        return bus_cfg, bus_cfg
+    return bus_cfg, bus_settings(sc, parse_bus(sensor_bus, "sensor_bus"), "sensor_bus")
 
 
 def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = None, speed: float = 1.0,

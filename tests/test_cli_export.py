@@ -65,7 +65,7 @@ def test_cosim_runs_the_export_and_logs_the_bus(short_export):
     (("cosim", "{d}/missing.ssp"), "no such file"),
     (("cosim", "{d}/afile"), "not a readable SSP"),
     (("cosim", "{d}/out/short.ssp", "--stop-time", "0"), "--stop-time"),
-    (("cosim", "{d}/out/short.ssp", "--log", "{d}/no/such/dir/bus.log"), "cannot write log_path"),
+    (("cosim", "{d}/out/short.ssp", "--log", "{d}/no/such/dir/bus.log"), "--log: cannot write"),
 ])
 def test_bad_input_is_one_line_and_exit_2(short_export, args, text):
     d, _ = short_export

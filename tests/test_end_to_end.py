@@ -13,6 +13,7 @@ import pytest
 from can_bus.dbc import DBC_PATH, actuator_frame_id, state_frame_id
 from can_bus.timing import frame_bits
 from fmu_setm import api
+from fmu_setm.errors import InputError
 from fmu_setm.results.plots import FIGURES
 
 from conftest import tool
@@ -145,5 +146,5 @@ def test_realtime_paces_the_run_to_the_wall_clock(tmp_path, fmu_dir):
     s = api.run(sc, tmp_path, fmu_dir=fmu_dir, figures=False, realtime=0.5)
     assert time.perf_counter() - t0 >= 0.3 / 0.5
     assert s["realtime_speed"] == 0.5
-    with pytest.raises(Exception, match="--realtime"):
+    with pytest.raises(InputError, match="realtime"):
         api.run(sc, tmp_path / "bad", fmu_dir=fmu_dir, figures=False, realtime=0.0)

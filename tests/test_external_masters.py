@@ -29,6 +29,9 @@ from fmu_setm.fmi.master import simulate_system
 from fmu_setm.sim.run import run_scenario
 from fmu_setm.results.summary import summarize
 
+# the module fixture `runs` takes over 30 s (six 10 s runs under four masters)
+pytestmark = pytest.mark.slow
+
 STOP_S = 10.0
 N = int(round(STOP_S / 0.001))
 POSITION_TOL_M = 0.25
@@ -111,7 +114,7 @@ def test_gauss_seidel_reproduces_the_in_process_master_exactly(runs):
     assert len(frames) == ip.bus_frames == int(gs["CAN.frames_delivered"][-1])
     # the ECUs' event counts: the in-process master also evaluates at t = 10 s itself,
     # the FMU masters stop at the last step's start
-    events_before_end = ip.events[:-1].sum(axis=0)
+    events_before_end = ip.fired[:-1].sum(axis=0)
     assert [int(gs[f"ECU_{i}.updates"][-1]) for i in range(1, 5)] == list(events_before_end)
 
 

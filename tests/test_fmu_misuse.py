@@ -115,7 +115,7 @@ def test_unknown_value_reference_is_refused(unzipped, name):
 @pytest.mark.parametrize("name, integers, text", [
     (ECU_FMU, {"vehicle": 0}, "vehicle must be in 1..4"),
     (ECU_FMU, {"vehicle": 5}, "vehicle must be in 1..4"),
-    (BUS_FMU, {"bitrate_bps": 5_000_000}, "bitrate_bps must be in 10000..1000000"),
+    (BUS_FMU, {"bitrate_bps": 5_000_000}, "bitrate_bps: classic CAN runs at 10,000 .. 1,000,000 bit/s"),
     (BUS_FMU, {"tx_queue_depth": 0}, "tx_queue_depth must be >= 1"),
 ])
 def test_bad_parameters_are_reported_and_no_step_is_taken(unzipped, name, integers, text):
@@ -136,3 +136,28 @@ def test_unwritable_log_path_is_reported(unzipped, tmp_path):
         assert errors(messages, "cannot write log_path")
         with pytest.raises(FMICallException):
             fmu.doStep(0.0, DT_S)
+
+
+def test_bus_fmu_says_where_a_relative_log_goes(unzipped, tmp_path, monkeypatch):
+    """A master that cannot set Strings leaves log_path at its default, relative to the
+    working directory: the FMU's log says where the candump log goes."""
+    monkeypatch.chdir(tmp_path)
+    md, unzipdir, vr = unzipped[BUS_FMU]
+    messages = []
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="relative-log")
+    cb = logging_callbacks(lambda status, message: messages.append((status, message)))
+    fmu.instantiate(callbacks=cb, loggingOn=True)
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.doStep(0.0, DT_S)
+        fmu.terminate()
+    finally:
+        fmu.freeInstance()
+        del cb
+        gc.collect()
+    said = [m for _, m in messages if "relative" in m]
+    assert said and str(tmp_path / "bus.log") in said[0]
+    assert (tmp_path / "bus.log").is_file()

@@ -26,7 +26,9 @@ def snippet(after: str) -> str:
 def test_readme_snippet_runs(exported, tmp_path, after, shorten):
     code = snippet(after)
     assert shorten[0] in code
-    code = code.replace(shorten[0], shorten[1]).replace('"export/', f'"{exported.out_dir}/')
+    code = (code.replace(shorten[0], shorten[1]).replace('"export/', f'"{exported.out_dir}/')
+            .replace('os.chdir("export")', f'os.chdir("{exported.out_dir}")'))
+    (exported.out_dir / "bus.log").unlink(missing_ok=True)
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
                           timeout=300)
     assert proc.returncode == 0, proc.stderr
@@ -34,4 +36,6 @@ def test_readme_snippet_runs(exported, tmp_path, after, shorten):
     # the ECU fired at least at the start (updates > 0)
     numbers = [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", printed)]
     assert numbers and numbers[0] > 0, printed
-    assert (tmp_path / "bus.log").is_file()
+    # the log goes where the snippet says, nothing into the working directory
+    assert (exported.out_dir / "bus.log").is_file()
+    assert not (tmp_path / "bus.log").exists()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 from fmu_setm.fmi.master import ORDERS, simulate_system
@@ -24,11 +25,27 @@ def add_parser(sub):
     p.set_defaults(func=main)
 
 
+def check_log(log: Path) -> None:
+    """Bad input before the run starts: the bus FMU would refuse to initialise on a log
+    it cannot write (a SimulationError then, long after the user could have fixed it)."""
+    folder = log.parent
+    if log.is_dir():
+        raise InputError("--log", f"cannot write {log}: it is a folder; give a file name")
+    if not folder.is_dir():
+        raise InputError("--log", f"cannot write {log}: no folder {folder}; create it or choose another")
+    if log.exists() and not os.access(log, os.W_OK):
+        raise InputError("--log", f"cannot write {log}: the file is not writable; choose another")
+    if not log.exists() and not os.access(folder, os.W_OK | os.X_OK):
+        raise InputError("--log", f"cannot write {log}: folder {folder} is not writable; choose another")
+
+
 def main(args) -> int:
     if not args.ssp.is_file():
         raise InputError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
         raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
+    if args.log is not None:
+        check_log(args.log)
     params = {"CAN.log_path": str(args.log)} if args.log else None
     record = [f"{c.name}.{name}" for c in read_ssp(args.ssp).components
               for name, causality, _ in c.connectors if causality == "output" and name in _PRINTED]

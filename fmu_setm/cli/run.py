@@ -6,6 +6,7 @@ import sys
 from pathlib import Path
 
 from fmu_setm import api
+from fmu_setm.sim.buses import parse_bus
 from fmu_setm.cli.progress import ProgressBar
 from fmu_setm.cli.table import fmt, render
 
@@ -30,6 +31,7 @@ def main(args) -> int:
     sc = api.scenario_with(args.scenario, args.bitrate)
     every = sc.step_s if args.trace_every_step else args.trace_every
     out = args.out or api.default_out_dir(sc)
+    parse_bus(args.bus)   # a bad spec is the only line, not after the note below
     if args.realtime is None and args.bus and not args.bus.startswith(("simbus:", "virtual:")):
         print(f"fmu-setm: note: running as fast as it can on {args.bus}; frames are stamped with the "
               "kernel's clock, so their spacing is not the simulated timing (--realtime paces the run)",

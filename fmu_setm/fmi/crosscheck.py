@@ -18,6 +18,7 @@ import numpy as np
 from models.plant import INPUT_NAMES, OUTPUT_NAMES
 
 from ..scenario import Scenario
+from .host import ExtractedFmu
 from .master import simulate_system
 from .system import BUS_COMPONENT, BUS_FMU, ECU_FMU, PLANT_FMU, ecu_component
 
@@ -50,8 +51,11 @@ def write_cross_check(fmu_path, out_dir, stop_s: float = 10.0, step_s: float = 0
     out_dir = Path(out_dir)
     model = read_model_description(str(fmu_path)).coSimulation.modelIdentifier
     inputs = command_profile(stop_s)
-    result = simulate_fmu(str(fmu_path), start_time=0.0, stop_time=stop_s, step_size=step_s,
-                          output_interval=output_interval_s, input=inputs, output=list(OUTPUT_NAMES))
+    # fmpy run on a folder this package unpacked: fmpy's own extraction would stay
+    # behind when the run is interrupted
+    with ExtractedFmu(fmu_path) as fmu:
+        result = simulate_fmu(fmu.unzipdir, start_time=0.0, stop_time=stop_s, step_size=step_s,
+                              output_interval=output_interval_s, input=inputs, output=list(OUTPUT_NAMES))
     paths = {"in": out_dir / f"{model}_in.csv", "ref": out_dir / f"{model}_ref.csv",
              "opt": out_dir / f"{model}_ref.opt"}
     write_csv(str(paths["in"]), inputs)
@@ -101,8 +105,9 @@ def write_system_cross_checks(sc: Scenario, ssp: Path, out_dir: Path, *, stop_s:
             inputs = component_inputs(result, component, shift)
             outputs = [name for name, causality, _ in result.system.component(component).connectors
                        if causality == "output"]
-            ref = simulate_fmu(str(out_dir / fmu), start_time=0.0, stop_time=stop_s, step_size=sc.step_s,
-                               output_interval=sc.step_s, input=inputs, output=outputs, start_values=start)
+            with ExtractedFmu(out_dir / fmu) as unpacked:
+                ref = simulate_fmu(unpacked.unzipdir, start_time=0.0, stop_time=stop_s, step_size=sc.step_s,
+                                   output_interval=sc.step_s, input=inputs, output=outputs, start_values=start)
             paths = {"in": out_dir / f"{model}_in.csv", "ref": out_dir / f"{model}_ref.csv",
                      "opt": out_dir / f"{model}_ref.opt"}
             write_csv(str(paths["in"]), inputs)

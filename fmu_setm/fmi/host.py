@@ -56,7 +56,9 @@ class ExtractedFmu:
         return FmuInstance(self, name)
 
     def close(self) -> None:
-        shutil.rmtree(self.unzipdir, ignore_errors=True)
+        # a folder the caller gave is the caller's to remove
+        if self._own_dir:
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
 
     def __enter__(self):
         return self

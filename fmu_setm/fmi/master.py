@@ -20,11 +20,13 @@ import tempfile
 import zipfile
 from contextlib import ExitStack
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InputError
+from ..results.record import SignalRecord
 from .host import ExtractedFmu, FmuInstance, logging_callbacks  # noqa: F401  (logging_callbacks: API)
 from .ssp import SystemStructure, read_ssp
 
@@ -33,13 +35,45 @@ _KINDS = ("Real", "Integer", "Boolean")
 
 
 @dataclass
-class SystemResult:
+class SystemResult(SignalRecord):
+    """What simulate_system recorded: result["AV1.x_m"] is an (n+1,) array at t_s,
+    result.signal("x_m") the (n+1, N) array of every component with an output x_m (in
+    the SSD's component order)."""
+
     t_s: np.ndarray                     # (n+1,) communication points
     outputs: dict[str, np.ndarray]      # "Component.variable" -> (n+1,) values at t_s
     system: SystemStructure
 
     def __getitem__(self, key: str) -> np.ndarray:
-        return self.outputs[key]
+        try:
+            return self.outputs[key]
+        except (KeyError, TypeError):
+            return super().__getitem__(key)   # raises a KeyError naming the key
+
+    def __iter__(self):
+        return iter(self.outputs)
+
+    def __len__(self) -> int:
+        return len(self.outputs)
+
+    def components(self) -> tuple[str, ...]:
+        return tuple(self._by_component)
+
+    def variables(self, component: str) -> tuple[str, ...]:
+        return self._by_component.get(component, ())
+
+    def _column(self, component: str, variable: str) -> np.ndarray:
+        return self.outputs[f"{component}.{variable}"]
+
+    @cached_property
+    def _by_component(self) -> dict[str, tuple[str, ...]]:
+        found: dict[str, list[str]] = {}
+        for key in self.outputs:
+            comp, _, var = key.rpartition(".")
+            found.setdefault(comp, []).append(var)
+        order = [c.name for c in self.system.components if c.name in found]
+        order += [c for c in found if c not in order]
+        return {c: tuple(found[c]) for c in order}
 
 
 class _Component:

@@ -10,6 +10,7 @@ from __future__ import annotations
 from can_bus import fmi_frames
 from can_bus.dbc import actuator_name, state_name
 
+from ..nodes.sensors import SENSOR_NAMES
 from ..scenario import Scenario, neighbour_slots, plant_start_values, slot_count
 from .build import BUS_FMU_NAME as BUS_FMU
 from .build import ECU_FMU_NAME as ECU_FMU
@@ -17,7 +18,7 @@ from .build import PLANT_FMU_NAME as PLANT_FMU
 from .ssp import Component, Connection, SystemStructure
 
 BUS_COMPONENT = "CAN"
-SENSORS = ("x_m", "y_m", "vx_mps", "vy_mps")
+SENSORS = SENSOR_NAMES
 
 
 def _number(i: int, n_vehicles: int) -> str:

@@ -16,9 +16,13 @@ from can_bus.dbc import CLOCK_FRAME_ID, SENSOR_POSX_RANGE_M, position_frame_id, 
 from can_bus.e2e import E2EReceiver, TxCounter
 from models.plant import OUTPUT_NAMES
 
-# where each measured quantity sits in a row of plant outputs
-X, Y, VX, VY, AX, AY, FX, FY = (OUTPUT_NAMES.index(n) for n in
-                                ("x_m", "y_m", "vx_mps", "vy_mps", "ax_mps2", "ay_mps2", "force_x_n", "force_y_n"))
+# what an ECU measures of its own plant: (plant output, what the sensor is)
+SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),
+           ("vx_mps", "longitudinal speed sensor"), ("vy_mps", "lateral speed sensor"))
+SENSOR_NAMES = tuple(name for name, _ in SENSORS)
+# where each quantity sits in a row of plant outputs
+X, Y, VX, VY = (OUTPUT_NAMES.index(n) for n in SENSOR_NAMES)
+AX, AY, FX, FY = (OUTPUT_NAMES.index(n) for n in ("ax_mps2", "ay_mps2", "force_x_n", "force_y_n"))
 
 
 @dataclass(frozen=True, slots=True)

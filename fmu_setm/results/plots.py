@@ -12,8 +12,6 @@ import numpy as np
 
 from can_bus.dbc import actuator_frame_id
 
-from ..nodes.sensors import VX, VY, X, Y
-from ..scenario import reference_profile
 from .record import RunResult
 from .summary import edge_distances_m, frame_times
 
@@ -30,9 +28,8 @@ FIGURES = {
 def write_figures(r: RunResult, out_dir: Path) -> list[str]:
     sc = r.scenario
     t = r.t_s
-    ref = reference_profile(sc)
-    p_ref = np.array([ref.position_m(x) for x in t])
-    v_ref = np.array([ref.speed_mps(x) for x in t])
+    p_ref, v_ref = r.reference
+    x, y = r.signal("x_m"), r.signal("y_m")
     names = [v.name for v in sc.vehicles]
     c = sc.constraints
     written = []
@@ -45,7 +42,7 @@ def write_figures(r: RunResult, out_dir: Path) -> list[str]:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, v in enumerate(sc.vehicles):
-        line, = ax.plot(t, r.plant[:, i, X] - p_ref, label=v.name)
+        line, = ax.plot(t, x[:, i] - p_ref, label=v.name)
         ax.axhline(v.offset_m[0], color=line.get_color(), ls="--", lw=0.8)
     ax.set(xlabel="time (s)", ylabel="x - reference position (m)", title=FIGURES["fig1a_longitudinal_tracking.png"])
     ax.legend()
@@ -53,7 +50,7 @@ def write_figures(r: RunResult, out_dir: Path) -> list[str]:
 
     fig, ax = plt.subplots(figsize=(7, 4))
     for i, v in enumerate(sc.vehicles):
-        line, = ax.plot(t, r.plant[:, i, Y], label=v.name)
+        line, = ax.plot(t, y[:, i], label=v.name)
         ax.axhline(v.offset_m[1], color=line.get_color(), ls="--", lw=0.8)
     ax.set(xlabel="time (s)", ylabel="y (m)", title=FIGURES["fig1b_lateral_tracking.png"])
     ax.legend()
@@ -69,11 +66,12 @@ def write_figures(r: RunResult, out_dir: Path) -> list[str]:
     ax.legend()
     save(fig, "fig1c_distances.png")
 
-    for name, col, bounds, refv in (("fig2a_longitudinal_speed.png", VX, c.vx_mps, v_ref),
-                                    ("fig2b_lateral_speed.png", VY, c.vy_mps, np.zeros_like(t))):
+    for name, signal, bounds, refv in (("fig2a_longitudinal_speed.png", "vx_mps", c.vx_mps, v_ref),
+                                       ("fig2b_lateral_speed.png", "vy_mps", c.vy_mps, np.zeros_like(t))):
         fig, ax = plt.subplots(figsize=(7, 4))
+        speed = r.signal(signal)
         for i, v in enumerate(sc.vehicles):
-            ax.plot(t, r.plant[:, i, col], label=v.name)
+            ax.plot(t, speed[:, i], label=v.name)
         ax.plot(t, refv, color="black", ls=":", lw=1, label="reference")
         for bound in bounds:
             ax.axhline(bound, color="red", ls="--", lw=1)

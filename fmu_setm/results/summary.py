@@ -1,9 +1,8 @@
 """Figures of merit of a run, computed from the plant outputs and from the frames that
 crossed the bus (never from counters inside the controllers)."""
 
-from __future__ import annotations
-
 import math
+from typing import NotRequired, TypedDict
 
 import numpy as np
 
@@ -15,14 +14,170 @@ from can_bus.rta import analyse
 
 from can_bus.bus import SIMULATED_INTERFACES
 
-from ..nodes.sensors import AX, AY, VX, VY, X, Y
-from ..scenario import Scenario, reference_profile
+from ..scenario import Scenario
 from .record import RunResult
 
 SETTLING_THRESHOLD_M = 0.5
 PERIODIC_RATE_HZ = 1000.0
 # ISO 15622 (ACC) comfort envelope, for reporting only: the plant limits the force.
 COMFORT_ACCEL_MPS2 = (-3.5, 2.0)
+
+
+# ---- the shape of summary.json ------------------------------------------------------------
+# (tests/test_results.py holds these against a real summary.json)
+
+class E2EStats(TypedDict, total=False):
+    """A receiver's end-to-end checks (can_bus.e2e.E2EReceiver.stats); empty where the
+    receiver runs in another process (the split rig's ECUs)."""
+    accepted: int
+    drops_crc: int
+    drops_counter: int
+    lost: int
+    unknown: int
+    superseded: int
+    dropped_on_request: int       # the gateway of a split run told to drop commands
+
+
+class VehicleSummary(TypedDict):
+    name: str
+    control_updates: int          # actuator frames on the bus
+    state_broadcasts: int         # state frames on the bus
+    frames_sent: int
+    reduction_pct: float          # fewer updates than the 1 kHz periodic baseline [%]
+    settling_time_s: float | None  # inf in memory, null in summary.json: never settled
+    final_error_m: float
+    min_spacing_m: float | None   # None without an edge
+    vx_margin_low_mps: float
+    vx_margin_high_mps: float
+    vy_margin_low_mps: float
+    vy_margin_high_mps: float
+    min_inter_event_s: float | None
+    mean_inter_event_s: float | None
+    max_inter_event_s: float | None
+    peak_accel_mps2: float
+    peak_traction_mps2: float
+    peak_braking_mps2: float
+    neighbour_frames: E2EStats
+
+
+class Spread(TypedDict):
+    min: float
+    mean: float
+    p99: float
+    max: float
+    n: int
+
+
+class NeighbourSilence(TypedDict):
+    t_s: float
+    vehicle: int
+    neighbour: int
+
+
+class RtaBound(TypedDict):
+    bound_s: float | None         # None where the analysis finds no bound (overload)
+    simulated_max_s: float | None
+    utilisation_hep: float
+    analysis_applies: bool
+
+
+class BusStatistics(TypedDict):
+    """What bus_statistics computes from the frames."""
+    bitrate_bps: int
+    load_pct_mean: float
+    load_pct_peak_10ms: float
+    load_pct_peak_1s: float
+    total_bits: int
+    latency_s: Spread | None      # None on a bus without timing
+    latency_by_id: dict[str, Spread]
+    drops: int
+    drops_by_id: dict[str, int]
+    pending_at_end: int
+    max_queue_depth: dict[str, int]
+    offered_load_pct: float
+
+
+class BusSummary(BusStatistics):
+    frames: int
+    log: str | None
+    dbc: str
+    interface: str | None
+    channel: str
+    time_base: str                # "simulation" or "kernel"
+    frames_by_id: dict[str, int]
+    gateway: E2EStats
+    neighbour_silences: list[NeighbourSilence]
+    rta: dict[str, RtaBound] | None   # the periodic rule on the simulated bus only
+
+
+class SpeedBounds(TypedDict):
+    vx: list[float]
+    vy: list[float]
+
+
+class ConstraintSummary(TypedDict):
+    violations: int               # samples with any bound broken
+    min_spacing_m: float | None
+    max_spacing_m: float | None
+    spacing_bounds_m: list[float]
+    speed_bounds_mps: SpeedBounds
+    nan: bool
+
+
+class FormationSummary(TypedDict):
+    settling_time_s: float | None  # inf in memory, null in summary.json: never settled
+    threshold_m: float
+    error_at_4s_m: float
+    error_at_5s_m: float
+    max_error_after_settling_m: float
+    final_error_m: float
+    integrated_error_m_s: float
+
+
+class TriggerSettings(TypedDict):
+    """The scenario's [trigger] table as run."""
+    mode: str
+    delta1: float
+    delta2: float
+    eps: float
+    mu: float
+    fixed_delta: float
+    period_s: float
+    max_silence_s: float
+
+
+class TraceInfo(TypedDict):
+    file: str
+    every_s: float
+    rows: int
+
+
+class SplitInfo(TypedDict):
+    sensor_bus: str
+
+
+class Summary(TypedDict):
+    """summary.json. summarize() writes the required keys; fmu_setm.api.run adds
+    realtime_speed, trace and figures, fmu_setm.api.rig realtime_speed and split.
+    (This module does without `from __future__ import annotations`: Python 3.11's
+    TypedDict sees NotRequired only in evaluated annotations.)"""
+    scenario: str
+    duration_s: float
+    step_s: float
+    trigger: TriggerSettings
+    periodic_updates: int
+    vehicles: list[VehicleSummary]
+    bus: BusSummary
+    constraints: ConstraintSummary
+    formation: FormationSummary
+    comfort_accel_mps2: list[float]
+    realtime_speed: NotRequired[float | None]
+    trace: NotRequired[TraceInfo]
+    figures: NotRequired[list[str]]
+    split: NotRequired[SplitInfo]
+
+
+# ---- figures of merit -----------------------------------------------------------------------
 
 
 def periodic_updates(sc: Scenario) -> int:
@@ -39,12 +194,11 @@ def formation_errors_m(r: RunResult) -> np.ndarray:
     leader itself, its distance from its slot on the reference."""
     sc = r.scenario
     off = np.array([v.offset_m for v in sc.vehicles])
-    p = r.plant[:, :, [X, Y]]
+    p = r.signals("x_m", "y_m")
     lead = leader_index(sc)
     rel = (p - p[:, lead:lead + 1, :]) - (off - off[lead])
     err = np.linalg.norm(rel, axis=2)
-    ref = reference_profile(sc)
-    p_ref = np.array([ref.position_m(t) for t in r.t_s])
+    p_ref = r.reference.position_m
     err[:, lead] = np.hypot(p[:, lead, 0] - off[lead, 0] - p_ref, p[:, lead, 1] - off[lead, 1])
     return err
 
@@ -61,7 +215,7 @@ def settling_time_s(t_s: np.ndarray, err: np.ndarray, threshold_m: float = SETTL
 
 def edge_distances_m(r: RunResult) -> tuple[list[tuple[int, int]], np.ndarray]:
     edges = [tuple(e) for e in r.scenario.formation.edges]
-    p = r.plant[:, :, [X, Y]]
+    p = r.signals("x_m", "y_m")
     d = np.stack([np.linalg.norm(p[:, a - 1] - p[:, b - 1], axis=1) for a, b in edges], axis=1)
     return edges, d
 
@@ -69,7 +223,7 @@ def edge_distances_m(r: RunResult) -> tuple[list[tuple[int, int]], np.ndarray]:
 def violation_mask(r: RunResult) -> np.ndarray:
     """True at every sample where any speed or spacing bound is broken (or a NaN)."""
     c = r.scenario.constraints
-    vx, vy = r.plant[:, :, VX], r.plant[:, :, VY]
+    vx, vy = r.signal("vx_mps"), r.signal("vy_mps")
     inside = (vx > c.vx_mps[0]) & (vx < c.vx_mps[1]) & (vy > c.vy_mps[0]) & (vy < c.vy_mps[1])
     _, d = edge_distances_m(r)
     d_inside = (d > c.spacing_m[0]) & (d < c.spacing_m[1])
@@ -84,7 +238,7 @@ def frame_times(r: RunResult) -> dict[int, np.ndarray]:
     return {k: np.array(v) for k, v in by_id.items()}
 
 
-def _spread(values) -> dict | None:
+def _spread(values) -> Spread | None:
     if len(values) == 0:
         return None
     v = np.asarray(values)
@@ -92,7 +246,7 @@ def _spread(values) -> dict | None:
             "max": float(v.max()), "n": int(len(v))}
 
 
-def bus_statistics(r: RunResult) -> dict:
+def bus_statistics(r: RunResult) -> BusStatistics:
     """Load, latency, drops. Load counts the exact bits of every frame on the bus (stuff
     bits and interframe space included) at the bus's bitrate; on a bus without timing
     (python-can's virtual) it is the load this traffic would put on a bus at
@@ -137,7 +291,7 @@ def bus_statistics(r: RunResult) -> dict:
     }
 
 
-def periodic_rta(r: RunResult, latency_by_id: dict) -> dict | None:
+def periodic_rta(r: RunResult, latency_by_id: dict[str, Spread]) -> dict[str, RtaBound] | None:
     """For the periodic rule on the simulated bus: the worst-case response time of every
     message by Davis et al. (2007), beside the largest latency the simulation saw. Each
     vehicle's command and state are released together every period (no jitter: the
@@ -160,21 +314,23 @@ def periodic_rta(r: RunResult, latency_by_id: dict) -> dict | None:
     return out
 
 
-def summarize(r: RunResult) -> dict:
+def summarize(r: RunResult) -> Summary:
     sc = r.scenario
     n_periodic = periodic_updates(sc)
     times = frame_times(r)
     err = formation_errors_m(r)
     edges, dist = edge_distances_m(r)
     c = sc.constraints
-    vehicles = []
+    vx_all, vy_all = r.signal("vx_mps"), r.signal("vy_mps")
+    ax_all, ay_all = r.signal("ax_mps2"), r.signal("ay_mps2")
+    vehicles: list[VehicleSummary] = []
     for i, v in enumerate(sc.vehicles):
         act = times.get(actuator_frame_id(i + 1), np.array([]))
         state = times.get(state_frame_id(i + 1), np.array([]))
         gaps = np.diff(act)
         my_edges = [k for k, (a, b) in enumerate(edges) if i + 1 in (a, b)]
-        vx, vy = r.plant[:, i, VX], r.plant[:, i, VY]
-        ax, ay = r.plant[:, i, AX], r.plant[:, i, AY]
+        vx, vy = vx_all[:, i], vy_all[:, i]
+        ax, ay = ax_all[:, i], ay_all[:, i]
         vehicles.append({
             "name": v.name,
             "control_updates": int(len(act)),

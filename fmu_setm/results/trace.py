@@ -7,8 +7,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..nodes.sensors import FX, FY, VX, VY, X, Y
-from ..scenario import reference_profile
 from .record import RunResult
 
 COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "ref_x_m", "ref_y_m", "ref_vx_mps",
@@ -20,13 +18,15 @@ def write_trace(r: RunResult, path: Path, every_steps: int) -> int:
     events since the previous row (where the ECUs run in other processes: the commands
     the gateway applied). Returns the number of rows."""
     sc = r.scenario
-    ref = reference_profile(sc)
     idx = np.arange(0, len(r.t_s), every_steps)
-    events = r.fired if r.fired is not None else r.applied
+    events = r.signal("fired" if r.fired is not None else "applied")
     cum = np.cumsum(events, axis=0)
     ev = np.diff(np.concatenate([np.zeros((1, cum.shape[1])), cum[idx]]), axis=0)
-    p_ref = np.array([ref.position_m(t) for t in r.t_s[idx]])
-    v_ref = np.array([ref.speed_mps(t) for t in r.t_s[idx]])
+    p_ref = r.reference.position_m[idx]
+    v_ref = r.reference.speed_mps[idx]
+    x, y, vx, vy, z1x, z1y, z2x, z2y, ux, uy = (
+        r.signal(name)[idx] for name in ("x_m", "y_m", "vx_mps", "vy_mps", "z1_x_m", "z1_y_m",
+                                         "z2_x", "z2_y", "force_x_n", "force_y_n"))
     header = ["t_s"] + [f"{v.name}.{c}" for v in sc.vehicles for c in COLUMNS]
     tmp = path.with_suffix(".csv.part")
     with open(tmp, "w", newline="") as fh:
@@ -35,11 +35,10 @@ def write_trace(r: RunResult, path: Path, every_steps: int) -> int:
         for row, k in enumerate(idx):
             out = [f"{r.t_s[k]:.6f}"]
             for i, v in enumerate(sc.vehicles):
-                P = r.plant[k, i]
-                out += [f"{P[X]:.6f}", f"{P[Y]:.6f}", f"{P[VX]:.6f}", f"{P[VY]:.6f}",
+                out += [f"{x[row, i]:.6f}", f"{y[row, i]:.6f}", f"{vx[row, i]:.6f}", f"{vy[row, i]:.6f}",
                         f"{p_ref[row] + v.offset_m[0]:.6f}", f"{v.offset_m[1]:.6f}", f"{v_ref[row]:.6f}",
-                        f"{r.z1[k, i, 0]:.6g}", f"{r.z1[k, i, 1]:.6g}", f"{r.z2[k, i, 0]:.6g}",
-                        f"{r.z2[k, i, 1]:.6g}", f"{P[FX]:.3f}", f"{P[FY]:.3f}", int(ev[row, i])]
+                        f"{z1x[row, i]:.6g}", f"{z1y[row, i]:.6g}", f"{z2x[row, i]:.6g}",
+                        f"{z2y[row, i]:.6g}", f"{ux[row, i]:.3f}", f"{uy[row, i]:.3f}", int(ev[row, i])]
             w.writerow(out)
     tmp.replace(path)  # a reader never sees a half-written trace under the final name
     return len(idx)

@@ -44,13 +44,13 @@ CATEGORIES = (
 def floor_run(sc, fmu_path: Path) -> float:
     """Seconds to step every plant instance through the scenario with a constant
     command, reading the same outputs the in-process run reads: the same stepper with no
-    stage."""
+    stage, recording nothing."""
     with ExitStack() as stack:
         plants = open_plants(stack, sc, fmu_path)
         for p in plants:
             p.set_command(280.0, 0.0)  # about the resistance at 12 m/s: speeds stay sane
         t0 = time.perf_counter()
-        run_steps(plants, sc.n_steps, sc.step_s)
+        run_steps(plants, sc.n_steps, sc.step_s, record=False)
         return time.perf_counter() - t0
 
 

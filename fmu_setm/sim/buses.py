@@ -1,6 +1,6 @@
 """Which bus a run uses, and the bus nodes of a run.
 
---bus (bus_spec) wins, then the scenario's [bus], then python-can's own configuration
+An explicit bus_spec wins, then the scenario's [bus], then python-can's own configuration
 (CAN_INTERFACE, ~/.canrc, ...), else the in-process simulated bus `simbus` at
 [bus].bitrate_bps.
 """
@@ -30,16 +30,17 @@ def parse_bus(spec: str | None, key: str = "bus") -> tuple[str, str] | None:
         raise InputError(key, str(exc)) from None
 
 
-def bus_settings(sc, bus_spec: tuple[str, str] | None) -> dict:
+def bus_settings(sc, bus_spec: tuple[str, str] | None, key: str = "bus") -> dict:
     """The keyword arguments of open_bus for this run. An in-process bus without a
-    channel name gets one of its own, so runs in one process never cross-talk."""
+    channel name gets one of its own, so runs in one process never cross-talk. key:
+    which bus the caller means, for the error."""
     interface, channel = (bus_spec if bus_spec else (sc.bus.interface or None, sc.bus.channel or None))
     try:
         if interface is None and not interface_configured():
             interface = "simbus"
         cfg = resolve_bus_config(interface, channel)
     except Exception as exc:  # python-can raises several types for a bad configuration
-        raise InputError("bus", f"cannot resolve the CAN bus configuration ({exc}); "
+        raise InputError(key, f"cannot resolve the CAN bus configuration ({exc}); "
                                 "check the bus given, [bus] or CAN_INTERFACE/CAN_CHANNEL") from None
     if cfg["interface"] in IN_PROCESS and channel is None:
         cfg["channel"] = f"fmu-setm-{uuid.uuid4().hex[:8]}"
@@ -54,12 +55,13 @@ def is_simulated(cfg: dict) -> bool:
     return cfg["interface"] in IN_PROCESS
 
 
-def open_node(cfg: dict, name: str, **kwargs):
-    """One node on the bus of cfg; on simbus it carries `name` (its transmit queue)."""
+def open_node(cfg: dict, name: str, key: str = "bus", **kwargs):
+    """One node on the bus of cfg; on simbus it carries `name` (its transmit queue).
+    key: which bus the caller means, for the error."""
     extra = {"node_name": name} if cfg["interface"] == "simbus" else {}
     try:
         return open_bus(**cfg, **extra, **kwargs)
     except (OSError, ImportError, ValueError, can.CanError) as exc:   # no such interface or channel
         where = f"{cfg['interface']}:{cfg.get('channel')}"
-        raise InputError("bus", f"cannot open {where} ({exc}); on Linux create it first "
+        raise InputError(key, f"cannot open {where} ({exc}); on Linux create it first "
                                 "(ip link add dev vcan0 type vcan), or run on the simulated bus") from None

@@ -40,7 +40,7 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
                         for j in neighbours_of(sc, i)]
     formation = open_node(bus, f"ECU_{vehicle}", can_filters=neighbour_states)
     try:
-        sensors = open_node(sensor_bus, f"ECU_{vehicle}-sensors", can_filters=sensor_filters(vehicle))
+        sensors = open_node(sensor_bus, f"ECU_{vehicle}-sensors", "sensor_bus", can_filters=sensor_filters(vehicle))
     except BaseException:
         formation.shutdown()
         raise

@@ -29,7 +29,7 @@ from ..results.record import RunResult
 from .buses import open_node
 from .pacing import wall_clock_pacer
 from .run import applied_steps, events_array
-from .stepper import open_plants, run_steps
+from .stepper import open_plants, outputs_array, run_steps
 
 
 def _say(log, text: str) -> None:
@@ -85,7 +85,7 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
         codec = FrameCodec()
         formation = open_node(bus, "rig")
         stack.callback(formation.shutdown)
-        sensors = open_node(sensor_bus, "rig-sensors")
+        sensors = open_node(sensor_bus, "rig-sensors", "sensor_bus")
         stack.callback(sensors.shutdown)
         monitor = Monitor(out_dir / "bus.log", bus_time_is_simulation=False)
         stack.callback(monitor.stop)
@@ -110,7 +110,7 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
         nan = np.full((n + 1, n_veh, 2), np.nan)
         say(f"done, {frames_written} frames on the formation bus"
             + (f", {gateway.dropped_on_request} lost at the gateway on request" if drop else ""))
-        return RunResult(scenario=sc, t_s=np.arange(n + 1) * dt, plant=np.array(rows), z1=nan, z2=nan,
+        return RunResult(scenario=sc, t_s=np.arange(n + 1) * dt, plant=outputs_array(rows, n_veh), z1=nan, z2=nan,
                          v_star=nan, fired=None, applied=events_array(applied_steps(gateway, dt), n, n_veh),
                          frames=monitor.frames, bus_frames=frames_written,
                          receiver_stats=[{} for _ in range(n_veh)], gateway_stats=gateway.stats(),

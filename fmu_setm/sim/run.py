@@ -14,6 +14,7 @@ On the one stepper (sim.stepper), with two stages:
 from __future__ import annotations
 
 import time
+from array import array
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -32,7 +33,7 @@ from ..nodes.sensors import VX, VY, X, Y
 from ..results.record import RunResult
 from .buses import bus_settings, is_simulated, open_node
 from .pacing import wall_clock_pacer
-from .stepper import open_plants, run_steps
+from .stepper import open_plants, outputs_array, run_steps
 
 
 class BusStage:
@@ -82,16 +83,14 @@ class EcuStage:
     def __init__(self, ecus: list[Ecu], bus: BusStage):
         self.ecus = ecus
         self.bus = bus
-        self.errors: list[list[tuple]] = []
+        # z1, z2, v* of every ECU at every step, as flat floats (see run_steps on why)
+        self.errors = array("d")
         self.fired: list[tuple[int, int]] = []
-
-    def before(self, k: int, t_s: float) -> None:
-        pass
 
     def after(self, k: int, t_s: float, rows) -> None:
         bus = self.bus
         poll = bus.pending or not bus.exclusive
-        errs = []
+        keep = self.errors.extend
         for i, ecu in enumerate(self.ecus):
             o = rows[i]
             if poll:
@@ -100,8 +99,13 @@ class EcuStage:
                 self.fired.append((k, i))
                 bus.fired_any = True
             e = ecu.last_errors
-            errs.append((e.z1, e.z2, e.v_star))
-        self.errors.append(errs)
+            keep(e.z1)
+            keep(e.z2)
+            keep(e.v_star)
+
+    def errors_array(self) -> np.ndarray:
+        """(n + 1, N, 3, 2): z1, z2, v* per step and vehicle."""
+        return np.frombuffer(self.errors, dtype=np.float64).reshape(-1, len(self.ecus), 3, 2).copy()
 
 
 def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tuple[str, str] | None = None,
@@ -137,11 +141,11 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
         # the ECUs act on the samples before the bus stage reads what they sent
         rows = run_steps(plants, n, dt, (ecu_stage, bus), pace=pace, progress=progress)
         bus.finish(n * dt)
-        plant = np.array(rows)
+        plant = outputs_array(rows, n_veh)
         if not np.isfinite(plant).all():
             bad = int(np.nonzero(~np.isfinite(plant).all(axis=(1, 2)))[0][0])
             raise SimulationError("plant", f"non-finite plant output at t={bad * dt:.3f} s")
-        errs = np.array(ecu_stage.errors)           # (n+1, N, 3, 2)
+        errs = ecu_stage.errors_array()
         sim_stats = _sim_stats(bus.sim) if bus.sim is not None else None
         frames_written = monitor.frames_written
         monitor.stop()
@@ -179,7 +183,9 @@ def _sim_stats(sim: SimChannel) -> dict:
         "drops": dict(sim.stats.drops),
         "drops_by_id": dict(sim.stats.drops_by_id),
         "dropped_bits": sim.stats.dropped_bits,
-        "pending_bits": sum(frame_bits(e[0], bytes(e[3].data)) for nd in sim.nodes for e in nd.tx_heap),
+        # queued, and the frame on the wire (not delivered by t_end, so not carried)
+        "pending_bits": sum(frame_bits(e[0], bytes(e[3].data)) for nd in sim.nodes for e in nd.tx_heap)
+        + (sim.in_flight[0].bits if sim.in_flight is not None else 0),
         "max_queue_depth": dict(sim.stats.max_queue_depth),
         "pending_at_end": sum(len(nd.tx_heap) for nd in sim.nodes) + (sim.in_flight is not None),
     }

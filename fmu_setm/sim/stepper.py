@@ -15,8 +15,11 @@ stages (sim.run, sim.rig, sim.bench).
 
 from __future__ import annotations
 
+from array import array
 from contextlib import ExitStack
 from typing import Protocol
+
+import numpy as np
 
 from models.plant import INPUT_NAMES, OUTPUT_NAMES
 
@@ -65,23 +68,27 @@ def open_plants(stack: ExitStack, sc, fmu_path) -> list[Plant]:
 
 
 def run_steps(plants: list[Plant], n_steps: int, step_s: float, stages=(), *, pace=None,
-              progress=None) -> list[list[list[float]]]:
-    """Step the plants n_steps times; return the plant outputs at every step (n + 1 rows
-    of one row per plant)."""
-    rows = []
+              progress=None, record: bool = True) -> array | None:
+    """Step the plants n_steps times. Returns the plant outputs at every step as one flat
+    array of (n + 1) x plants x len(OUTPUT_NAMES) floats (see outputs_array), or None
+    when record is False."""
+    # flat floats, not a list of lists per step: kept containers would make the
+    # garbage collector walk every step recorded so far, again and again
+    rows = array("d") if record else None
+    keep = rows.extend if record else None
     outputs = [p.outputs for p in plants]
     steps = [p.step for p in plants]
-    befores = [s.before for s in stages]
-    afters = [s.after for s in stages]
+    befores = [s.before for s in stages if getattr(s, "before", None) is not None]
+    afters = [s.after for s in stages if getattr(s, "after", None) is not None]
     progress_every = max(n_steps // 200, 1)
-    # plain lists in the loop, arrays at the end: an append costs a tenth of a numpy
-    # element assignment, and this loop runs n x N times
     for k in range(n_steps + 1):
         t = k * step_s
         for before in befores:
             before(k, t)
         outs = [read() for read in outputs]
-        rows.append(outs)
+        if keep is not None:
+            for o in outs:
+                keep(o)
         for after in afters:
             after(k, t, outs)
         if pace is not None:
@@ -92,3 +99,8 @@ def run_steps(plants: list[Plant], n_steps: int, step_s: float, stages=(), *, pa
         if progress is not None and k % progress_every == 0:
             progress(k, n_steps)
     return rows
+
+
+def outputs_array(rows: array, n_plants: int) -> np.ndarray:
+    """The (n + 1, plants, len(OUTPUT_NAMES)) array of what run_steps recorded."""
+    return np.frombuffer(rows, dtype=np.float64).reshape(-1, n_plants, len(OUTPUT_NAMES)).copy()

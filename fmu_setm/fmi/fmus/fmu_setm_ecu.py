@@ -22,11 +22,10 @@ from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.fmi.slave import ScenarioSlave
 from fmu_setm.nodes.ecu import Ecu
+from fmu_setm.nodes.sensors import SENSORS as _SENSORS
 from fmu_setm.scenario import neighbour_slots, slot_count
 
 _P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output
-_SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),
-            ("vx_mps", "longitudinal speed sensor"), ("vy_mps", "lateral speed sensor"))
 _DIAGNOSTICS = (("force_x_cmd_n", "longitudinal force of the last actuator frame (as decoded)"),
                 ("force_y_cmd_n", "lateral force of the last actuator frame (as decoded)"),
                 ("z1_x_m", "formation (consensus) error, longitudinal"),
