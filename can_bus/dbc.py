@@ -31,6 +31,8 @@ ACTUATOR_LENGTH_BYTES = 6
 STATE_LENGTH_BYTES = 8
 # Keeps every actuator id in 0x081..0x0FF, clear of the state ids.
 MAX_VEHICLES_LIMIT = 0x7F
+# The vehicles the committed DBC defines frames for (fmu_setm.scenario.model.MAX_VEHICLES).
+DBC_VEHICLES = 64
 
 POSX_SCALE_M = 0.002
 POSX_BITS = 20
@@ -202,7 +204,7 @@ def _clock_message(max_vehicles: int) -> Message:
                    comment="Simulation clock of the HIL rig, once per step before the sensor frames.")
 
 
-def build_database(max_vehicles: int = 16) -> cantools.database.Database:
+def build_database(max_vehicles: int = DBC_VEHICLES) -> cantools.database.Database:
     """The platoon's CAN database: one ActuatorCmd_n and one VehicleState_n per vehicle,
     and for a split (HIL) run the rig's PlantPosition_n, PlantVelocity_n and RigClock."""
     if not 1 <= max_vehicles <= MAX_VEHICLES_LIMIT:
@@ -223,13 +225,13 @@ def build_database(max_vehicles: int = 16) -> cantools.database.Database:
     return cantools.database.Database(messages=messages, nodes=nodes, version="")
 
 
-def dbc_text(max_vehicles: int = 16) -> str:
+def dbc_text(max_vehicles: int = DBC_VEHICLES) -> str:
     return build_database(max_vehicles).as_dbc_string()
 
 
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(description="Write the platoon's CAN database.")
-    parser.add_argument("--max-vehicles", type=int, default=16)
+    parser.add_argument("--max-vehicles", type=int, default=DBC_VEHICLES)
     parser.add_argument("-o", "--output", type=Path, default=DBC_PATH)
     args = parser.parse_args(argv)
     # newline="" keeps the file byte-identical to the generator on every platform.

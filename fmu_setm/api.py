@@ -22,7 +22,13 @@ SUMMARY = "summary.json"
 
 
 def scenario_with(spec, bitrate_bps: int | None = None) -> Scenario:
-    sc = spec if isinstance(spec, Scenario) else load_scenario(spec)
+    """The scenario of a name, a TOML path or a Scenario; a Scenario edited in code is
+    checked by the same rules as a file, before anything runs."""
+    if isinstance(spec, Scenario):
+        spec.validate()
+        sc = spec
+    else:
+        sc = load_scenario(spec)
     if bitrate_bps is not None:
         problem = classic_bitrate_problem(bitrate_bps)
         if problem:

@@ -18,10 +18,10 @@ from can_bus import (
     state_frame_id,
     unwrap_x,
 )
-from can_bus.dbc import dbc_text
+from can_bus.dbc import DBC_VEHICLES, dbc_text
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
-MAX_VEHICLES = 16
+MAX_VEHICLES = DBC_VEHICLES
 
 # signal: (scale, minimum, maximum)
 ACTUATOR_SIGNALS = {"force_x_n": (1, -32768, 32767), "force_y_n": (1, -32768, 32767)}
@@ -59,7 +59,7 @@ def test_dbc_loads_and_is_consistent():
     assert len(db.messages) == 4 * MAX_VEHICLES + 1
     ids = [m.frame_id for m in db.messages]
     assert len(set(ids)) == len(ids)
-    assert {n.name for n in db.nodes} == {"GW", "RIG"} | {f"ECU_{n}" for n in range(1, 17)}
+    assert {n.name for n in db.nodes} == {"GW", "RIG"} | {f"ECU_{n}" for n in range(1, MAX_VEHICLES + 1)}
     for m in db.messages:
         assert not m.is_extended_frame and not m.is_fd
         assert m.frame_id <= 0x7FF
@@ -230,8 +230,8 @@ def test_decode_unknown_and_malformed(codec):
 
 
 def test_encode_unknown_vehicle(codec):
-    with pytest.raises(ValueError, match="vehicle 17"):
-        codec.encode_actuator(17, 0, 0, 0)
+    with pytest.raises(ValueError, match=f"vehicle {MAX_VEHICLES + 1}"):
+        codec.encode_actuator(MAX_VEHICLES + 1, 0, 0, 0)
 
 
 # --- counters and the E2E receiver -----------------------------------------------------

@@ -29,6 +29,11 @@ BAD = {
                                 "initial_deviation_m", "outside constraints.spacing_m"),
     "wrong type": ("duration_s = 50.0", 'duration_s = "long"', "duration_s", "must be a number"),
     "unknown trigger mode": ('mode = "switched"', 'mode = "sometimes"', "trigger.mode", "unknown mode"),
+    "reference crosses a speed bound": ("speeds_mps = [12.0, 12.0, 6.0]", "speeds_mps = [12.0, 12.0, 2.5]",
+                                        "reference.speeds_mps[2]", "must lie inside constraints.vx_mps"),
+    "heartbeat not below the timeout": ("period_s = 0.001", "period_s = 0.001\nmax_silence_s = 1.0",
+                                        "trigger.max_silence_s", "shorter than bus.state_timeout_s"),
+    "substeps that would hang": ("substeps = 1", "substeps = 1000000000", "plant.substeps", "must be in 1..1000"),
 }
 
 

@@ -62,7 +62,7 @@ def test_command_divides_by_the_map_gain():
     v = (11.0, 0.2)
     e = law.errors((100.0, 0.0), v, [(112.0, 0.0), (100.0, 12.0)], (100.0, 0.0), (12.0, 0.0))
     # neighbours moving like the leader and no reference acceleration: alpha' from z1' only
-    fx, fy = law.command(e, v, [v, v], (12.0, 0.0), (0.0, 0.0), 0.0)
+    fx, fy = law.command(e, (100.0, 0.0), v, [(112.0, 0.0), (100.0, 12.0)], [v, v], (12.0, 0.0), (0.0, 0.0))
     b = law.bounds
     dz1x = 1.0 * (v[0] - 12.0)
     dalpha = cm.gain(e.v_star[0], *b.vx_mps) * (-law.gains.k1_per_s * dz1x)
@@ -72,12 +72,14 @@ def test_command_divides_by_the_map_gain():
     assert cm.gain(v[1], *b.vy_mps) * fy / 1800.0 == pytest.approx(-6.0 * e.z2[1] + dalpha_y)
 
 
-def test_network_adapts_between_events_and_enters_the_command():
+def test_network_adapts_with_current_data_and_enters_the_command():
     law = leader()
     v = (12.0, 0.0)
-    e = law.errors((99.0, 0.0), v, [(112.0, 0.0), (100.0, 12.0)], (100.0, 0.0), (12.0, 0.0))
-    u0 = law.command(e, v, [v, v], (12.0, 0.0), (0.0, 0.0), 0.0)
+    neigh = [(112.0, 0.0), (100.0, 12.0)]
+    e = law.errors((99.0, 0.0), v, neigh, (100.0, 0.0), (12.0, 0.0))
+    u0 = law.command(e, (99.0, 0.0), v, neigh, [v, v], (12.0, 0.0), (0.0, 0.0))
     assert np.all(law.net.weights == 0.0)
-    u1 = law.command(e, v, [v, v], (12.0, 0.0), (0.0, 0.0), 0.5)
-    assert np.any(law.net.weights != 0.0)
+    law.adapt(v, e.z2, 0.01)
+    assert np.any(law.net.weights != 0.0) and law.net.norm > 0.0
+    u1 = law.command(e, (99.0, 0.0), v, neigh, [v, v], (12.0, 0.0), (0.0, 0.0))
     assert u1 != u0

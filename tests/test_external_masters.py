@@ -35,7 +35,10 @@ pytestmark = pytest.mark.slow
 STOP_S = 10.0
 N = int(round(STOP_S / 0.001))
 POSITION_TOL_M = 0.25
-FRAME_TOL = 0.03
+# measured on the 10 s paper run: Jacobi and libcosim 1101 frames, in-process 1146
+# (3.9 %); with the continuous adaptation and the heartbeat the run has fewer events than
+# it had (1588), so the same one-step shifts are a larger share of them
+FRAME_TOL = 0.05
 
 
 def log_frames(path):

@@ -14,10 +14,10 @@ def paper(tmp_path_factory, fmu_dir):
     return out, api.run("paper", out, fmu_dir=fmu_dir)
 
 
-def test_every_vehicle_updates_at_most_700_times(paper):
+def test_every_vehicle_updates_at_most_600_times(paper):
     _, s = paper
     for v in s["vehicles"]:
-        assert v["control_updates"] <= 700, v
+        assert v["control_updates"] <= 600, v
         assert v["reduction_pct"] >= 98.6
         assert v["min_inter_event_s"] > 0
 
@@ -33,10 +33,10 @@ def test_no_constraint_violation_and_no_nan(paper):
                    v["vy_margin_high_mps"]) > 0
 
 
-def test_formation_settles_within_5_s_and_stays(paper):
+def test_formation_settles_within_2_5_s_and_stays(paper):
     _, s = paper
     f = s["formation"]
-    assert f["settling_time_s"] <= 5.0
+    assert f["settling_time_s"] <= 2.5
     assert f["max_error_after_settling_m"] < 0.5       # through the deceleration at 25..35 s
     assert f["final_error_m"] < 0.1
 
@@ -45,3 +45,17 @@ def test_log_holds_every_counted_frame(paper):
     out, s = paper
     n = sum(1 for _ in can.LogReader(str(out / "bus.log")))
     assert n == s["bus"]["frames"] == sum(v["frames_sent"] for v in s["vehicles"])
+
+
+def test_no_neighbour_is_taken_for_dead_and_the_weights_stay_in_their_ball(paper):
+    _, s = paper
+    assert s["bus"]["neighbour_silences"] == []
+    for v in s["vehicles"]:
+        assert 0.0 < v["max_weight_norm"] <= 0.5 / 1.0      # R = max_drift / max ||phi|| < 0.5
+        assert v["state_broadcasts"] >= 50 / 0.5 - 1        # the heartbeat, at least every 0.5 s
+
+
+def test_switched_beats_each_fixed_threshold(tmp_path, fmu_dir):
+    c = api.compare("paper", tmp_path, modes=["fixed-delta1", "fixed-delta2", "switched"], fmu_dir=fmu_dir)
+    assert c["claim"]["holds"], c["claim"]
+    assert all(r["violations"] == 0 for r in c["rules"].values())

@@ -1,3 +1,5 @@
+import math
+
 import numpy as np
 import pytest
 
@@ -25,7 +27,7 @@ def test_features_are_gaussians_peaking_at_their_centres():
 def test_the_leakage_law_learns_the_resistance_of_the_plant():
     """Driving the law with the approximation error as q (a gradient flow) makes the
     network approximate the plant's real drift f(v) over the speed box."""
-    net = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=50.0, sigma_leak_per_s=1e-4))
+    net = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=50.0, sigma_leak_per_s=1e-4, max_drift_mps2=math.inf))
     rng = np.random.default_rng(3)
     for _ in range(20000):
         v = rng.uniform(LO, HI)
@@ -42,8 +44,8 @@ def test_the_leakage_law_learns_the_resistance_of_the_plant():
 
 
 def test_exact_held_integration_matches_fine_euler_steps():
-    net_a = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=3.0, sigma_leak_per_s=0.7))
-    net_b = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=3.0, sigma_leak_per_s=0.7))
+    net_a = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=3.0, sigma_leak_per_s=0.7, max_drift_mps2=math.inf))
+    net_b = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=3.0, sigma_leak_per_s=0.7, max_drift_mps2=math.inf))
     net_a.weights[:] = net_b.weights[:] = np.random.default_rng(1).normal(size=net_a.weights.shape)
     phi = net_a.features((10.0, 0.2))
     q = np.array([0.3, -0.1])
@@ -55,7 +57,7 @@ def test_exact_held_integration_matches_fine_euler_steps():
 
 
 def test_leakage_bounds_the_weights_under_a_persistent_error():
-    net = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=2.0, sigma_leak_per_s=0.5))
+    net = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=2.0, sigma_leak_per_s=0.5, max_drift_mps2=math.inf))
     phi = net.features((9.5, 0.0))
     q = np.array([1.0, 1.0])
     for _ in range(1000):
@@ -68,3 +70,29 @@ def test_leakage_bounds_the_weights_under_a_persistent_error():
 def test_leakage_must_be_positive():
     with pytest.raises(ValueError, match="sigma_leak_per_s"):
         RbfNetwork.on_box(LO, HI, RbfConfig(sigma_leak_per_s=0.0))
+
+
+def test_the_weight_ball_bounds_the_estimate_whatever_the_signal():
+    """Projection: however large and persistent the learning signal (a state pressed
+    against a speed bound), |W^T phi| stays within max_drift_mps2 everywhere."""
+    net = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=50.0, sigma_leak_per_s=0.05, max_drift_mps2=0.5))
+    rng = np.random.default_rng(7)
+    for _ in range(2000):
+        v = rng.uniform(LO, HI)
+        net.adapt(net.features(v), rng.choice([-1.0, 1.0], size=2) * 1e9, 0.01)
+        assert net.norm <= net.radius * (1 + 1e-12)
+    for v in rng.uniform(LO, HI, size=(500, 2)):
+        assert np.abs(net.output(net.features(v))).max() <= 0.5 + 1e-9
+    assert net.largest_norm == pytest.approx(net.radius)
+    # without the ball the same signal takes the weights far beyond it
+    free = RbfNetwork.on_box(LO, HI, RbfConfig(gamma=50.0, sigma_leak_per_s=0.05, max_drift_mps2=math.inf))
+    free.adapt(free.features((9.5, 0.0)), (1e9, 1e9), 0.01)
+    assert free.weight_norm() > 1e6 * net.radius
+
+
+def test_the_normalised_signal_stays_in_the_unit_interval():
+    from fmu_setm.control.rbf import normalised_signal
+    for r in (-1e300, -5.0, -1e-9, 0.0, 1e-9, 3.0, 1e300):
+        q = normalised_signal(r)
+        assert -1.0 <= q <= 1.0 and (q > 0) == (r > 0)   # 1e300 / (1 + 1e300) rounds to 1
+    assert normalised_signal(1.0) == 0.5

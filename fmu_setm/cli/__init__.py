@@ -18,9 +18,9 @@ import threading
 import traceback
 
 from fmu_setm.errors import SetmError
-from fmu_setm.cli import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario
+from fmu_setm.cli import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario, stress
 
-SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, export, cosim, busload, rig, ecu)
+SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, export, cosim, busload, rig, ecu, stress)
 
 # the library's key -> the flag that sets it; used only when the subcommand typed has
 # that flag (a scenario key such as `bus.bitrate_bps` stays as it is)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from fmu_setm.scenario import BUILTIN, builtin_path, load_scenario
+from fmu_setm.scenario.load import STRESS
 from fmu_setm.errors import InputError
 
 
@@ -28,6 +29,11 @@ def main_show(args) -> int:
 
 def main_list(args) -> int:
     for name in BUILTIN:
+        if name not in STRESS:
+            print(f"{name}: {load_scenario(name).description}")
+    print("\nstress scenarios (`fmu-setm stress` runs them, the paper under each rule of compare, "
+          "and the big platoons):")
+    for name in STRESS:
         print(f"{name}: {load_scenario(name).description}")
     return 0
 

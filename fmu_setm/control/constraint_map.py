@@ -45,3 +45,23 @@ def safe_unconstrained(v: float, lo: float, hi: float, margin: float) -> float:
     elif v > hi - margin:
         v = hi - margin
     return math.log((v - lo) / (hi - v))
+
+
+def edge_width(lo: float, hi: float) -> float:
+    """How far inside a bound the map hands over to its linear extension: a thousandth
+    of the interval, well inside any margin a scenario keeps."""
+    return 1e-3 * (hi - lo)
+
+
+def extended_unconstrained(v: float, lo: float, hi: float) -> float:
+    """s(v) inside [lo + w, hi - w] (w = edge_width), continued beyond with the slope it
+    has there: finite and strictly increasing for every v, so a state at or past a bound
+    still has an error that grows as it moves further out (the trigger sees it and the
+    law pushes back), where a clamp would freeze it."""
+    w = edge_width(lo, hi)
+    a, b = lo + w, hi - w
+    if v < a:
+        return math.log(w / (hi - a)) + gain(a, lo, hi) * (v - a)
+    if v > b:
+        return math.log((b - lo) / w) + gain(b, lo, hi) * (v - b)
+    return math.log((v - lo) / (hi - v))

@@ -7,6 +7,12 @@ Virtual velocity (physical, not transformed; docs/method.md, gap 1):
                  error (gap 4: the spacing map enters the law and repels at its bounds)
 Velocity layer:  z2 = s_v(v) - s_v(v*)
 Control:         u = m [ (-K2 z2 + alpha') / Gamma_v(v) - W^T phi(v) ]   (gap 2: / Gamma_v)
+
+Constraint priority: the acceleration (-K2 z2 + alpha') / Gamma_v is passed through a
+safety filter before it becomes a force (control.safety): when a speed or spacing bound
+is near, keeping it wins over the formation term and over max_relative_speed_mps.
+The speed map is continued linearly past its bounds (constraint_map.extended_unconstrained),
+so a state at or beyond a bound still has a finite, restoring error.
 """
 
 from __future__ import annotations
@@ -14,10 +20,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-import numpy as np
 
-from fmu_setm.control import constraint_map as cm
-from fmu_setm.control.rbf import RbfConfig, RbfNetwork
+from . import constraint_map as cm
+from .rbf import RbfConfig, RbfNetwork, normalised_signal
+from .safety import Limits, SafetyConfig, acceleration_window, actuator_window
 
 
 @dataclass(frozen=True)
@@ -50,6 +56,9 @@ class Errors:
     z1: tuple[float, float]
     v_star: tuple[float, float]
     z2: tuple[float, float]
+    # the headroom to the nearest bound (speed or spacing) as a share of that bound's
+    # zone: 1 (or more) outside every zone, 0 on the bound less its margin, negative past
+    headroom: float = 1.0
 
 
 @dataclass
@@ -61,6 +70,9 @@ class VehicleLaw:
     gains: Gains = field(default_factory=Gains)
     bounds: Bounds = field(default_factory=Bounds)
     rbf: RbfConfig = field(default_factory=RbfConfig)
+    # what the controller knows of its plant's actuator: the safety filter needs it
+    limits: Limits | None = None
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
     def __post_init__(self):
         b = self.bounds
@@ -75,6 +87,9 @@ class VehicleLaw:
             (n.weight, self.offset_m[0] - n.offset_m[0], self.offset_m[1] - n.offset_m[1],
              cm.to_unconstrained(dstar, dlo, dhi), 1.0 / cm.gain(dstar, dlo, dhi))
             for n, dstar in zip(self.neighbours, self.desired_spacing_m)]
+        self._zone_v = tuple(self.safety.zone_share * (hi - lo) for lo, hi in (b.vx_mps, b.vy_mps))
+        self._zone_d = self.safety.zone_share * (dhi - dlo)
+        self.filter_engaged = 0   # events at which the safety filter changed the command
 
     def set_neighbour_weight(self, index: int, weight: float) -> None:
         """Change a_ij of neighbour `index` (0-based vehicle index); 0 drops it from the
@@ -96,29 +111,51 @@ class VehicleLaw:
         bx = by = 0.0
         kd = g.kd_per_s
         dlo, dhi = b.spacing_m
+        spacing_margin = math.inf
         for (w, dox, doy, sd_star, inv_gd_star), q in zip(self._edges, neigh_p):
             rx, ry = px - q[0], py - q[1]
             z1x += w * (rx - dox)
             z1y += w * (ry - doy)
-            if kd:
-                d = math.hypot(rx, ry)
-                if d > 0.0:  # coincident positions (a bad sensor sample) have no direction
-                    r = (cm.safe_unconstrained(d, dlo, dhi, 1e-3) - sd_star) * inv_gd_star
-                    bx += w * r * rx / d
-                    by += w * r * ry / d
+            d = math.hypot(rx, ry)
+            if d - dlo < spacing_margin:
+                spacing_margin = d - dlo
+            if dhi - d < spacing_margin:
+                spacing_margin = dhi - d
+            if kd and d > 0.0:  # coincident positions (a bad sensor sample) have no direction
+                r = (cm.safe_unconstrained(d, dlo, dhi, 1e-3) - sd_star) * inv_gd_star
+                bx += w * r * rx / d
+                by += w * r * ry / d
         m = b.margin_mps
         dv = g.max_relative_speed_mps
         (xlo, xhi), (ylo, yhi) = b.vx_mps, b.vy_mps
+        vx, vy = v
         vsx = cm.clamp_inside(v_ref[0] + _clip(-g.k1_per_s * z1x - kd * bx, dv), xlo, xhi, m)
         vsy = cm.clamp_inside(v_ref[1] + _clip(-g.k1_per_s * z1y - kd * by, dv), ylo, yhi, m)
-        z2x = cm.safe_unconstrained(v[0], xlo, xhi, 1e-6) - cm.to_unconstrained(vsx, xlo, xhi)
-        z2y = cm.safe_unconstrained(v[1], ylo, yhi, 1e-6) - cm.to_unconstrained(vsy, ylo, yhi)
-        return Errors((z1x, z1y), (vsx, vsy), (z2x, z2y))
+        z2x = cm.extended_unconstrained(vx, xlo, xhi) - cm.to_unconstrained(vsx, xlo, xhi)
+        z2y = cm.extended_unconstrained(vy, ylo, yhi) - cm.to_unconstrained(vsy, ylo, yhi)
+        zx, zy = self._zone_v
+        headroom = min((min(vx - xlo, xhi - vx) - m) / zx, (min(vy - ylo, yhi - vy) - m) / zy,
+                       (spacing_margin - self.safety.spacing_margin_m) / self._zone_d, 1.0)
+        return Errors((z1x, z1y), (vsx, vsy), (z2x, z2y), headroom)
+
+    # ---- adaptation: with current data, every adapt_period_s ---------------------------
+    def adapt(self, v, z2, dt_s: float) -> None:
+        """The weight law over dt_s with this step's phi(v) and learning signal."""
+        b = self.bounds
+        qx = normalised_signal(self._gain_v(v[0], *b.vx_mps) * z2[0])
+        qy = normalised_signal(self._gain_v(v[1], *b.vy_mps) * z2[1])
+        self.net.adapt(self.net.features(v), (qx, qy), dt_s)
+
+    @staticmethod
+    def _gain_v(v: float, lo: float, hi: float) -> float:
+        """Gamma_v at v, held at the edge of the map past it: finite for any v."""
+        return cm.gain(cm.clamp_inside(v, lo, hi, cm.edge_width(lo, hi)), lo, hi)
 
     # ---- at events only ----------------------------------------------------------------
-    def command(self, err: Errors, v, neigh_v, v_ref, a_ref, held_s: float) -> tuple[float, float]:
-        """Force command (N) at an event. held_s: time since the previous event, over which
-        the network adapts with the previous event's phi and z2, held."""
+    def command(self, err: Errors, p, v, neigh_p, neigh_v, v_ref, a_ref, safe_p=None, safe_v=None) -> tuple[float, float]:
+        """Force command (N) at an event: the backstepping acceleration, through the
+        safety filter, less the drift the network estimates, times the mass. safe_p,
+        safe_v: the neighbours the safety filter may trust (default: all)."""
         g, b = self.gains, self.bounds
         # z1' from the latest data the vehicle has (gap 3): own velocity, neighbours'
         # velocities as last received, the reference's velocity
@@ -128,7 +165,7 @@ class VehicleLaw:
             dz1x += n.weight * (v[0] - w[0])
             dz1y += n.weight * (v[1] - w[1])
         m = b.margin_mps
-        out = []
+        accel = []
         for axis, lohi, dz1 in ((0, b.vx_mps, dz1x), (1, b.vy_mps, dz1y)):
             vs = err.v_star[axis]
             lo, hi = lohi
@@ -137,21 +174,20 @@ class VehicleLaw:
                          or abs(rel) >= g.max_relative_speed_mps - 1e-12)
             dvs = a_ref[axis] if saturated else a_ref[axis] - g.k1_per_s * dz1
             dalpha = cm.gain(vs, lo, hi) * dvs
-            gv = cm.gain(cm.clamp_inside(v[axis], lo, hi, 1e-6), lo, hi)
-            out.append((dalpha - g.k2_per_s * err.z2[axis]) / gv)
-        phi = self.net.features(v)
-        if held_s > 0.0 and self._last_phi is not None:
-            self.net.adapt(self._last_phi, self._last_q, held_s)
-        f_hat = self.net.output(phi)
-        # Lyapunov-consistent regressor: z2' carries Gamma_v in front of f (docs, gap 2)
-        gvx = cm.gain(cm.clamp_inside(v[0], *b.vx_mps, 1e-6), *b.vx_mps)
-        gvy = cm.gain(cm.clamp_inside(v[1], *b.vy_mps, 1e-6), *b.vy_mps)
-        self._last_phi = phi
-        self._last_q = np.array([gvx * err.z2[0], gvy * err.z2[1]])
-        return (self.mass_kg * (out[0] - f_hat[0]), self.mass_kg * (out[1] - f_hat[1]))
-
-    _last_phi = None
-    _last_q = None
+            accel.append((dalpha - g.k2_per_s * err.z2[axis]) / self._gain_v(v[axis], lo, hi))
+        f_hat = self.net.output(self.net.features(v))
+        if self.limits is not None:
+            window = acceleration_window(p, v, neigh_p if safe_p is None else safe_p,
+                                         neigh_v if safe_v is None else safe_v, b, self.limits, self.mass_kg,
+                                         (float(f_hat[0]), float(f_hat[1])), self.safety, accel)
+            filtered = [min(max(a, lo_a), hi_a) for a, (lo_a, hi_a) in zip(accel, window)]
+            f = (float(f_hat[0]), float(f_hat[1]))
+            saturated = [min(max(a, lo_a), hi_a) for a, (lo_a, hi_a) in
+                         zip(accel, actuator_window(self.limits, self.mass_kg, f))]
+            if filtered != saturated:
+                self.filter_engaged += 1   # a bound, not only the actuator's limit, decided
+            accel = filtered
+        return (self.mass_kg * (accel[0] - f_hat[0]), self.mass_kg * (accel[1] - f_hat[1]))
 
 
 def _clip(value: float, limit: float) -> float:

@@ -6,6 +6,7 @@ both axes, so one event updates the whole (longitudinal, lateral) command.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 MODES = ("switched", "mixed", "fixed", "periodic")
@@ -43,6 +44,20 @@ def fixed_fires(e_norm2: float, z2_norm2: float, delta: float) -> bool:
     return e_norm2 >= delta * z2_norm2
 
 
+def approach_fires(headroom: float, best_since_event: float, floor: float = 0.02) -> bool:
+    """The floor under every rule, near a bound (control.law.Errors.headroom: 1 outside
+    the bound's zone, 0 at the bound less its margin, negative past it). Fire when the
+    headroom has halved since the best it was after the last event (by at least `floor`
+    of the zone, so the approach is never Zeno), when it crosses zero, and past zero
+    every further 5 % of the zone: a held command can never carry the vehicle far into
+    a bound, however little z2 changes on the way."""
+    if headroom >= 1.0:
+        return False
+    if headroom > 0.0:
+        return headroom < 0.5 * best_since_event and best_since_event - headroom >= floor
+    return best_since_event > 0.0 or headroom <= best_since_event - 0.05
+
+
 class Trigger:
     """Holds the configuration and the time of the last event; stateless otherwise."""
 
@@ -66,3 +81,22 @@ class Trigger:
     def fires(self, e_norm2: float, z2_norm2: float, since_event_s: float) -> bool:
         """Replaced per instance by the configured rule (see __init__)."""
         raise NotImplementedError
+
+    def sigma(self, z2_norm2):
+        """The relative threshold in use (NaN for the periodic rule); z2_norm2 a float or
+        a numpy array."""
+        import numpy as np
+        c = self.cfg
+        z = np.asarray(z2_norm2, dtype=float)
+        if c.mode in ("switched", "mixed"):
+            out = np.where(z >= c.eps * c.eps, c.delta1, c.delta2)
+        elif c.mode == "fixed":
+            out = np.full_like(z, c.fixed_delta)
+        else:
+            out = np.full_like(z, np.nan)
+        return out if out.ndim else float(out)
+
+    def threshold2(self, z2_norm2):
+        """|e|^2 at which the rule fires now (NaN for the periodic rule)."""
+        floor = self.cfg.mu ** 2 if self.cfg.mode == "mixed" else 0.0
+        return self.sigma(z2_norm2) * z2_norm2 + floor

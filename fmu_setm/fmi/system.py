@@ -29,12 +29,12 @@ def _number(i: int, n_vehicles: int) -> str:
 
 
 def plant_component(i: int, n_vehicles: int) -> str:
-    """The SSP/OSP name of vehicle i's plant (1-based): AV1.. or AV01.. AV16."""
+    """The SSP/OSP name of vehicle i's plant (1-based): AV1.. or AV01.. AV64."""
     return f"AV{_number(i, n_vehicles)}"
 
 
 def ecu_component(i: int, n_vehicles: int) -> str:
-    """The SSP/OSP name of vehicle i's ECU (1-based): ECU_1.. or ECU_01.. ECU_16."""
+    """The SSP/OSP name of vehicle i's ECU (1-based): ECU_1.. or ECU_01.. ECU_64."""
     return f"ECU_{_number(i, n_vehicles)}"
 
 

@@ -24,7 +24,7 @@ from can_bus.e2e import E2EReceiver, TxCounter
 from can_bus.dbc import actuator_frame_id, state_frame_id
 
 from ..control.law import Errors, VehicleLaw
-from ..control.trigger import Trigger
+from ..control.trigger import Trigger, approach_fires
 from ..scenario import (build_law, initial_position, initial_velocity, neighbours_of, reference_profile,
                         trigger_config)
 
@@ -57,6 +57,8 @@ def initial_estimates(sc, i: int) -> dict[int, NeighbourEstimate]:
 class EcuStats:
     events: int = 0
     frames_sent: int = 0
+    state_broadcasts: int = 0
+    safety_filter_events: int = 0   # events at which the safety filter changed the command
     silences: list[tuple[float, int]] = field(default_factory=list)  # (t_s, neighbour vehicle)
     returns: list[tuple[float, int]] = field(default_factory=list)   # (t_s, neighbour vehicle) heard again
 
@@ -92,6 +94,11 @@ class Ecu:
         self._next_silence_check_s = 0.0
         self.z2_event: tuple[float, float] | None = None
         self.t_event_s = 0.0
+        self._state_sent_s = 0.0
+        self._headroom_best = 1.0
+        self._adapt_period_s = law.rbf.adapt_period_s
+        self._next_adapt_s = 0.0
+        self.last_trigger = (0.0, 0.0)
         self.stats = EcuStats()
         self.last_errors: Errors | None = None
 
@@ -129,49 +136,76 @@ class Ecu:
 
     def step(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> bool:
         """Evaluate the trigger at t_s with own sensors; on an event send the frames.
-        Returns True when the ECU fired."""
+        Returns True when the ECU fired (a new actuator command)."""
         law, est = self.law, self.estimates
         ref_p, ref_v, ref_a = self.reference.at(t_s)
         neigh_p = [e.position_at(t_s) for e in map(est.__getitem__, self.neighbour_ids)]
-        p_ref = (ref_p, 0.0)
+        v = (vx_mps, vy_mps)
         v_ref = (ref_v, 0.0)
-        err = law.errors((x_m, y_m), (vx_mps, vy_mps), neigh_p, p_ref, v_ref)
+        err = law.errors((x_m, y_m), v, neigh_p, (ref_p, 0.0), v_ref)
         self.last_errors = err
         z2 = err.z2
+        if t_s >= self._next_adapt_s:
+            # the weight law with this step's data (control.rbf)
+            law.adapt(v, z2, self._adapt_period_s)
+            self._next_adapt_s += self._adapt_period_s
         since = t_s - self.t_event_s
+        z2n2 = z2[0] * z2[0] + z2[1] * z2[1]
         if self.z2_event is None:
             fire = True
+            e2 = 0.0
         else:
             ex, ey = self.z2_event[0] - z2[0], self.z2_event[1] - z2[1]
-            fire = self.trigger.fires(ex * ex + ey * ey, z2[0] * z2[0] + z2[1] * z2[1], since)
-            if not fire and self.max_silence_s and since >= self.max_silence_s:
-                fire = True
+            e2 = ex * ex + ey * ey
+            # the rule, or a bound being approached: the relative rule alone may hold a
+            # command while z2 barely changes on the way to a bound
+            fire = (self.trigger.fires(e2, z2n2, since)
+                    or approach_fires(err.headroom, self._headroom_best))
+        self.last_trigger = (e2, z2n2)
+        if err.headroom > self._headroom_best:
+            self._headroom_best = err.headroom
         if t_s >= self._next_silence_check_s:
             self._check_silence(t_s)
         if not fire:
+            if self.max_silence_s and t_s - self._state_sent_s >= self.max_silence_s:
+                # the heartbeat: neighbours must tell a calm vehicle from a dead one
+                self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
             return False
         neigh_v = [(est[j].vx_mps, est[j].vy_mps) for j in self.neighbour_ids]
-        a_ref = (ref_a, 0.0)
-        held = since if self.z2_event is not None else 0.0
-        fx, fy = law.command(err, (vx_mps, vy_mps), neigh_v, v_ref, a_ref, held)
+        # the safety filter trusts only neighbours heard from within the timeout
+        heard = [k for k, j in enumerate(self.neighbour_ids) if j not in self._silent]
+        fx, fy = law.command(err, (x_m, y_m), v, neigh_p, neigh_v, v_ref, (ref_a, 0.0),
+                             [neigh_p[k] for k in heard], [neigh_v[k] for k in heard])
         if not (math.isfinite(fx) and math.isfinite(fy)):
             raise FloatingPointError(f"vehicle {self.vehicle}: non-finite command at t={t_s:.3f} s")
-        self._send(self._act_id, self.codec.encode_actuator(
-            self.vehicle, fx, fy, self.tx.next(self._act_id)), t_s)
-        self._send(self._state_id, self.codec.encode_state(
-            self.vehicle, x_m, y_m, vx_mps, vy_mps, self.tx.next(self._state_id)), t_s)
+        self._send(self._act_id, lambda c: self.codec.encode_actuator(self.vehicle, fx, fy, c), t_s)
+        self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
         self.z2_event = z2
         self.t_event_s = t_s
+        self._headroom_best = err.headroom
         self.stats.events += 1
+        self.stats.safety_filter_events = law.filter_engaged
         return True
+
+    def trigger_signals(self, e2, z2n2) -> tuple:
+        """(|e|, the |e| at which the rule fires, sigma) from |e|^2 and |z2|^2 as
+        last_trigger holds them (floats or arrays of them; NaN where the rule has no
+        threshold: periodic)."""
+        import numpy as np
+        return np.sqrt(e2), np.sqrt(self.trigger.threshold2(z2n2)), self.trigger.sigma(z2n2)
+
+    def _send_state(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> None:
+        self._send(self._state_id, lambda c: self.codec.encode_state(self.vehicle, x_m, y_m, vx_mps, vy_mps, c), t_s)
+        self._state_sent_s = t_s
+        self.stats.state_broadcasts += 1
 
     def announce(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> None:
         """A state broadcast outside any event: the start-up exchange of a split run."""
-        self._send(self._state_id, self.codec.encode_state(
-            self.vehicle, x_m, y_m, vx_mps, vy_mps, self.tx.next(self._state_id)), t_s)
+        self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
 
-    def _send(self, frame_id: int, data: bytes, t_s: float) -> None:
-        self.bus.send(make_message(frame_id, data, t_s))
+    def _send(self, frame_id: int, encode, t_s: float) -> None:
+        """Send the frame encode(counter) makes, with the next alive counter of its id."""
+        self.bus.send(make_message(frame_id, encode(self.tx.next(frame_id)), t_s))
         self.stats.frames_sent += 1
 
     def _check_silence(self, t_s: float) -> None:

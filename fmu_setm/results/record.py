@@ -116,6 +116,9 @@ class RunResult(SignalRecord):
     fmu_path: Path | None = None
     neighbour_silences: list = field(default_factory=list)   # (t_s, vehicle, neighbour)
     sim_stats: dict | None = None   # simbus only: transmissions, drops, queues
+    # what the ECUs computed at every step besides z1, z2, v*: name -> (n+1, N), e.g.
+    # e_norm, threshold, sigma (the trigger), w_norm (the RBF weights); None in the rig
+    ecu_signals: dict | None = None
 
     OUTPUTS = OUTPUT_NAMES
 
@@ -136,7 +139,7 @@ class RunResult(SignalRecord):
     @cached_property
     def _variables(self) -> tuple[str, ...]:
         events = tuple(n for n in _EVENT_SIGNALS if getattr(self, n) is not None)
-        return OUTPUT_NAMES + tuple(_ERROR_SIGNALS) + events
+        return OUTPUT_NAMES + tuple(_ERROR_SIGNALS) + events + tuple(self.ecu_signals or ())
 
     def signal(self, name: str) -> np.ndarray:
         """(n+1, N): signal `name` of every vehicle, in the scenario's order."""
@@ -147,6 +150,8 @@ class RunResult(SignalRecord):
             return getattr(self, arr)[:, :, axis]
         if name in _EVENT_SIGNALS and getattr(self, name) is not None:
             return getattr(self, name)
+        if self.ecu_signals and name in self.ecu_signals:
+            return self.ecu_signals[name]
         raise KeyError(f"{name!r}: not a signal of this run; signals are {', '.join(self._variables)}")
 
     def _column(self, component: str, variable: str) -> np.ndarray:

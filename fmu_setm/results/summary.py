@@ -58,6 +58,10 @@ class VehicleSummary(TypedDict):
     peak_traction_mps2: float
     peak_braking_mps2: float
     neighbour_frames: E2EStats
+    # the largest ||W||_F of the ECU's RBF weights; None where the ECU runs elsewhere
+    max_weight_norm: float | None
+    # events at which the safety filter changed the command; None where the ECU runs elsewhere
+    safety_filter_events: int | None
 
 
 class Spread(TypedDict):
@@ -323,6 +327,7 @@ def summarize(r: RunResult) -> Summary:
     c = sc.constraints
     vx_all, vy_all = r.signal("vx_mps"), r.signal("vy_mps")
     ax_all, ay_all = r.signal("ax_mps2"), r.signal("ay_mps2")
+    w_norm = r.signal("w_norm") if "w_norm" in r.variables(r.components()[0]) else None
     vehicles: list[VehicleSummary] = []
     for i, v in enumerate(sc.vehicles):
         act = times.get(actuator_frame_id(i + 1), np.array([]))
@@ -351,6 +356,8 @@ def summarize(r: RunResult) -> Summary:
             "peak_traction_mps2": float(ax.max()),
             "peak_braking_mps2": float(ax.min()),
             "neighbour_frames": r.receiver_stats[i],
+            "max_weight_norm": float(w_norm[:, i].max()) if w_norm is not None else None,
+            "safety_filter_events": r.ecu_stats[i].safety_filter_events if r.ecu_stats else None,
         })
     formation_err = err[:, [k for k in range(len(sc.vehicles)) if k != leader_index(sc)]].max(axis=1) \
         if len(sc.vehicles) > 1 else err[:, 0]

@@ -30,12 +30,16 @@ def initial_velocity(sc: Scenario, i: int) -> tuple[float, float]:
 
 
 def neighbours_of(sc: Scenario, i: int) -> list[int]:
-    """0-based neighbour indices of 0-based vehicle i, in edge order."""
+    """0-based indices of the vehicles 0-based vehicle i listens to, in edge order: both
+    ends of an undirected edge listen to each other; a directed edge [a, b] (formation
+    directed = true, as topology = "predecessor-follower" makes them) lets only a listen
+    to b."""
     out = []
+    directed = bool(sc.formation.directed)
     for a, b in sc.formation.edges:
         if a - 1 == i:
             out.append(b - 1)
-        elif b - 1 == i:
+        elif b - 1 == i and not directed:
             out.append(a - 1)
     return out
 
@@ -60,15 +64,20 @@ def build_law(sc: Scenario, i: int) -> VehicleLaw:
     """Vehicle i's (0-based) control law, as its ECU runs it."""
     from ..control.law import Bounds, Gains, Neighbour, VehicleLaw
     from ..control.rbf import RbfConfig
-    c, k = sc.constraints, sc.controller
+    from ..control.safety import Limits
+    c, k, p = sc.constraints, sc.controller, sc.plant
     bounds = Bounds(tuple(c.vx_mps), tuple(c.vy_mps), tuple(c.spacing_m), c.margin_mps)
     gains = Gains(k.k1_per_s, k.k2_per_s, k.kd_per_s, k.max_relative_speed_mps)
-    rbf = RbfConfig(k.rbf.nodes_x, k.rbf.nodes_y, k.rbf.width_scale, k.rbf.gamma, k.rbf.sigma_leak_per_s)
-    pinned = {p - 1 for p in sc.formation.pinned}
+    r = k.rbf
+    rbf = RbfConfig(r.nodes_x, r.nodes_y, r.width_scale, r.gamma, r.sigma_leak_per_s, r.max_drift_mps2,
+                    r.adapt_period_s)
+    pinned = {q - 1 for q in sc.formation.pinned}
     nb = [Neighbour(j, sc.formation.edge_weight, tuple(sc.vehicles[j].offset_m)) for j in neighbours_of(sc, i)]
     v = sc.vehicles[i]
+    # the controller knows its actuator's limits (and the mass it was told)
+    limits = Limits(p.force_x_min_n, p.force_x_max_n, p.force_y_max_n)
     return VehicleLaw(tuple(v.offset_m), nb, sc.formation.pinning_weight if i in pinned else 0.0,
-                      v.mass_kg, gains, bounds, rbf)
+                      v.mass_kg, gains, bounds, rbf, limits)
 
 
 def build_laws(sc: Scenario) -> list[VehicleLaw]:
@@ -83,11 +92,12 @@ def trigger_config(sc: Scenario) -> TriggerConfig:
 
 def plant_start_values(sc: Scenario, i: int) -> dict:
     """The plant FMU's parameters for vehicle i (0-based), by the names of
-    models.plant.PARAMETER_NAMES."""
+    models.plant.PARAMETER_NAMES. The plant's mass is the vehicle's plant_mass_kg when
+    given (a plant heavier or lighter than the controller's nominal mass_kg), else mass_kg."""
     p, v = sc.plant, sc.vehicles[i]
     x0, y0 = initial_position(sc, i)
     vx0, vy0 = initial_velocity(sc, i)
-    values = {"mass_kg": float(v.mass_kg), "disturbance_seed": int(sc.seed + i),
+    values = {"mass_kg": float(v.plant_mass), "disturbance_seed": int(sc.seed + i),
               "x0_m": float(x0), "y0_m": float(y0), "vx0_mps": float(vx0), "vy0_mps": float(vy0),
               "substeps": int(p.substeps)}
     from models.plant import PARAMETER_NAMES

@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import tomllib
+import types
 import typing
 from importlib import resources
 from pathlib import Path
@@ -13,7 +14,11 @@ from pathlib import Path
 from ..errors import InputError
 from .model import Scenario
 
-BUILTIN = ("paper", "platoon16")
+BUILTIN = ("paper", "platoon16", "platoon32", "platoon64")
+# the stress scenarios: the paper's with one thing made to bind (fmu-setm stress runs
+# them, with the paper under each trigger rule and the big platoons)
+STRESS = ("stress-vx", "stress-vy", "stress-cutin", "stress-catchup", "stress-mass")
+BUILTIN += STRESS
 
 
 def builtin_path(name: str):
@@ -67,8 +72,20 @@ def _build(cls, data, prefix: str):
     return cls(**kwargs)
 
 
+_KINDS = {bool: "true or false", int: "an integer", float: "a number", str: "a string", list: "an array"}
+
+
 def _coerce(tp, value, key: str):
     origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        # X | None: TOML has no null, a key present is an X; X | Y: the one that fits
+        arms = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(arms) == 1:
+            return _coerce(arms[0], value, key)
+        for arm in arms:
+            if isinstance(value, typing.get_origin(arm) or arm) and not (isinstance(value, bool) and arm is not bool):
+                return _coerce(arm, value, key)
+        raise InputError(key, "must be " + " or ".join(_KINDS[typing.get_origin(a) or a] for a in arms))
     if dataclasses.is_dataclass(tp):
         return _build(tp, value, key + ".")
     if origin is list:
@@ -91,6 +108,10 @@ def _coerce(tp, value, key: str):
     if tp is str:
         if not isinstance(value, str):
             raise InputError(key, "must be a string")
+        return value
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise InputError(key, "must be true or false")
         return value
     raise TypeError(f"unsupported config type {tp}")  # a programming error, not input
 

@@ -9,6 +9,7 @@ InputError naming the key and the rule, before anything is simulated.
 from __future__ import annotations
 
 import math
+import random
 from dataclasses import dataclass, field
 
 from can_bus.timing import classic_bitrate_problem
@@ -19,9 +20,19 @@ from ..control.rbf import RbfConfig
 from ..control.trigger import MODES, TriggerConfig
 from ..errors import InputError
 from .derive import initial_position, initial_velocity
+from .feasibility import check_feasible
 
 # the DBC assigns 11-bit ids from 0x080 + n and 0x100 + n, 0x180 + n, 0x200 + n per vehicle
-MAX_VEHICLES = 16
+# (disjoint up to n = 127); can_bus.dbc.DBC_VEHICLES is the number it defines frames for
+MAX_VEHICLES = 64
+# the lateral position a state frame carries (can_bus.dbc, VehicleState_n.PosY) [m]
+STATE_POSY_RANGE_M = (-10.0, 30.95)
+
+TOPOLOGIES = ("edges", "ring", "predecessor-follower", "bidirectional")
+LANE_COUPLINGS = ("none", "leaders", "beside")
+PINNED_RULES = ("lane-leaders", "all")
+# the paper's square: AV1-AV2-AV3-AV4-AV1, the edges when [formation] names none
+PAPER_EDGES = ((1, 2), (2, 3), (3, 4), (4, 1))
 
 _PLANT = PlantParams()
 _BOUNDS = Bounds()
@@ -68,27 +79,145 @@ class ReferenceConfig:
 
 @dataclass
 class FormationConfig:
-    edges: list[list[int]] = field(default_factory=lambda: [[1, 2], [2, 3], [3, 4], [4, 1]])
+    """Who listens to whom, and who sees the reference.
+
+    topology: "edges" takes `edges` as written (default: the paper's ring of four);
+    "ring" links 1-2-...-N-1 by vehicle number; "predecessor-follower" lets every vehicle
+    listen to the one ahead of it in its lane (directed); "bidirectional" links each
+    vehicle with the ones ahead and behind in its lane. A lane is the vehicles of one
+    lateral offset, ordered by longitudinal offset (larger is ahead: the platoon drives
+    towards +x); lanes are adjacent in the order of their lateral offsets. lane_coupling
+    (lane topologies only) adds links between adjacent lanes: "leaders" between their
+    front vehicles, "beside" between every two vehicles of the same rank.
+
+    directed: an edge [i, j] means i listens to j (only i's law uses j); undirected, both
+    do. Set by the topology; a key of topology = "edges" only.
+
+    pinned: vehicle numbers that see the reference, or "lane-leaders" (the front vehicle
+    of every lane) or "all". The first one is the leader the formation error is measured
+    from.
+
+    After validate(), edges, directed and pinned hold what the topology and the rule
+    resolved to (validating again is a no-op), so every consumer reads plain lists.
+    """
+    topology: str = "edges"
+    edges: list[list[int]] | None = None   # None: the topology's (for "edges", PAPER_EDGES)
+    directed: bool | None = None           # None: the topology's (for "edges", undirected)
+    lane_coupling: str = "none"
     edge_weight: float = 1.0           # a_ij of every edge
-    pinned: list[int] = field(default_factory=lambda: [1])   # 1-based vehicles that see the reference
+    pinned: list[int] | str = field(default_factory=lambda: [1])   # 1-based vehicles that see the reference
     pinning_weight: float = 1.0        # b_i
 
-    def validate(self, n: int) -> set[tuple[int, int]]:
-        """The edges as a set of sorted pairs, once they are valid for n vehicles."""
-        seen = set()
+    def validate(self, offsets: list[tuple[float, float]]) -> set[tuple[int, int]]:
+        """The edges as a set of sorted pairs (whatever the direction), once they are
+        valid for the vehicles at these offsets (1-based vehicle k at offsets[k - 1])."""
+        n = len(offsets)
+        if self.topology not in TOPOLOGIES:
+            raise InputError("formation.topology", f"unknown topology {self.topology!r}; use one of "
+                                                   f"{', '.join(TOPOLOGIES)}")
+        if self.lane_coupling not in LANE_COUPLINGS:
+            raise InputError("formation.lane_coupling", f"unknown coupling {self.lane_coupling!r}; use one of "
+                                                        f"{', '.join(LANE_COUPLINGS)}")
+        if self.lane_coupling != "none" and self.topology not in ("predecessor-follower", "bidirectional"):
+            raise InputError("formation.lane_coupling", "couples lanes of topology = \"predecessor-follower\" or "
+                                                        f"\"bidirectional\" only (topology is {self.topology!r})")
+        if self.topology == "edges":
+            if self.edges is None:
+                self.edges = [list(e) for e in PAPER_EDGES]
+            if self.directed is None:
+                self.directed = False
+        else:
+            generated, directed = topology_edges(self.topology, offsets, self.lane_coupling)
+            if self.edges is not None and self.edges != generated:
+                raise InputError("formation.edges", f"topology = {self.topology!r} makes the edges; give edges "
+                                                    "only with topology = \"edges\"")
+            if self.directed is not None and self.directed != directed:
+                raise InputError("formation.directed", f"topology = {self.topology!r} is "
+                                                       f"{'directed' if directed else 'undirected'}; give directed "
+                                                       "only with topology = \"edges\"")
+            self.edges, self.directed = generated, directed
+        seen, pairs = set(), set()
         for e, edge in enumerate(self.edges):
             if len(edge) != 2 or not all(1 <= j <= n for j in edge) or edge[0] == edge[1]:
                 raise InputError(f"formation.edges[{e}]", f"must be a pair of distinct vehicle numbers in 1..{n}")
-            seen.add(tuple(sorted(edge)))
+            seen.add(tuple(edge) if self.directed else tuple(sorted(edge)))
+            pairs.add(tuple(sorted(edge)))
         if len(seen) != len(self.edges):
             raise InputError("formation.edges", "lists an edge twice")
         _positive("formation.edge_weight", self.edge_weight)
         _positive("formation.pinning_weight", self.pinning_weight)
+        self.pinned = self._pinned(offsets)
+        unreached = _unreached(n, self.edges, self.directed, self.pinned)
+        if unreached:
+            listed = ", ".join(map(str, unreached[:8])) + (", ..." if len(unreached) > 8 else "")
+            if self.directed:
+                raise InputError("formation.pinned", f"vehicles {listed} hear no pinned vehicle: each needs a path "
+                                                     "of edges [follower, predecessor] to one (pin more, e.g. "
+                                                     "pinned = \"lane-leaders\", or couple the lanes)")
+            raise InputError("formation.edges", f"the graph must be connected (the paper's Assumption 1): vehicles "
+                                                f"{listed} are not connected to a pinned vehicle")
+        return pairs
+
+    def _pinned(self, offsets) -> list[int]:
+        n = len(offsets)
+        if isinstance(self.pinned, str):
+            if self.pinned == "all":
+                return list(range(1, n + 1))
+            if self.pinned == "lane-leaders":
+                return [lane[0] for lane in lanes_of(offsets)]
+            raise InputError("formation.pinned", f"unknown rule {self.pinned!r}; give vehicle numbers or one of "
+                                                 f"{', '.join(map(repr, PINNED_RULES))}")
         if not self.pinned or not all(1 <= j <= n for j in self.pinned):
             raise InputError("formation.pinned", f"needs at least one vehicle number in 1..{n}")
-        if not _connected(n, seen):
-            raise InputError("formation.edges", "the graph must be connected (the paper's Assumption 1)")
-        return seen
+        if len(set(self.pinned)) != len(self.pinned):
+            raise InputError("formation.pinned", "lists a vehicle twice")
+        return list(self.pinned)
+
+
+def lanes_of(offsets: list[tuple[float, float]]) -> list[list[int]]:
+    """1-based vehicle numbers by lane: lanes in the order of their lateral offsets, each
+    front (largest longitudinal offset) first; vehicles of one lateral offset share a
+    lane."""
+    by_y: dict[float, list[int]] = {}
+    for k, (x, y) in enumerate(offsets, start=1):
+        by_y.setdefault(round(y, 6), []).append(k)
+    return [sorted(by_y[y], key=lambda k: (-offsets[k - 1][0], k)) for y in sorted(by_y)]
+
+
+def topology_edges(topology: str, offsets: list[tuple[float, float]],
+                   lane_coupling: str = "none") -> tuple[list[list[int]], bool]:
+    """(edges, directed) of a named topology for vehicles at these offsets. Directed
+    edges are [follower, predecessor]: the follower listens."""
+    n = len(offsets)
+    if topology == "ring":
+        if n < 3:
+            return [[1, 2]] if n == 2 else [], False
+        return [[k, k + 1] for k in range(1, n)] + [[n, 1]], False
+    directed = topology == "predecessor-follower"
+    lanes = lanes_of(offsets)
+    edges = []
+    for lane in lanes:
+        edges += [[b, a] for a, b in zip(lane, lane[1:])] if directed else [[a, b] for a, b in zip(lane, lane[1:])]
+    for left, right in zip(lanes, lanes[1:]):
+        ranks = {"none": 0, "leaders": 1, "beside": min(len(left), len(right))}[lane_coupling]
+        for a, b in zip(left[:ranks], right[:ranks]):
+            edges += [[a, b], [b, a]] if directed else [[a, b]]
+    return edges, directed
+
+
+def _unreached(n: int, edges, directed: bool, pinned) -> list[int]:
+    """Vehicles with no path to a pinned one (directed: along [listener, source])."""
+    heard_from: dict[int, set[int]] = {i: set() for i in range(1, n + 1)}
+    for a, b in edges:
+        heard_from[b].add(a)        # a listens to b: b's information reaches a
+        if not directed:
+            heard_from[a].add(b)
+    seen, todo = set(pinned), list(pinned)
+    while todo:
+        for j in heard_from[todo.pop()] - seen:
+            seen.add(j)
+            todo.append(j)
+    return [i for i in range(1, n + 1) if i not in seen]
 
 
 @dataclass
@@ -114,6 +243,8 @@ class RbfSection:
     width_scale: float = _RBF.width_scale
     gamma: float = _RBF.gamma
     sigma_leak_per_s: float = _RBF.sigma_leak_per_s
+    max_drift_mps2: float = _RBF.max_drift_mps2   # |W^T phi| never exceeds this (the weight ball)
+    adapt_period_s: float = _RBF.adapt_period_s   # the ECU adapts this often, with current data
 
     def validate(self) -> None:
         for name in ("nodes_x", "nodes_y"):
@@ -122,6 +253,8 @@ class RbfSection:
         _positive("controller.rbf.width_scale", self.width_scale)
         _non_negative("controller.rbf.gamma", self.gamma)
         _positive("controller.rbf.sigma_leak_per_s", self.sigma_leak_per_s)
+        _positive("controller.rbf.max_drift_mps2", self.max_drift_mps2)
+        _positive("controller.rbf.adapt_period_s", self.adapt_period_s)
 
 
 @dataclass
@@ -149,7 +282,9 @@ class TriggerSection:
     mu: float = _TRIGGER.mu
     fixed_delta: float = _TRIGGER.fixed_delta
     period_s: float = _TRIGGER.period_s
-    max_silence_s: float = 0.0   # heartbeat: fire at the latest after this long (0: never)
+    # heartbeat: a state broadcast at the latest after this long without one (0: never);
+    # below [bus].state_timeout_s, so a calm neighbour is not taken for a dead one
+    max_silence_s: float = 0.5
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -211,16 +346,96 @@ class BusSection:
 @dataclass
 class VehicleConfig:
     name: str = ""
-    mass_kg: float = _PLANT.mass_kg
+    mass_kg: float = _PLANT.mass_kg      # the controller's nominal mass, and the plant's unless:
+    plant_mass_kg: float = 0.0           # > 0: the plant's true mass (a model error); 0: = mass_kg
     offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
     initial_deviation_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
     initial_speed_deviation_mps: list[float] = field(default_factory=lambda: [0.0, 0.0])
 
+    @property
+    def plant_mass(self) -> float:
+        """The mass the plant FMU simulates [kg]: plant_mass_kg when given, else mass_kg."""
+        return self.plant_mass_kg if self.plant_mass_kg > 0 else self.mass_kg
+
     def validate(self, key: str) -> None:
         _positive(f"{key}.mass_kg", self.mass_kg)
+        _non_negative(f"{key}.plant_mass_kg", self.plant_mass_kg, "0 means the same as mass_kg")
         _pair(f"{key}.offset_m", self.offset_m)
+        lo, hi = STATE_POSY_RANGE_M
+        if not lo < self.offset_m[1] < hi:
+            raise InputError(f"{key}.offset_m", f"lateral offset {self.offset_m[1]:g} m lies outside {lo:g}..{hi:g} m, "
+                                                "the lateral positions a state frame carries")
         _pair(f"{key}.initial_deviation_m", self.initial_deviation_m)
         _pair(f"{key}.initial_speed_deviation_mps", self.initial_speed_deviation_mps)
+
+
+@dataclass
+class LayoutConfig:
+    """A compact platoon: `lanes` lanes of `per_lane` vehicles that expand into
+    [[vehicles]] at load time. Slots: longitudinal offset (per_lane - 1 - rank) x
+    spacing_m (rank 0 in front), lateral offset lane x lane_spacing_m. Vehicles are
+    numbered lane by lane, back and forth like the paper's square: lane 1 front to back,
+    lane 2 back to front, ... (so topology = "ring" runs down one lane and up the next).
+    Masses and initial deviations are drawn uniformly, seeded by the scenario's seed:
+    mass_kg +- mass_spread_kg, the offset from the slot within +- deviation_m per axis,
+    the longitudinal speed within +- speed_deviation_mps; vehicle 1 starts in its slot at
+    the reference speed. Zero spreads (the default) give every vehicle the same."""
+    lanes: int = 1
+    per_lane: int = 0
+    spacing_m: float = 12.0
+    lane_spacing_m: float = 12.0
+    mass_kg: float = _PLANT.mass_kg
+    mass_spread_kg: float = 0.0
+    deviation_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    speed_deviation_mps: float = 0.0
+
+    def validate(self) -> None:
+        if self.lanes < 1:
+            raise InputError("layout.lanes", f"must be >= 1 (got {self.lanes})")
+        if self.per_lane < 1:
+            raise InputError("layout.per_lane", f"needs the number of vehicles in each lane, >= 1 (got {self.per_lane})")
+        n = self.lanes * self.per_lane
+        if n > MAX_VEHICLES:
+            raise InputError("layout.per_lane", f"lanes x per_lane = {n} vehicles; at most {MAX_VEHICLES} (the DBC "
+                                                f"defines frames for {MAX_VEHICLES})")
+        _positive("layout.spacing_m", self.spacing_m)
+        _positive("layout.lane_spacing_m", self.lane_spacing_m)
+        lo, hi = STATE_POSY_RANGE_M
+        width = (self.lanes - 1) * self.lane_spacing_m
+        if width >= hi:
+            raise InputError("layout.lane_spacing_m", f"the lanes span {width:g} m sideways; a state frame carries "
+                                                      f"lateral positions in {lo:g}..{hi:g} m")
+        _positive("layout.mass_kg", self.mass_kg)
+        if not 0 <= self.mass_spread_kg < self.mass_kg:
+            raise InputError("layout.mass_spread_kg", f"must be >= 0 and below mass_kg (got {self.mass_spread_kg})")
+        for axis, d in enumerate(_pair("layout.deviation_m", self.deviation_m)):
+            _non_negative(f"layout.deviation_m[{axis}]", d, "a half-width")
+        _non_negative("layout.speed_deviation_mps", self.speed_deviation_mps, "a half-width")
+
+    def expand(self, seed: int) -> list[VehicleConfig]:
+        """The [[vehicles]] this layout stands for (validate() first)."""
+        rng = random.Random(seed)
+        out: list[VehicleConfig] = []
+        for lane in range(self.lanes):
+            ranks = range(self.per_lane) if lane % 2 == 0 else reversed(range(self.per_lane))
+            for rank in ranks:
+                # four draws per vehicle whatever the spreads, so one spread does not
+                # reshuffle the others
+                m, dx, dy, dv = (rng.uniform(-1.0, 1.0) for _ in range(4))
+                first = not out
+                out.append(VehicleConfig(
+                    name=f"AV{len(out) + 1}",
+                    mass_kg=round(self.mass_kg + m * self.mass_spread_kg, 1),
+                    offset_m=[(self.per_lane - 1 - rank) * self.spacing_m, lane * self.lane_spacing_m],
+                    initial_deviation_m=[0.0, 0.0] if first else
+                    [round(dx * self.deviation_m[0], 2), round(dy * self.deviation_m[1], 2)],
+                    initial_speed_deviation_mps=[0.0 if first else round(dv * self.speed_deviation_mps, 2), 0.0]))
+        return out
+
+
+# the [layout] key a [[vehicles]] key of an expanded layout comes from
+_LAYOUT_KEYS = {"initial_deviation_m": "layout.deviation_m", "initial_speed_deviation_mps": "layout.speed_deviation_mps",
+                "mass_kg": "layout.mass_kg", "offset_m": "layout.spacing_m"}
 
 
 @dataclass
@@ -239,13 +454,24 @@ class Scenario:
     plant: PlantSection = field(default_factory=PlantSection)
     bus: BusSection = field(default_factory=BusSection)
     vehicles: list[VehicleConfig] = field(default_factory=list)
+    layout: LayoutConfig | None = None    # expands into vehicles (validate)
 
     @property
     def n_steps(self) -> int:
         return int(round(self.duration_s / self.step_s))
 
     def validate(self) -> None:
-        """Every rule, in the order of the file; then the rules that join sections."""
+        """Every rule, in the order of the file; then the rules that join sections. A rule
+        broken by a vehicle a [layout] made names the layout's key it came from."""
+        try:
+            self._validate()
+        except InputError as exc:
+            if self.layout is None or not exc.key.startswith("vehicles["):
+                raise
+            key = _LAYOUT_KEYS.get(exc.key.rsplit(".", 1)[-1], "layout")
+            raise InputError(key, f"{exc.rule} ({exc.key} as [layout] drew it)") from None
+
+    def _validate(self) -> None:
         _positive("duration_s", self.duration_s)
         _positive("step_s", self.step_s)
         if self.step_s > self.duration_s:
@@ -263,9 +489,20 @@ class Scenario:
         self.trigger.validate()
         self.plant.validate()
         self.bus.validate()
+        if 0 < self.trigger.max_silence_s and self.trigger.max_silence_s >= self.bus.state_timeout_s:
+            raise InputError("trigger.max_silence_s", f"the heartbeat ({self.trigger.max_silence_s:g} s) must be "
+                             f"shorter than bus.state_timeout_s ({self.bus.state_timeout_s:g} s), or a calm "
+                             "vehicle is taken for a dead one; 0 disables it")
+        if self.layout is not None:
+            self.layout.validate()
+            expanded = self.layout.expand(self.seed)
+            # a second validate() finds the vehicles the first one expanded
+            if self.vehicles and self.vehicles != expanded:
+                raise InputError("layout", "[layout] and [[vehicles]] both give the vehicles; keep one of them")
+            self.vehicles = expanded
         n = len(self.vehicles)
         if n < 1:
-            raise InputError("vehicles", "needs at least one [[vehicles]] entry")
+            raise InputError("vehicles", "needs at least one [[vehicles]] entry (or a [layout])")
         if n > MAX_VEHICLES:
             raise InputError("vehicles", f"at most {MAX_VEHICLES} vehicles (the DBC defines frames for "
                                          f"{MAX_VEHICLES})")
@@ -285,28 +522,18 @@ class Scenario:
             if not vy[0] < v0[1] < vy[1]:
                 raise InputError(f"{key}.initial_speed_deviation_mps",
                                  f"initial lateral speed {v0[1]:g} m/s lies outside constraints.vy_mps {vy}")
-        for a, b in sorted(self.formation.validate(n)):
-            pa, pb = initial_position(self, a - 1), initial_position(self, b - 1)
-            d = math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+        for a, b in sorted(self.formation.validate([(v.offset_m[0], v.offset_m[1]) for v in self.vehicles])):
             va, vb = self.vehicles[a - 1], self.vehicles[b - 1]
-            if not sp[0] < d < sp[1]:
-                raise InputError(f"vehicles[{b - 1}].initial_deviation_m",
-                                 f"initial spacing {d:.2f} m between {va.name} and {vb.name} lies outside "
-                                 f"constraints.spacing_m {sp}")
+            # the slots first: a vehicle cannot start near a slot the bounds forbid
             da = math.hypot(va.offset_m[0] - vb.offset_m[0], va.offset_m[1] - vb.offset_m[1])
             if not sp[0] < da < sp[1]:
                 raise InputError("formation.edges", f"desired spacing {da:.2f} m of edge {a}-{b} lies outside "
                                                     f"constraints.spacing_m {sp}")
+            pa, pb = initial_position(self, a - 1), initial_position(self, b - 1)
+            d = math.hypot(pa[0] - pb[0], pa[1] - pb[1])
+            if not sp[0] < d < sp[1]:
+                raise InputError(f"vehicles[{b - 1}].initial_deviation_m",
+                                 f"initial spacing {d:.2f} m between {va.name} and {vb.name} lies outside "
+                                 f"constraints.spacing_m {sp}")
+        check_feasible(self)
 
-
-def _connected(n: int, edges) -> bool:
-    adj = {i: set() for i in range(1, n + 1)}
-    for a, b in edges:
-        adj[a].add(b)
-        adj[b].add(a)
-    seen, todo = {1}, [1]
-    while todo:
-        for j in adj[todo.pop()] - seen:
-            seen.add(j)
-            todo.append(j)
-    return len(seen) == n

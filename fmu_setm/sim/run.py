@@ -80,17 +80,21 @@ class BusStage:
 class EcuStage:
     """Every ECU: read the bus, sample the sensors, fire or not."""
 
+    # what is recorded of each ECU at every step, in this order
+    SIGNALS = ("z1_x_m", "z1_y_m", "z2_x", "z2_y", "v_star_x_mps", "v_star_y_mps",
+               "e_norm2", "z2_norm2", "w_norm")
+
     def __init__(self, ecus: list[Ecu], bus: BusStage):
         self.ecus = ecus
         self.bus = bus
-        # z1, z2, v* of every ECU at every step, as flat floats (see run_steps on why)
-        self.errors = array("d")
+        # flat floats, SIGNALS per ECU per step (see run_steps on why)
+        self.record = array("d")
         self.fired: list[tuple[int, int]] = []
 
     def after(self, k: int, t_s: float, rows) -> None:
         bus = self.bus
         poll = bus.pending or not bus.exclusive
-        keep = self.errors.extend
+        keep = self.record.extend
         for i, ecu in enumerate(self.ecus):
             o = rows[i]
             if poll:
@@ -102,10 +106,19 @@ class EcuStage:
             keep(e.z1)
             keep(e.z2)
             keep(e.v_star)
+            keep(ecu.last_trigger)
+            keep((ecu.law.net.norm,))
 
-    def errors_array(self) -> np.ndarray:
-        """(n + 1, N, 3, 2): z1, z2, v* per step and vehicle."""
-        return np.frombuffer(self.errors, dtype=np.float64).reshape(-1, len(self.ecus), 3, 2).copy()
+    def signals(self) -> dict[str, np.ndarray]:
+        """name -> (n + 1, N) of every recorded signal, and the trigger's e_norm,
+        threshold and sigma from the |e|^2 and |z2|^2 recorded."""
+        arr = np.frombuffer(self.record, dtype=np.float64).reshape(-1, len(self.ecus), len(self.SIGNALS))
+        out = {name: arr[:, :, j].copy() for j, name in enumerate(self.SIGNALS)}
+        e2, z2n2 = out.pop("e_norm2"), out.pop("z2_norm2")
+        cols = [ecu.trigger_signals(e2[:, i], z2n2[:, i]) for i, ecu in enumerate(self.ecus)]
+        for j, name in enumerate(("e_norm", "threshold", "sigma")):
+            out[name] = np.stack([c[j] for c in cols], axis=1)
+        return out
 
 
 def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tuple[str, str] | None = None,
@@ -145,21 +158,24 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
         if not np.isfinite(plant).all():
             bad = int(np.nonzero(~np.isfinite(plant).all(axis=(1, 2)))[0][0])
             raise SimulationError("plant", f"non-finite plant output at t={bad * dt:.3f} s")
-        errs = ecu_stage.errors_array()
+        recorded = ecu_stage.signals()
+        errs = {name: np.stack([recorded[f"{name}_{a}"] for a in axes], axis=2)
+                for name, axes in (("z1", ("x_m", "y_m")), ("z2", ("x", "y")), ("v_star", ("x_mps", "y_mps")))}
         sim_stats = _sim_stats(bus.sim) if bus.sim is not None else None
         frames_written = monitor.frames_written
         monitor.stop()
         if progress is not None:
             progress(n, n)
         return RunResult(
-            scenario=sc, t_s=np.arange(n + 1) * dt, plant=plant, z1=errs[:, :, 0], z2=errs[:, :, 1],
-            v_star=errs[:, :, 2], fired=events_array(ecu_stage.fired, n, n_veh),
+            scenario=sc, t_s=np.arange(n + 1) * dt, plant=plant, z1=errs["z1"], z2=errs["z2"],
+            v_star=errs["v_star"], fired=events_array(ecu_stage.fired, n, n_veh),
             applied=events_array(applied_steps(gateway, dt), n, n_veh),
             frames=monitor.frames, bus_frames=frames_written,
             ecu_stats=[e.stats for e in ecus], receiver_stats=[e.rx.stats() for e in ecus],
             gateway_stats=gateway.stats(), bus_config=cfg, log_path=log_path, fmu_path=fmu_path,
             neighbour_silences=[(t_s, e.vehicle, j) for e in ecus for (t_s, j) in e.stats.silences],
-            sim_stats=sim_stats)
+            sim_stats=sim_stats,
+            ecu_signals={name: recorded[name] for name in ("e_norm", "threshold", "sigma", "w_norm")})
 
 
 def applied_steps(gateway: Gateway, step_s: float) -> list[tuple[int, int]]:
@@ -183,6 +199,7 @@ def _sim_stats(sim: SimChannel) -> dict:
         "drops": dict(sim.stats.drops),
         "drops_by_id": dict(sim.stats.drops_by_id),
         "dropped_bits": sim.stats.dropped_bits,
+
         # queued, and the frame on the wire (not delivered by t_end, so not carried)
         "pending_bits": sum(frame_bits(e[0], bytes(e[3].data)) for nd in sim.nodes for e in nd.tx_heap)
         + (sim.in_flight[0].bits if sim.in_flight is not None else 0),
