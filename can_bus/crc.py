@@ -1,34 +1,22 @@
-"""CRC-8 SAE J1850 and the end-to-end protection CRC of the frames."""
+"""CRC-8 SAE J1850 and the end-to-end protection CRC of the frames.
+
+The CRC itself is crccheck's CRC-8/SAE-J1850 (width 8, poly 0x1D, init 0xFF, xorout
+0xFF, not reflected; crccheck comes with cantools). What stays here is what the frames
+make of it: the data id mixed in ahead of the payload. cantools' AUTOSAR E2E helpers
+(cantools.autosar.end_to_end) compute other CRCs: profile 2 is CRC-8/AUTOSAR (poly 0x2F)
+over the payload after byte 0 plus a one-byte data id, written into byte 0, and profile
+5 is a CRC-16; our frames carry a J1850 CRC over the 16-bit id and the payload in their
+last byte (the committed DBC and every logged frame).
+"""
 
 from __future__ import annotations
 
-CRC8_SAE_J1850_POLY = 0x1D
-CRC8_SAE_J1850_INIT = 0xFF
-CRC8_SAE_J1850_XOROUT = 0xFF
-
-
-def _make_table(poly: int) -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
-        table.append(crc)
-    return tuple(table)
-
-
-# A table turns the per-bit loop into one look-up per byte; frames are CRC'd on every send
-# and every receive, thousands of times per run.
-_TABLE = _make_table(CRC8_SAE_J1850_POLY)
+from crccheck.crc import Crc8SaeJ1850
 
 
 def crc8_sae_j1850(data: bytes) -> int:
     """CRC-8 SAE J1850 (poly 0x1D, init 0xFF, xorout 0xFF, not reflected)."""
-    crc = CRC8_SAE_J1850_INIT
-    table = _TABLE
-    for byte in data:
-        crc = table[crc ^ byte]
-    return crc ^ CRC8_SAE_J1850_XOROUT
+    return Crc8SaeJ1850.calc(data)
 
 
 def e2e_crc(data_id: int, payload_without_crc: bytes) -> int:
@@ -40,10 +28,4 @@ def e2e_crc(data_id: int, payload_without_crc: bytes) -> int:
     """
     if not 0 <= data_id <= 0xFFFF:
         raise ValueError(f"data id must fit 16 bits, got {data_id:#x}")
-    crc = CRC8_SAE_J1850_INIT
-    table = _TABLE
-    crc = table[crc ^ (data_id & 0xFF)]
-    crc = table[crc ^ (data_id >> 8)]
-    for byte in payload_without_crc:
-        crc = table[crc ^ byte]
-    return crc ^ CRC8_SAE_J1850_XOROUT
+    return Crc8SaeJ1850.calc(bytes((data_id & 0xFF, data_id >> 8)) + bytes(payload_without_crc))

@@ -6,11 +6,14 @@ import dataclasses
 import json
 import math
 import os
+import time
 from pathlib import Path
 
+from can_bus.log import log_epoch_problem
 from can_bus.timing import classic_bitrate_problem
 
 from .errors import InputError
+from .results.baseline import CANDIDATE_PERIODS_S, BaselineSearch, baseline_search, candidate
 from .results.compare import Comparison, comparison, headline
 from .results.summary import summarize
 from .results.trace import write_trace
@@ -43,10 +46,18 @@ def default_out_dir(sc: Scenario) -> Path:
 
 def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s: float | None = None,
         figures: bool = True, fmu_dir=None, progress=None, bitrate_bps: int | None = None,
-        realtime: float | None = None) -> dict:
+        realtime: float | None = None, log_epoch_s: float | str | None = None,
+        figures_progress=None) -> dict:
     """Run a scenario end to end; write summary.json, bus.log, trace.csv and the figures
     into out_dir (default results/<scenario>); return the summary. bitrate_bps overrides
-    the scenario's [bus].bitrate_bps (the simulated bus)."""
+    the scenario's [bus].bitrate_bps (the simulated bus). log_epoch_s: on a simulated
+    bus, bus.log is stamped with simulation time plus this many seconds (None: the fixed
+    can_bus.log.DEFAULT_LOG_EPOCH_S, 1e9 s, so runs compare bit for bit; "now": the wall
+    clock at the start, to the microsecond; a number: >= 0, finite; a number's text,
+    as the command line gives it, works too); summary["bus"]["log_epoch_s"] records it.
+    progress(done, total) follows the simulation steps, figures_progress(done, total)
+    the figures (called after each one)."""
+    epoch_s = _log_epoch_s(log_epoch_s)
     sc = scenario_with(scenario, bitrate_bps)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc)
     every_s = sc.trace_every_s if trace_every_s is None else trace_every_s
@@ -56,18 +67,36 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     bus_spec = parse_bus(bus)
     _prepare(out)
     result = run_scenario(sc, out, fmu_dir=Path(fmu_dir) if fmu_dir else None, bus_spec=bus_spec,
-                          progress=progress, realtime=realtime)
+                          progress=progress, realtime=realtime, log_epoch_s=epoch_s)
     summary = summarize(result)
     summary["realtime_speed"] = realtime
     summary["trace"] = {"file": "trace.csv", "every_s": every * sc.step_s,
                         "rows": write_trace(result, out / "trace.csv", every)}
     if figures:
         from .results.plots import write_figures  # matplotlib only when there is something to draw
-        summary["figures"] = write_figures(result, out)
+        summary["figures"] = write_figures(result, out, progress=figures_progress)
     else:
         summary["figures"] = []
     _write_summary(out, summary)
     return summary
+
+
+def _log_epoch_s(value) -> float | None:
+    """run()'s log_epoch_s as seconds (None stays None: the default epoch)."""
+    if value is None:
+        return None
+    if isinstance(value, str):
+        text = value.strip()
+        if text.lower() == "now":
+            return round(time.time(), 6)
+        try:
+            value = float(text)
+        except ValueError:
+            raise InputError("log_epoch_s", f"must be a number of seconds >= 0 or 'now', got {value!r}") from None
+    problem = log_epoch_problem(value)
+    if problem:
+        raise InputError("log_epoch_s", problem)
+    return round(float(value), 6)
 
 
 def _prepare(out: Path) -> None:
@@ -133,6 +162,33 @@ def compare(scenario="paper", out_dir=None, *, modes=None, fmu_dir=None, progres
         rows[m] = headline(s)
     result = comparison(sc.name, rows)
     _write_json(out / "compare.json", result)
+    return result
+
+
+def find_baseline(scenario="paper", out_dir=None, *, periods=CANDIDATE_PERIODS_S, fmu_dir=None,
+                  progress_factory=None, bitrate_bps: int | None = None) -> BaselineSearch:
+    """The cheapest periodic baseline on the scenario's bus: the periodic rule
+    ([trigger] mode = "periodic") at each period of `periods` [s]; the longest one whose
+    run settles, breaks no bound and offers the bus at most 100 % is baseline_period_s
+    (None if none does). Writes baseline.json and a folder per period into out_dir
+    (default results/<scenario>/baseline); progress_factory(period_s) gives each run's
+    progress callable."""
+    sc = scenario_with(scenario, bitrate_bps)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "baseline"
+    periods = sorted({float(p) for p in periods})
+    if not periods or not all(math.isfinite(p) and p > 0 for p in periods):
+        raise InputError("periods", f"need periods > 0 s (got {periods})")
+    _prepare(out)
+    fmu_dir = Path(fmu_dir) if fmu_dir else out / "fmus"
+    rows = []
+    for p in periods:
+        variant = dataclasses.replace(sc, trigger=dataclasses.replace(sc.trigger, mode="periodic", period_s=p))
+        progress = progress_factory(p) if progress_factory else None
+        s = run(variant, out / f"periodic-{1000 * p:g}ms", figures=False, fmu_dir=fmu_dir, progress=progress)
+        h = headline(s)
+        rows.append(candidate(p, h))
+    result = baseline_search(sc.name, sc.duration_s, h["bitrate_bps"], rows)
+    _write_json(out / "baseline.json", result)
     return result
 
 

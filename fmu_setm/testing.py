@@ -1,7 +1,7 @@
 """pytest fixtures for HIL-style tests against a CAN bus (send frames through rig.bus,
 lose frames at the rig's gateway with drop=[(frame_id, from_s, to_s)], assert on the
 frames that come back and their deadlines with rig.expect) (a pytest plugin: installed
-with the package, active in every pytest run, defining fixtures only).
+with the package, so loaded in every pytest run of an environment that has it).
 
     def test_commands_keep_coming(can_rig):
         rig = can_rig("my_scenario.toml", speed=0.1)
@@ -13,6 +13,11 @@ with the package, active in every pytest run, defining fixtures only).
 The rig and every ECU run as their own processes (`fmu-setm rig`, `fmu-setm ecu`) on the
 given buses; the test gets a bus of its own on the formation channel (`rig.bus`) to send
 frames into the run or watch what comes back.
+
+In a pytest run that never asks for `can_rig` the plugin does nothing but register the
+fixture and its marker `vcan`: no options, no output, no hooks beyond pytest_configure,
+and nothing heavy imported (python-can, cantools and the package's runtime load when a
+test first uses the fixture).
 """
 
 from __future__ import annotations
@@ -26,9 +31,14 @@ from pathlib import Path
 
 import pytest
 
-from can_bus.bus import open_bus, parse_bus_spec
-from can_bus.codec import FrameCodec
-from can_bus.dbc import CLOCK_FRAME_ID
+VCAN_MARKER = "vcan: needs SocketCAN channels vcan0 and vcan1 (a kernel with vcan; CI boots one)"
+
+
+def pytest_configure(config):
+    """Register the marker of the tests that use can_rig (once: a project may declare it
+    in its own configuration as well)."""
+    if not any(line.split(":")[0].strip() == "vcan" for line in config.getini("markers")):
+        config.addinivalue_line("markers", VCAN_MARKER)
 
 
 def socketcan_available(*channels: str) -> str | None:
@@ -47,6 +57,10 @@ def socketcan_available(*channels: str) -> str | None:
 class Rig:
     def __init__(self, scenario: str, out: Path, bus: str, sensor_bus: str, speed: float,
                  vehicles: int, drop=(), env=None):
+        # loaded here, not with the plugin: a test run that never uses can_rig loads none
+        from can_bus.bus import open_bus, parse_bus_spec
+        from can_bus.dbc import CLOCK_FRAME_ID
+
         self.out = out
         self.logs = {}
         cmd = [sys.executable, "-m", "fmu_setm"]
@@ -81,6 +95,8 @@ class Rig:
 
     def wait_until(self, t_s: float, within_s: float = 600.0) -> None:
         """Block until the rig's clock has passed simulation time t_s."""
+        from can_bus.codec import FrameCodec
+
         codec = FrameCodec()
         deadline = time.monotonic() + within_s
         while (left := deadline - time.monotonic()) > 0:

@@ -1,6 +1,11 @@
 """The simulated bus: arbitration, exact frame time, delivery at end of frame, queues."""
 
+import re
+import subprocess
+import sys
+import time
 import uuid
+from pathlib import Path
 
 import can
 import pytest
@@ -130,3 +135,110 @@ def test_latency_is_queueing_plus_transmission(channel):
     assert tr[0x100].start_s == 0.0
     assert tr[0x101].start_s == pytest.approx(tr[0x100].bits * BIT_S)
     assert tr[0x101].delivered_s - tr[0x101].queued_s > tr[0x100].delivered_s - tr[0x100].queued_s
+
+
+# ---- driving a channel: the README's snippet, and clock="wall" --------------------------
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+
+def readme_snippet(after: str) -> str:
+    """The first indented code block after the paragraph that starts with `after`."""
+    text = README.read_text(encoding="utf-8")
+    start = text.index(after)
+    block = re.search(r"\n\n((?:    .*\n|\n)+)", text[start:])
+    return "\n".join(line[4:] for line in block.group(1).splitlines())
+
+
+def test_the_readme_simbus_snippet_runs_as_written():
+    code = readme_snippet("A `simbus` channel delivers nothing")
+    assert 'can.Bus(interface="simbus"' in code and 'clock="wall"' in code and ".advance(" in code
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stderr == ""                      # every bus shut down, nothing warned
+    # what the snippet's comments say it prints
+    assert proc.stdout.splitlines() == ["None", "0.000144", "0x123 [1, 2, 3]"]
+    assert (frame_bits(0x123, b"\x01\x02\x03") - IFS_BITS) * BIT_S == pytest.approx(0.000144)
+
+
+@pytest.fixture
+def wall_channel():
+    name = f"wall-{uuid.uuid4().hex[:8]}"
+    nodes = []
+
+    def node(**kw):
+        b = can.Bus(interface="simbus", channel=name, bitrate=BITRATE, clock="wall", **kw)
+        nodes.append(b)
+        return b
+
+    yield name, node
+    for b in nodes:
+        b.shutdown()
+    SimChannel.discard(name)
+
+
+def test_a_wall_clock_channel_delivers_by_itself_after_the_frame_time(wall_channel):
+    name, node = wall_channel
+    a, rx = node(), node()
+    data = b"\x00" * 8
+    on_wire = (frame_bits(0x10, data) - IFS_BITS) * BIT_S
+    sent_at = SimChannel.get(name).wall_s()
+    a.send(msg(0x10, data, 123.0))                # the timestamp is ignored: queued now
+    got = rx.recv(1.0)
+    assert got is not None and got.arbitration_id == 0x10
+    received_at = SimChannel.get(name).wall_s()
+    # stamped with its end of frame on the channel's clock, not before it could arrive
+    assert sent_at + on_wire <= got.timestamp <= received_at
+    assert got.timestamp < 1.0
+
+
+def test_a_wall_clock_recv_waits_for_its_timeout_when_nothing_comes(wall_channel):
+    _, node = wall_channel
+    rx = node()
+    t0 = time.monotonic()
+    assert rx.recv(0.05) is None
+    assert time.monotonic() - t0 >= 0.05
+
+
+def test_a_wall_clock_channel_serves_a_notifier_thread_in_order_and_in_time(wall_channel):
+    name, node = wall_channel
+    a, rx = node(tx_queue_depth=64), node()
+    reader = can.BufferedReader()
+    notifier = can.Notifier(rx, [reader], timeout=0.01)
+    try:
+        for k in range(50):
+            a.send(msg(0x100 + k % 8, bytes([k]), 0.0))
+        got = []
+        deadline = time.monotonic() + 5.0
+        while len(got) < 50 and time.monotonic() < deadline:
+            m = reader.get_message(0.1)
+            if m is not None:
+                got.append(m)
+    finally:
+        notifier.stop()
+    assert len(got) == 50
+    assert sorted(m.data[0] for m in got) == list(range(50))
+    # one identifier's frames leave in the order they were queued
+    for fid in range(0x100, 0x108):
+        seq = [m.data[0] for m in got if m.arbitration_id == fid]
+        assert seq == sorted(seq)
+    # queued faster than the bus carries them: back to back on the wire
+    stamps = [m.timestamp for m in got]
+    assert stamps == sorted(stamps)
+    assert stamps[-1] - stamps[0] >= 49 * frame_bits(0x100, b"\x00") * BIT_S * 0.99
+
+
+def test_one_clock_per_channel_and_no_manual_advance_on_a_wall_clock(wall_channel):
+    name, node = wall_channel
+    node()
+    with pytest.raises(ValueError, match="one clock per bus"):
+        can.Bus(interface="simbus", channel=name, clock="sim")
+    joined = can.Bus(interface="simbus", channel=name)   # no clock given: joins the wall clock
+    try:
+        assert SimChannel.get(name).clock == "wall"
+    finally:
+        joined.shutdown()
+    with pytest.raises(ValueError, match="wall clock"):
+        SimChannel.get(name).advance(1.0)
+    with pytest.raises(ValueError, match="clock must be one of"):
+        can.Bus(interface="simbus", channel=f"bad-{uuid.uuid4().hex[:8]}", clock="tai")

@@ -49,6 +49,8 @@ def test_summary_has_the_documented_keys(short_run):
 def test_frame_counts_agree_with_the_log_read_by_python_can(short_run):
     sc, out, s = short_run
     msgs = list(can.LogReader(str(out / "bus.log")))
+    epoch = s["bus"]["log_epoch_s"]
+    assert epoch == 1_000_000_000.0                      # the fixed default
     assert len(msgs) == s["bus"]["frames"] == sum(v["frames_sent"] for v in s["vehicles"])
     for i, v in enumerate(s["vehicles"]):
         acts = [m for m in msgs if m.arbitration_id == actuator_frame_id(i + 1)]
@@ -57,12 +59,13 @@ def test_frame_counts_agree_with_the_log_read_by_python_can(short_run):
         assert v["frames_sent"] == len(acts) + len(states)
         assert 0 < v["control_updates"] < sc.n_steps          # event-triggered, not periodic
         gaps = [b.timestamp - a.timestamp for a, b in zip(acts, acts[1:])]
-        assert min(gaps) == pytest.approx(v["min_inter_event_s"])
-    # stamped with simulation time at each frame's end: inside the run, and no two
-    # frames overlap on the wire (each needs its exact length at 500 kbit/s)
-    assert all(0.0 < m.timestamp <= sc.duration_s for m in msgs)
+        # the log counts microseconds, near 1e9 s
+        assert min(gaps) == pytest.approx(v["min_inter_event_s"], abs=1e-6)
+    # stamped with simulation time at each frame's end plus the epoch: inside the run,
+    # and no two frames overlap on the wire (each needs its exact length at 500 kbit/s)
+    assert all(0.0 < m.timestamp - epoch <= sc.duration_s for m in msgs)
     for a, b in zip(msgs, msgs[1:]):
-        assert b.timestamp - a.timestamp >= (frame_bits(b.arbitration_id, bytes(b.data)) - 3) / 500_000 - 1e-9
+        assert b.timestamp - a.timestamp >= (frame_bits(b.arbitration_id, bytes(b.data)) - 3) / 500_000 - 1e-6
 
 
 def test_log_is_read_by_can_utils(short_run):

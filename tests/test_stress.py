@@ -72,9 +72,12 @@ def test_each_stress_scenario_loads_and_binds_one_thing_with_the_default_gains(n
                                                              default.kd_per_s, default.rbf)
     if name != "stress-catchup":
         assert k.max_relative_speed_mps == default.max_relative_speed_mps
-    # everything not made to bind is the paper's
+    # everything not made to bind is the paper's (but the periodic baseline the paper
+    # records, measured on its own 50 s run)
+    import dataclasses
+    trigger = dataclasses.replace(paper.trigger, baseline_period_s=sc.trigger.baseline_period_s)
     assert (sc.step_s, sc.seed, sc.formation, sc.plant, sc.bus, sc.trigger) == \
-        (paper.step_s, paper.seed, paper.formation, paper.plant, paper.bus, paper.trigger)
+        (paper.step_s, paper.seed, paper.formation, paper.plant, paper.bus, trigger)
     assert [v.mass_kg for v in sc.vehicles] == [v.mass_kg for v in paper.vehicles]
 
 

@@ -2,6 +2,7 @@
 (rig plus four ECU processes) and an ECU killed midway. Skipped, with the reason, where
 the kernel has no vcan; CI boots a guest kernel that has it (.ci/vcan-tests)."""
 
+import re
 import shutil
 import signal
 import subprocess
@@ -17,6 +18,7 @@ from fmu_setm.scenario import load_scenario
 from fmu_setm.testing import socketcan_available
 
 HIL = Path(__file__).parent / "data" / "hil.toml"
+README = Path(__file__).resolve().parents[1] / "README.md"
 pytestmark = [pytest.mark.vcan,
               pytest.mark.skipif(socketcan_available("vcan0", "vcan1") is not None,
                                  reason=str(socketcan_available("vcan0", "vcan1")))]
@@ -62,6 +64,53 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path):
     assert s["constraints"]["violations"] == 0
 
 
+def _candump_lines(text):
+    """(stamp in whole microseconds, channel, id, data) of each candump -l/-L line."""
+    out = []
+    for line in text.splitlines():
+        stamp, channel, frame = line.split()[:3]
+        sec, usec = stamp.strip("()").split(".")
+        fid, data = frame.split("#")
+        out.append((int(sec) * 1_000_000 + int(usec), channel, int(fid, 16), bytes.fromhex(data)))
+    return out
+
+
+def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path):
+    """A simulated run's bus.log (simulation time on the 1e9 s epoch) replayed with its
+    own timing by canplayer (vcan0=can0) while candump -L captures it: every frame, in
+    order, never ahead of the log's timing and spread over the log's span."""
+    import dataclasses
+    import json
+
+    from fmu_setm import api
+    candump, canplayer = shutil.which("candump"), shutil.which("canplayer")
+    assert candump and canplayer, "can-utils must be installed where vcan tests run"
+    sc = dataclasses.replace(load_scenario(str(HIL)), duration_s=2.0)
+    s = api.run(sc, tmp_path / "run", figures=False)
+    assert s["bus"]["time_base"] == "simulation" and s["bus"]["log_epoch_s"] == 1e9
+    logged = _candump_lines((tmp_path / "run" / "bus.log").read_text())
+    assert len(logged) == s["bus"]["frames"] > 500
+    with open(tmp_path / "captured.log", "w") as out:
+        cap = subprocess.Popen([candump, "-L", "vcan0"], stdout=out, stderr=subprocess.PIPE)
+        time.sleep(1.0)
+        play = subprocess.run([canplayer, "-I", str(tmp_path / "run" / "bus.log"), "vcan0=can0"],
+                              capture_output=True, text=True, timeout=120)
+        time.sleep(1.0)
+        cap.send_signal(signal.SIGINT)
+        cap.wait(10)
+    assert play.returncode == 0, play.stderr
+    captured = _candump_lines((tmp_path / "captured.log").read_text())
+    assert [(c, i, d) for _, c, i, d in captured] == [("vcan0", i, d) for _, _, i, d in logged]
+    # timing: canplayer sends a frame once its time since the first frame has come
+    # (polling every 1 ms); a guest kernel without KVM may run late, never early
+    log_rel = [t - logged[0][0] for t, *_ in logged]
+    cap_rel = [t - captured[0][0] for t, *_ in captured]
+    late_us = [c - l for c, l in zip(cap_rel, log_rel)]
+    assert min(late_us) > -5_000, min(late_us)
+    assert max(late_us) < 1_000_000, max(late_us)
+    assert cap_rel[-1] >= log_rel[-1] - 5_000
+
+
 def test_split_run_matches_the_in_process_run(can_rig, in_process):
     rig = can_rig(str(HIL), speed=0.1)
     first = rig.expect(0x081, within_s=300.0)         # AV1's first command reaches the bus
@@ -80,12 +129,36 @@ def test_split_run_matches_the_in_process_run(can_rig, in_process):
         assert rep["events"] == s["vehicles"][n - 1]["control_updates"]
 
 
-def test_killing_one_ecu_is_noticed_and_survived(can_rig):
-    rig = can_rig(str(HIL), speed=0.1)
-    rig.expect(0x083, within_s=300.0)
-    rig.wait_until(2.0)                   # midway, once the formation has settled
-    rig.kill(3)
-    s = rig.wait()
+def readme_example(after: str) -> str:
+    """The first indented code block after the README paragraph that starts with `after`,
+    dedented, on its own line numbers in README.md (a failure points at the README)."""
+    text = README.read_text(encoding="utf-8")
+    start = text.index(after)
+    block = re.search(r"\n\n((?:    .*\n|\n)+)", text[start:])
+    first_line = text.count("\n", 0, start + block.start(1)) + 1
+    return "\n" * (first_line - 1) + "\n".join(line[4:] for line in block.group(1).splitlines())
+
+
+def test_killing_one_ecu_is_noticed_and_survived(can_rig, tmp_path, monkeypatch):
+    """The README's can_rig example as written, on the scenario file it names (hil.toml's
+    content as my_scenario.toml in the working directory): ECU_3 killed at 2 s and no
+    constraint violated. Then what the neighbours and the rig said about it."""
+    code = readme_example("For your own HIL-style tests")
+    assert 'can_rig("my_scenario.toml"' in code and "rig.wait_until(2.0)" in code and "rig.kill(3)" in code
+    (tmp_path / "my_scenario.toml").write_text(HIL.read_text())
+    monkeypatch.chdir(tmp_path)
+    rigs = []
+
+    def can_rig_seen(*args, **kwargs):
+        rigs.append(can_rig(*args, **kwargs))
+        return rigs[-1]
+
+    namespace = {}
+    exec(compile(code, str(README), "exec"), namespace)
+    [example] = [f for name, f in namespace.items() if name.startswith("test_") and callable(f)]
+    example(can_rig_seen)                 # the README's own assertion: no violation
+    [rig] = rigs
+    s = rig.wait()                        # ended already: its summary again
     for n in (1, 2, 4):
         assert rig.ecus[n].returncode == 0, rig.log(n)
     assert rig.rig.returncode == 0, rig.log("rig")

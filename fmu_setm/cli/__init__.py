@@ -17,6 +17,7 @@ import sys
 import threading
 import traceback
 
+from fmu_setm import __version__
 from fmu_setm.errors import SetmError
 from fmu_setm.cli import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario, stress
 
@@ -65,7 +66,9 @@ def _add_debug(parser: argparse.ArgumentParser, top: bool) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="fmu-setm", description="Switched event-triggered formation control "
                      "of a vehicle platoon: plant FMUs, ECUs on a CAN bus.")
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser.add_argument("--version", action="version", version=f"fmu-setm {__version__}")
+    # not required: without a command main() prints the whole usage, not argparse's one line
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for mod in SUBCOMMANDS:
         mod.add_parser(sub)
     _add_debug(parser, top=True)
@@ -129,6 +132,11 @@ def _noting_ctrl_c(pressed: list):
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    if getattr(args, "command", None) is None:
+        # no command: the usage and every command, on stderr, exit 2 (a usage error, as
+        # argparse ends every other one)
+        parser.print_help(sys.stderr)
+        return 2
     debug = getattr(args, "debug", False)
     pressed: list = []
     try:

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import argparse
 import sys
 from pathlib import Path
 
 from fmu_setm import api
+from fmu_setm.errors import InputError
 from fmu_setm.sim.buses import parse_bus
 from fmu_setm.cli.progress import ProgressBar
-from fmu_setm.cli.table import fmt, render
+from fmu_setm.cli.table import fmt, render, wrap
+from fmu_setm.results.summary import PERIODIC_RATE_HZ
 
 
 def add_parser(sub):
@@ -24,6 +27,10 @@ def add_parser(sub):
                    help="pace the run to the wall clock, SPEED times real time (default 1); "
                         "without it the run goes as fast as it can")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--log-epoch", type=_log_epoch, metavar="SECONDS|now",
+                   help="stamp bus.log with simulation time plus SECONDS (default 1000000000, "
+                        "fixed so runs compare bit for bit; 'now': the wall clock at the start); "
+                        "summary.json's bus.log_epoch_s records it; simulated buses only")
     p.set_defaults(func=main)
 
 
@@ -37,38 +44,69 @@ def main(args) -> int:
               "kernel's clock, so their spacing is not the simulated timing (--realtime paces the run)",
               file=sys.stderr)
     s = api.run(sc, out, bus=args.bus, trace_every_s=every, figures=not args.no_figures,
-                progress=ProgressBar(f"run {sc.name}"), realtime=args.realtime)
+                progress=ProgressBar(f"run {sc.name}"), realtime=args.realtime, log_epoch_s=args.log_epoch,
+                figures_progress=ProgressBar(f"figures {sc.name}", unit="fig"))
     print(report(s))
     print(f"\nwrote {out}/: summary.json, {s['bus']['log']}, trace.csv"
           + (f", {len(s['figures'])} figures" if s["figures"] else ""))
     return 0
 
 
+def _log_epoch(text: str) -> float:
+    # checked here, so a bad value is argparse's one line naming --log-epoch
+    try:
+        return api._log_epoch_s(text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(exc.rule) from None
+
+
 def report(s: dict) -> str:
-    headers = ["vehicle", "updates", "frames", "reduction %", "settling s", "min spacing m",
-               "vx margin lo/hi m/s", "vy margin lo/hi m/s", "min IET s", "mean IET s", "peak accel m/s2"]
-    rows = []
+    """The run's tables and notes, every line within WIDTH columns (summary.json has
+    every number): communication per vehicle, then motion per vehicle."""
+    base_s = s["baseline_period_s"]
+    second = abs(base_s * PERIODIC_RATE_HZ - 1.0) > 1e-9   # a baseline other than 1 kHz
+    comm_headers = ["vehicle", "updates", "frames", "reduction vs 1 kHz %"] \
+        + ([f"vs {_period(base_s)} periodic %"] if second else []) + ["min IET s", "mean IET s"]
+    motion_headers = ["vehicle", "settling s", "min spacing m", "vx margin lo/hi m/s",
+                      "vy margin lo/hi m/s", "peak accel m/s2"]
+    comm, motion = [], []
     for v in s["vehicles"]:
-        rows.append([v["name"], v["control_updates"], v["frames_sent"], v["reduction_pct"],
-                     v["settling_time_s"], v["min_spacing_m"],
-                     f"{fmt(v['vx_margin_low_mps'], 2)}/{fmt(v['vx_margin_high_mps'], 2)}",
-                     f"{fmt(v['vy_margin_low_mps'], 2)}/{fmt(v['vy_margin_high_mps'], 2)}",
-                     v["min_inter_event_s"], v["mean_inter_event_s"], v["peak_accel_mps2"]])
+        comm.append([v["name"], v["control_updates"], v["frames_sent"], v["reduction_pct"]]
+                    + ([v["reduction_vs_baseline_pct"]] if second else [])
+                    + [v["min_inter_event_s"], v["mean_inter_event_s"]])
+        motion.append([v["name"], v["settling_time_s"], v["min_spacing_m"],
+                       f"{fmt(v['vx_margin_low_mps'], 2)}/{fmt(v['vx_margin_high_mps'], 2)}",
+                       f"{fmt(v['vy_margin_low_mps'], 2)}/{fmt(v['vy_margin_high_mps'], 2)}",
+                       v["peak_accel_mps2"]])
+    if second:
+        which = (f"reduction: fewer control updates than a periodic controller. vs 1 kHz: at 1 kHz "
+                 f"({s['periodic_updates']} updates), the paper's baseline; vs {_period(base_s)} periodic: "
+                 f"at {_period(base_s)} ({s['baseline_updates']} updates), the slowest periodic rate that "
+                 "settles on this bus ([trigger] baseline_period_s)")
+    else:
+        which = (f"reduction: fewer control updates than a 1 kHz periodic controller "
+                 f"({s['periodic_updates']} updates); no slower periodic baseline recorded for this "
+                 "scenario ([trigger] baseline_period_s; fmu-setm compare --find-baseline finds it)")
     f, c, b = s["formation"], s["constraints"], s["bus"]
-    lines = [f"scenario {s['scenario']}: {s['duration_s']:g} s at {s['step_s'] * 1000:g} ms, trigger "
-             f"{s['trigger']['mode']}; reduction against a 1 kHz periodic controller "
-             f"({s['periodic_updates']} updates)", "", render(headers, rows), "",
-             f"formation: error < {f['threshold_m']} m from {fmt(f['settling_time_s'])} s on "
-             f"(max after that {fmt(f['max_error_after_settling_m'])} m), final {fmt(f['final_error_m'], 4)} m",
-             f"constraints: {c['violations']} violations; spacing {fmt(c['min_spacing_m'])}..{fmt(c['max_spacing_m'])} m "
-             f"in {c['spacing_bounds_m']}; speeds vx in {c['speed_bounds_mps']['vx']}, vy in {c['speed_bounds_mps']['vy']}",
-             f"bus: {b['frames']} frames on {b['interface']}:{b['channel']} ({b['time_base']} time), "
-             f"gateway drops crc/counter {b['gateway']['drops_crc']}/{b['gateway']['drops_counter']}",
-             f"bus load at {b['bitrate_bps'] / 1000:g} kbit/s: mean {b['load_pct_mean']:.2f} %, peak "
-             f"{b['load_pct_peak_10ms']:.1f} % (10 ms) / {b['load_pct_peak_1s']:.1f} % (1 s); "
-             + (f"latency min/mean/p99/max {_ms(b['latency_s'])} ms; queue drops {b['drops']}"
-                if b["latency_s"] else "latency not modelled on this bus")]
+    notes = [
+        f"formation: error < {f['threshold_m']} m from {fmt(f['settling_time_s'])} s on "
+        f"(max after that {fmt(f['max_error_after_settling_m'])} m), final {fmt(f['final_error_m'], 4)} m",
+        f"constraints: {c['violations']} violations; spacing {fmt(c['min_spacing_m'])}..{fmt(c['max_spacing_m'])} m "
+        f"in {c['spacing_bounds_m']}; speeds vx in {c['speed_bounds_mps']['vx']}, vy in {c['speed_bounds_mps']['vy']}",
+        f"bus: {b['frames']} frames on {b['interface']}:{b['channel']} ({b['time_base']} time), "
+        f"gateway drops crc/counter {b['gateway']['drops_crc']}/{b['gateway']['drops_counter']}",
+        f"bus load at {b['bitrate_bps'] / 1000:g} kbit/s: mean {b['load_pct_mean']:.2f} %, peak "
+        f"{b['load_pct_peak_10ms']:.1f} % (10 ms) / {b['load_pct_peak_1s']:.1f} % (1 s); "
+        + (f"latency min/mean/p99/max {_ms(b['latency_s'])} ms; queue drops {b['drops']}"
+           if b["latency_s"] else "latency not modelled on this bus")]
+    lines = [wrap(f"scenario {s['scenario']}: {s['duration_s']:g} s at {s['step_s'] * 1000:g} ms, "
+                  f"trigger {s['trigger']['mode']}"), "", wrap(which), "",
+             render(comm_headers, comm), "", render(motion_headers, motion), ""] + [wrap(n) for n in notes]
     return "\n".join(lines)
+
+
+def _period(period_s: float) -> str:
+    return f"{1000 * period_s:g} ms"
 
 
 def _ms(lat: dict) -> str:

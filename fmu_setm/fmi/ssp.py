@@ -7,10 +7,15 @@ ssd:/ssc:/ssv:/osp: literally and needs a connector type on every connector and 
 size in the OSP annotation of the default experiment; fmpy's simulate_ssp ignores the
 ssd's parameter bindings (they go in as its parameter_set argument, see
 fmpy_parameter_set) and cannot set String parameters.
+
+Reading goes through fmpy's SSD reader (fmpy.ssp.ssd.read_ssd) for what it reads, with
+the rest of the document read here (see read_ssp). Writing is ours: fmpy has no SSD or
+OSP writer, and the two files must carry the libcosim conventions above.
 """
 
 from __future__ import annotations
 
+import io
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -149,44 +154,60 @@ def write_ssp(system: SystemStructure, path: Path, fmu_dir: Path) -> Path:
 
 def read_ssp(path) -> SystemStructure:
     """The system structure of a .ssp archive (or of an unzipped SystemStructure.ssd)
-    written in the shape above: one system, FMU components, inline parameter values."""
+    written in the shape above: one system, FMU components, inline parameter values.
+
+    fmpy's read_ssd reads it (checked against the SSP 1.0 schema): the components, their
+    connectors, the parameter bindings and the connections. What fmpy's reader leaves
+    out is read here from the same document: the type of each connector (ssc:Real,
+    ssc:Integer, ...; fmpy keeps name and kind only), the DefaultExperiment (start and
+    stop time) and the step size in its OSP annotation.
+    """
+    from fmpy.ssp.ssd import Component as FmpyComponent, read_ssd
+
     path = Path(path)
     try:
         if path.suffix == ".ssp":
             with zipfile.ZipFile(path) as z:
                 text = z.read(SSD_NAME).decode("utf-8")
+            archive = path
         else:
             text = path.read_text(encoding="utf-8")
+            # fmpy reads an SSD only out of an archive: hand it one in memory
+            archive = io.BytesIO()
+            with zipfile.ZipFile(archive, "w") as z:
+                z.writestr(SSD_NAME, text)
         root = ET.fromstring(text)
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError) as exc:
         raise InputError(str(path), f"not a readable SSP ({exc}); give the .ssp that "
                                    "`fmu-setm export` wrote") from None
-    sys_el = root.find("ssd:System", NS)
-    if sys_el is None:
+    if root.find("ssd:System", NS) is None:
         raise InputError(str(path), "the SSD has no ssd:System")
+    try:
+        ssd = read_ssd(archive)
+    except Exception as exc:  # fmpy raises a bare Exception for a schema violation, lxml its own
+        raise InputError(str(path), f"not a valid SSP 1.0 system structure ({exc})") from None
+    types = {(comp.get("name"), conn.get("name")):
+             next((k for k in KINDS if conn.find(f"ssc:{k}", NS) is not None), "Real")
+             for comp in root.findall("ssd:System/ssd:Elements/ssd:Component", NS)
+             for conn in comp.findall("ssd:Connectors/ssd:Connector", NS)}
     components = []
-    for el in sys_el.findall("ssd:Elements/ssd:Component", NS):
-        source = el.get("source", "")
-        c = Component(el.get("name"), source.split("/")[-1])
-        for conn in el.findall("ssd:Connectors/ssd:Connector", NS):
-            kind = next((k for k in KINDS if conn.find(f"ssc:{k}", NS) is not None), "Real")
-            c.connectors.append((conn.get("name"), conn.get("kind"), kind))
-        for p in el.findall("ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/"
-                            "ssv:ParameterSet/ssv:Parameters/ssv:Parameter", NS):
-            for kind in KINDS:
-                v = p.find(f"ssv:{kind}", NS)
-                if v is not None:
-                    c.parameters.append((p.get("name"), kind, _parse(kind, v.get("value"))))
+    for el in ssd.system.elements:
+        if not isinstance(el, FmpyComponent):
+            continue
+        c = Component(el.name, (el.source or "").split("/")[-1])
+        c.connectors = [(k.name, k.kind, types.get((el.name, k.name), "Real")) for k in el.connectors]
+        c.parameters = [(p.name, p.type, _parse(p.type, p.value))
+                        for binding in el.parameterBindings for pset in binding.parameterValues
+                        for p in pset.parameters if p.type in KINDS]
         components.append(c)
-    connections = [Connection(k.get("startElement"), k.get("startConnector"), k.get("endElement"),
-                              k.get("endConnector"))
-                   for k in sys_el.findall("ssd:Connections/ssd:Connection", NS)]
+    connections = [Connection(k.startElement, k.startConnector, k.endElement, k.endConnector)
+                   for k in ssd.system.connections]
     exp = root.find("ssd:DefaultExperiment", NS)
     algo = root.find(".//osp:FixedStepAlgorithm", NS)
     start = float(exp.get("startTime", 0.0)) if exp is not None else 0.0
     stop = float(exp.get("stopTime", 1.0)) if exp is not None else 1.0
     step = float(algo.get("baseStepSize")) if algo is not None else (stop - start) / 100
-    return SystemStructure(sys_el.get("name", ""), components, connections, start, stop, step)
+    return SystemStructure(ssd.system.name or "", components, connections, start, stop, step)
 
 
 def _parse(kind: str, text: str):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from can_bus import fmi_frames
 from can_bus.dbc import actuator_name, state_name
+from can_bus.log import DEFAULT_LOG_EPOCH_S
 
 from ..nodes.sensors import SENSOR_NAMES
 from ..scenario import Scenario, neighbour_slots, plant_start_values, slot_count
@@ -46,7 +47,8 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
     bus = Component(BUS_COMPONENT, BUS_FMU, parameters=[
         ("bitrate_bps", "Integer", int(sc.bus.bitrate_bps)),
         ("tx_queue_depth", "Integer", int(sc.bus.tx_queue_depth)),
-        ("log_path", "String", log_path)])
+        ("log_path", "String", log_path),
+        ("log_epoch_s", "Real", DEFAULT_LOG_EPOCH_S)])
     for i in range(1, n + 1):
         ecu, plant = ecu_component(i, n), plant_component(i, n)
         e = Component(ecu, ECU_FMU, parameters=[("vehicle", "Integer", i)])

@@ -1,5 +1,6 @@
 """The bus monitor: every frame that crossed the bus, logged as the bus stamped it
-(candump -l) and kept as (t_s, frame_id, data) for the metrics, in simulation time."""
+(candump -l; simulation time moved onto an epoch) and kept as (t_s, frame_id, data) for
+the metrics, in simulation time."""
 
 from __future__ import annotations
 
@@ -7,13 +8,22 @@ from can_bus.log import CandumpLogger
 
 
 class Monitor:
-    def __init__(self, log_path=None, *, keep: bool = True, bus_time_is_simulation: bool = True):
+    def __init__(self, log_path=None, *, keep: bool = True, bus_time_is_simulation: bool = True,
+                 log_epoch_s: float = 0.0):
         """log_path: the candump log (None: no log); keep: also keep every frame for
         the metrics (the bus FMU does not, over an unbounded run). A simulated bus
         stamps frames with simulation time; a real bus with the kernel's clock, which
         must never meet simulation time: there a frame is kept at the simulation time
-        it was read."""
-        self.logger = CandumpLogger(log_path) if log_path else None
+        it was read. log_epoch_s: added to every timestamp written to the log (a log
+        of simulation time from 0 is misread by can-utils' log2asc; the runs pass
+        can_bus.log.DEFAULT_LOG_EPOCH_S); only for simulation time, a real bus's
+        kernel timestamps are logged as they are. The frames kept stay in simulation
+        time."""
+        if log_epoch_s and not bus_time_is_simulation:
+            raise ValueError("log_epoch_s is for a log of simulation time; a real bus's frames "
+                             "carry the kernel's clock")
+        self.log_epoch_s = float(log_epoch_s)
+        self.logger = CandumpLogger(log_path, offset_s=log_epoch_s) if log_path else None
         self.frames: list[tuple[float, int, bytes]] | None = [] if keep else None
         self.bus_time_is_simulation = bus_time_is_simulation
 

@@ -210,8 +210,9 @@ def _event_times(r: RunResult, times: dict, i: int) -> np.ndarray:
 
 # ---- the figures ---------------------------------------------------------------------------
 
-def write_figures(r: RunResult, out_dir: Path) -> list[str]:
-    """Every figure of FIGURES into out_dir; returns the names written, in that order."""
+def write_figures(r: RunResult, out_dir: Path, progress=None) -> list[str]:
+    """Every figure of FIGURES into out_dir; returns the names written, in that order.
+    progress(done, total), if given, is called after each figure."""
     out_dir = Path(out_dir)
     sc = r.scenario
     n = len(sc.vehicles)
@@ -224,6 +225,8 @@ def write_figures(r: RunResult, out_dir: Path) -> list[str]:
         fig.savefig(out_dir / name, dpi=DPI, pil_kwargs={"compress_level": PNG_COMPRESSION})
         plt.close(fig)
         written.append(name)
+        if progress is not None:
+            progress(len(written), len(FIGURES))
 
     _fig1_tracking(r, styles, legend_h, save)
     _fig1c_distances(r, legend_h, save)

@@ -44,6 +44,9 @@ class VehicleSummary(TypedDict):
     state_broadcasts: int         # state frames on the bus
     frames_sent: int
     reduction_pct: float          # fewer updates than the 1 kHz periodic baseline [%]
+    # fewer updates than the periodic rule at [trigger] baseline_period_s, the cheapest
+    # periodic controller that runs on this bus (fmu-setm compare --find-baseline) [%]
+    reduction_vs_baseline_pct: float
     settling_time_s: float | None  # inf in memory, null in summary.json: never settled
     final_error_m: float
     min_spacing_m: float | None   # None without an edge
@@ -108,6 +111,10 @@ class BusSummary(BusStatistics):
     interface: str | None
     channel: str
     time_base: str                # "simulation" or "kernel"
+    # bus.log's stamps are simulation time plus this [s] (a log line's time minus it is
+    # the frame's simulation time, to the microsecond); None where time_base is
+    # "kernel": there the log carries the kernel's clock as it is
+    log_epoch_s: float | None
     frames_by_id: dict[str, int]
     gateway: E2EStats
     neighbour_silences: list[NeighbourSilence]
@@ -148,6 +155,7 @@ class TriggerSettings(TypedDict):
     fixed_delta: float
     period_s: float
     max_silence_s: float
+    baseline_period_s: float
 
 
 class TraceInfo(TypedDict):
@@ -169,7 +177,9 @@ class Summary(TypedDict):
     duration_s: float
     step_s: float
     trigger: TriggerSettings
-    periodic_updates: int
+    periodic_updates: int         # of the 1 kHz periodic baseline
+    baseline_period_s: float      # [trigger] baseline_period_s: the cheapest periodic rate on this bus
+    baseline_updates: int         # of the periodic rule at baseline_period_s
     vehicles: list[VehicleSummary]
     bus: BusSummary
     constraints: ConstraintSummary
@@ -187,6 +197,12 @@ class Summary(TypedDict):
 def periodic_updates(sc: Scenario) -> int:
     """Updates of the 1 kHz periodic baseline over the scenario (50,000 in the paper)."""
     return int(round(sc.duration_s * PERIODIC_RATE_HZ))
+
+
+def baseline_updates(sc: Scenario) -> int:
+    """Updates of the periodic rule at [trigger] baseline_period_s over the scenario
+    (duration / period; at least 1)."""
+    return max(int(round(sc.duration_s / sc.trigger.baseline_period_s)), 1)
 
 
 def leader_index(sc: Scenario) -> int:
@@ -321,6 +337,7 @@ def periodic_rta(r: RunResult, latency_by_id: dict[str, Spread]) -> dict[str, Rt
 def summarize(r: RunResult) -> Summary:
     sc = r.scenario
     n_periodic = periodic_updates(sc)
+    n_baseline = baseline_updates(sc)
     times = frame_times(r)
     err = formation_errors_m(r)
     edges, dist = edge_distances_m(r)
@@ -342,6 +359,7 @@ def summarize(r: RunResult) -> Summary:
             "state_broadcasts": int(len(state)),
             "frames_sent": int(len(act) + len(state)),
             "reduction_pct": round(100.0 * (1.0 - len(act) / n_periodic), 2),
+            "reduction_vs_baseline_pct": round(100.0 * (1.0 - len(act) / n_baseline), 2),
             "settling_time_s": settling_time_s(r.t_s, err[:, i]),
             "final_error_m": float(err[-1, i]),
             "min_spacing_m": float(dist[:, my_edges].min()) if my_edges else None,
@@ -366,6 +384,7 @@ def summarize(r: RunResult) -> Summary:
     viol = violation_mask(r)
     at = lambda t: float(formation_err[min(int(round(t / sc.step_s)), len(formation_err) - 1)])
     cfg = r.bus_config
+    time_base = "simulation" if cfg.get("interface") in SIMULATED_INTERFACES else "kernel"
     bus_stats = bus_statistics(r)
     bus_stats["rta"] = periodic_rta(r, bus_stats["latency_by_id"])
     return {
@@ -374,6 +393,8 @@ def summarize(r: RunResult) -> Summary:
         "step_s": sc.step_s,
         "trigger": dict(vars(sc.trigger)),
         "periodic_updates": n_periodic,
+        "baseline_period_s": sc.trigger.baseline_period_s,
+        "baseline_updates": n_baseline,
         "vehicles": vehicles,
         "bus": {
             "frames": int(r.bus_frames),
@@ -381,7 +402,8 @@ def summarize(r: RunResult) -> Summary:
             "dbc": str(DBC_PATH),
             "interface": cfg.get("interface"),
             "channel": str(cfg.get("channel")),
-            "time_base": "simulation" if cfg.get("interface") in SIMULATED_INTERFACES else "kernel",
+            "time_base": time_base,
+            "log_epoch_s": cfg.get("log_epoch_s") if time_base == "simulation" else None,
             "frames_by_id": {f"0x{fid:03X}": int(len(t)) for fid, t in sorted(times.items())},
             "gateway": r.gateway_stats,
             "neighbour_silences": [{"t_s": t, "vehicle": a, "neighbour": b} for t, a, b in r.neighbour_silences],

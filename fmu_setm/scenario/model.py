@@ -285,6 +285,10 @@ class TriggerSection:
     # heartbeat: a state broadcast at the latest after this long without one (0: never);
     # below [bus].state_timeout_s, so a calm neighbour is not taken for a dead one
     max_silence_s: float = 0.5
+    # the period of the cheapest periodic controller that runs on this bus (settles, no
+    # violation, offered load <= 100 %; fmu-setm compare --find-baseline finds it): the
+    # run's second reduction is against it. Default 1 ms: the 1 kHz periodic controller
+    baseline_period_s: float = 0.001
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -298,6 +302,7 @@ class TriggerSection:
             raise InputError("trigger.fixed_delta", "need 0 < fixed_delta < 1")
         _positive("trigger.period_s", self.period_s)
         _non_negative("trigger.max_silence_s", self.max_silence_s, "0 disables the heartbeat")
+        _positive("trigger.baseline_period_s", self.baseline_period_s)
 
 
 @dataclass

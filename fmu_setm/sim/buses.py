@@ -10,6 +10,7 @@ from __future__ import annotations
 import uuid
 
 import can
+import can.util
 
 from can_bus.bus import SIMULATED_INTERFACES, interface_configured, open_bus, parse_bus_spec, resolve_bus_config
 
@@ -31,9 +32,12 @@ def parse_bus(spec: str | None, key: str = "bus") -> tuple[str, str] | None:
 
 
 def bus_settings(sc, bus_spec: tuple[str, str] | None, key: str = "bus") -> dict:
-    """The keyword arguments of open_bus for this run. An in-process bus without a
-    channel name gets one of its own, so runs in one process never cross-talk. key:
-    which bus the caller means, for the error."""
+    """The keyword arguments of open_bus for this run. A channel named anywhere is the
+    channel used: in bus_spec, in the scenario's [bus].channel, or in python-can's own
+    configuration (CAN_CHANNEL, CAN_CONFIG, ~/.canrc, can.rc). Only an in-process bus
+    (simbus, virtual) that nothing names a channel for gets a fresh one of its own
+    (fmu-setm-xxxxxxxx), so runs in one process never cross-talk. key: which bus the
+    caller means, for the error."""
     interface, channel = (bus_spec if bus_spec else (sc.bus.interface or None, sc.bus.channel or None))
     try:
         if interface is None and not interface_configured():
@@ -42,12 +46,18 @@ def bus_settings(sc, bus_spec: tuple[str, str] | None, key: str = "bus") -> dict
     except Exception as exc:  # python-can raises several types for a bad configuration
         raise InputError(key, f"cannot resolve the CAN bus configuration ({exc}); "
                                 "check the bus given, [bus] or CAN_INTERFACE/CAN_CHANNEL") from None
-    if cfg["interface"] in IN_PROCESS and channel is None:
+    if cfg["interface"] in IN_PROCESS and channel is None and not _channel_configured(cfg["interface"]):
         cfg["channel"] = f"fmu-setm-{uuid.uuid4().hex[:8]}"
     if cfg["interface"] == "simbus":
         cfg["bitrate"] = sc.bus.bitrate_bps
         cfg["tx_queue_depth"] = sc.bus.tx_queue_depth
     return cfg
+
+
+def _channel_configured(interface: str) -> bool:
+    """True when python-can's configuration names a channel (resolve_bus_config's own
+    fallback channel for a virtual bus does not count)."""
+    return can.util.load_config(config={"interface": interface}).get("channel") is not None
 
 
 def is_simulated(cfg: dict) -> bool:

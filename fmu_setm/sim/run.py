@@ -22,9 +22,10 @@ import numpy as np
 
 from can_bus.codec import FrameCodec
 from can_bus.interfaces.simbus import SimChannel
+from can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
 from can_bus.timing import frame_bits
 
-from ..errors import SimulationError
+from ..errors import InputError, SimulationError
 from ..fmi.build import ensure_plant_fmu
 from ..nodes.ecu import Ecu
 from ..nodes.gateway import Gateway
@@ -122,15 +123,26 @@ class EcuStage:
 
 
 def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tuple[str, str] | None = None,
-                 progress=None, realtime: float | None = None) -> RunResult:
+                 progress=None, realtime: float | None = None, log_epoch_s: float | None = None) -> RunResult:
     """Run the scenario; write bus.log into out_dir; return every sampled signal.
     realtime: pace the run to the wall clock at this speed factor (None: as fast as it
-    can)."""
+    can). log_epoch_s: on a simulated bus, bus.log is stamped with simulation time plus
+    this (None: DEFAULT_LOG_EPOCH_S); a real bus's log carries the kernel's clock, so
+    there it must stay None. The result's bus_config records the epoch used
+    (bus_config["log_epoch_s"], None on a real bus)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     fmu_path = ensure_plant_fmu(fmu_dir or out_dir / "fmus")
     n, dt, n_veh = sc.n_steps, sc.step_s, len(sc.vehicles)
     cfg = bus_settings(sc, bus_spec)
     simulated = is_simulated(cfg)
+    if not simulated and log_epoch_s is not None:
+        raise InputError("log_epoch_s", f"only a simulated bus's log takes an epoch; on "
+                                        f"{cfg['interface']}:{cfg.get('channel')} frames carry the kernel's clock")
+    if simulated:
+        log_epoch_s = DEFAULT_LOG_EPOCH_S if log_epoch_s is None else float(log_epoch_s)
+        problem = log_epoch_problem(log_epoch_s)
+        if problem:
+            raise InputError("log_epoch_s", problem)
     log_path = out_dir / "bus.log"
     pace = wall_clock_pacer(realtime) if realtime is not None else None
     with ExitStack() as stack:
@@ -142,7 +154,7 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
         stack.callback(node.shutdown)
         gateway = Gateway(n_veh, lambda i, fx, fy: plants[i].set_command(fx, fy), codec=codec,
                           names=[v.name for v in sc.vehicles])
-        monitor = Monitor(log_path, bus_time_is_simulation=simulated)
+        monitor = Monitor(log_path, bus_time_is_simulation=simulated, log_epoch_s=log_epoch_s or 0.0)
         stack.callback(monitor.stop)
         ecus = []
         for i in range(n_veh):
@@ -172,7 +184,8 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
             applied=events_array(applied_steps(gateway, dt), n, n_veh),
             frames=monitor.frames, bus_frames=frames_written,
             ecu_stats=[e.stats for e in ecus], receiver_stats=[e.rx.stats() for e in ecus],
-            gateway_stats=gateway.stats(), bus_config=cfg, log_path=log_path, fmu_path=fmu_path,
+            gateway_stats=gateway.stats(), bus_config=dict(cfg, log_epoch_s=log_epoch_s),
+            log_path=log_path, fmu_path=fmu_path,
             neighbour_silences=[(t_s, e.vehicle, j) for e in ecus for (t_s, j) in e.stats.silences],
             sim_stats=sim_stats,
             ecu_signals={name: recorded[name] for name in ("e_norm", "threshold", "sigma", "w_norm")})

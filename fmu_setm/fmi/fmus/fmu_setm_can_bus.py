@@ -8,7 +8,8 @@ exact length at bitrate_bps, and is delivered at its end of frame. Outputs at t 
 last delivered state frame of each vehicle with its delivery time, the force of the last
 accepted actuator frame of each vehicle (end-to-end checked, held as the gateway of the
 in-process master holds it), and the bus statistics. Every delivered frame is written to
-log_path in candump -l format.
+log_path in candump -l format, stamped with its delivery time plus log_epoch_s (the
+in-process run's default, can_bus.log.DEFAULT_LOG_EPOCH_S: the two logs are equal).
 
 Needs the fmu-setm package importable in the interpreter that runs the FMU.
 """
@@ -24,6 +25,7 @@ from can_bus.bus import make_message
 from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, actuator_name, state_frame_id, state_name
 from can_bus.interfaces.simbus import SimBus, SimChannel
+from can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
 from can_bus.timing import classic_bitrate_problem
 from fmu_setm.fmi.slave import ScenarioSlave
 from fmu_setm.nodes.gateway import Gateway
@@ -49,6 +51,10 @@ class FmuSetmCanBus(ScenarioSlave):
         self.add(String, "log_path", "bus.log", _P,
                  "candump -l log of every delivered frame (relative to the working directory); "
                  "empty: no log")
+        self.add(Real, "log_epoch_s", DEFAULT_LOG_EPOCH_S, _P,
+                 "added to every timestamp in the log [s]: simulation time t is logged as "
+                 "log_epoch_s + t (>= 0; 0: simulation time as it is, which can-utils' "
+                 "log2asc misreads)")
         self._inputs_of = []
         for i in range(1, n + 1):
             node = []
@@ -85,6 +91,9 @@ class FmuSetmCanBus(ScenarioSlave):
             problems.append(f"bitrate_bps: {problem}")
         if self.tx_queue_depth < 1:
             problems.append(f"tx_queue_depth must be >= 1, got {self.tx_queue_depth}")
+        problem = log_epoch_problem(self.log_epoch_s)
+        if problem:
+            problems.append(f"log_epoch_s {problem}")
         if problems:
             return problems
         if self._monitor_log is not None:   # a second initialisation
@@ -96,7 +105,7 @@ class FmuSetmCanBus(ScenarioSlave):
                 self.log(f"log_path {self.log_path!r} is relative: the candump log goes to "
                          f"{os.path.abspath(self.log_path)}", Fmi2Status.ok)
             try:
-                self._monitor_log = Monitor(self.log_path, keep=False)
+                self._monitor_log = Monitor(self.log_path, keep=False, log_epoch_s=self.log_epoch_s)
             except OSError as err:
                 return [f"cannot write log_path {self.log_path!r}: {err.strerror}"]
         # a channel of this instance's own: instances in one process never cross-talk
