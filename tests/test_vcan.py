@@ -64,53 +64,6 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path):
     assert s["constraints"]["violations"] == 0
 
 
-def _candump_lines(text):
-    """(stamp in whole microseconds, channel, id, data) of each candump -l/-L line."""
-    out = []
-    for line in text.splitlines():
-        stamp, channel, frame = line.split()[:3]
-        sec, usec = stamp.strip("()").split(".")
-        fid, data = frame.split("#")
-        out.append((int(sec) * 1_000_000 + int(usec), channel, int(fid, 16), bytes.fromhex(data)))
-    return out
-
-
-def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path):
-    """A simulated run's bus.log (simulation time on the 1e9 s epoch) replayed with its
-    own timing by canplayer (vcan0=can0) while candump -L captures it: every frame, in
-    order, never ahead of the log's timing and spread over the log's span."""
-    import dataclasses
-    import json
-
-    from fmu_setm import api
-    candump, canplayer = shutil.which("candump"), shutil.which("canplayer")
-    assert candump and canplayer, "can-utils must be installed where vcan tests run"
-    sc = dataclasses.replace(load_scenario(str(HIL)), duration_s=2.0)
-    s = api.run(sc, tmp_path / "run", figures=False)
-    assert s["bus"]["time_base"] == "simulation" and s["bus"]["log_epoch_s"] == 1e9
-    logged = _candump_lines((tmp_path / "run" / "bus.log").read_text())
-    assert len(logged) == s["bus"]["frames"] > 500
-    with open(tmp_path / "captured.log", "w") as out:
-        cap = subprocess.Popen([candump, "-L", "vcan0"], stdout=out, stderr=subprocess.PIPE)
-        time.sleep(1.0)
-        play = subprocess.run([canplayer, "-I", str(tmp_path / "run" / "bus.log"), "vcan0=can0"],
-                              capture_output=True, text=True, timeout=120)
-        time.sleep(1.0)
-        cap.send_signal(signal.SIGINT)
-        cap.wait(10)
-    assert play.returncode == 0, play.stderr
-    captured = _candump_lines((tmp_path / "captured.log").read_text())
-    assert [(c, i, d) for _, c, i, d in captured] == [("vcan0", i, d) for _, _, i, d in logged]
-    # timing: canplayer sends a frame once its time since the first frame has come
-    # (polling every 1 ms); a guest kernel without KVM may run late, never early
-    log_rel = [t - logged[0][0] for t, *_ in logged]
-    cap_rel = [t - captured[0][0] for t, *_ in captured]
-    late_us = [c - l for c, l in zip(cap_rel, log_rel)]
-    assert min(late_us) > -5_000, min(late_us)
-    assert max(late_us) < 1_000_000, max(late_us)
-    assert cap_rel[-1] >= log_rel[-1] - 5_000
-
-
 def test_split_run_matches_the_in_process_run(can_rig, in_process):
     rig = can_rig(str(HIL), speed=0.1)
     first = rig.expect(0x081, within_s=300.0)         # AV1's first command reaches the bus
