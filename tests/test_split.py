@@ -201,15 +201,19 @@ def test_commands_lost_at_the_gateway_are_counted_and_survived(tmp_path, fmu_dir
     assert dropped > 0
     # what was dropped: exactly the commands the rig read in the window
     assert dropped == len(rig_read(r, fid, lo, hi))
-    # and none of it reached the actuator; the commands after the window did
+    # and none of it reached the actuator; every command after the window did (but one
+    # refused for the counter gap); a calm ECU may send none before the run ends
     in_window = (r.t_s >= lo) & (r.t_s <= hi)
     assert r.applied[in_window, 1].sum() == 0
-    assert r.applied[r.t_s > hi, 1].sum() > 0
-    # the other vehicles' commands were not touched
-    for v in (1, 3, 4):
-        assert rig_read(r, actuator_frame_id(v), lo, hi)
-    # the E2E counter saw as much of the gap as 4 bits can show, and nothing else was lost
     lost, refused = what_the_counter_sees(dropped)
+    after = len(rig_read(r, fid, hi + 1e-9, r.t_s[-1] - 1e-9))
+    assert r.applied[(r.t_s > hi) & (r.t_s < r.t_s[-1]), 1].sum() >= after - refused
+    # the other vehicles' commands were not touched (dropped counts AV2's alone, above):
+    # what they sent in the window was applied (two in one rig step count as one step)
+    for v in (1, 3, 4):
+        read = len(rig_read(r, actuator_frame_id(v), lo, hi))
+        assert min(read, 1) <= r.applied[in_window, v - 1].sum() <= read
+    # the E2E counter saw as much of the gap as 4 bits can show, and nothing else was lost
     assert (gw["lost"], gw["drops_counter"]) == (lost, refused), (dropped, gw)
     assert gw["drops_crc"] == gw["unknown"] == gw["superseded"] == 0
     assert_rig_read_what_was_sent(run)
