@@ -22,10 +22,22 @@ Conventions, chosen to read like can-utils' canbusload:
   rate (a simulation that sends a burst at one instant) shows a load above 100 %.
 - Error frames in a log are skipped and counted: a log records that a controller saw
   an error, not how many bits the error flags took.
+- Streamed: a log is read frame by frame and each window is kept only while a frame can
+  still fall in it, so memory does not grow with the log's time span (two frames 1e7 s
+  apart cost two windows, not 1e9) nor with its length. A frame stamped more than
+  REORDER_TOLERANCE_S before the latest one seen (a log out of time order) counts in
+  the totals and per id but in no window, and is counted (frames_out_of_order, with a
+  warning). load_pct_per_1s lists the 1 s windows that hold a frame (their starts in
+  load_pct_per_1s_start_s), at most MAX_LISTED_WINDOWS of them.
+- A log cut off (a text log whose last line has no line end, an ASC log without its
+  closing "end triggerblock", a BLF file shorter than its header says) is read as far as
+  it is whole and reported in `warnings` (and `truncated`), never silently.
 """
 
 from __future__ import annotations
 
+import io
+import math
 import os
 from collections.abc import Iterable, Iterator
 from pathlib import Path
@@ -37,6 +49,11 @@ from . import timing
 
 WINDOWS_S = {"10ms": 0.010, "1s": 1.0}
 _US_PER_S = 1_000_000
+# how far a frame may be stamped before the latest one and still count in its window
+REORDER_TOLERANCE_S = 1.0
+# 1 s windows listed in the result (a bit over a day of traffic)
+MAX_LISTED_WINDOWS = 100_000
+_TEXT_SUFFIXES = (".log", ".asc", ".csv", ".trc")
 
 
 class LogReadError(ValueError):
@@ -65,19 +82,115 @@ def frame_from_message(msg: can.Message) -> Frame:
                  msg.dlc if msg.is_remote_frame else None)
 
 
-def read_messages(path) -> Iterator[can.Message]:
+class _Upto(io.RawIOBase):
+    """The first `limit` bytes of a binary file: a text log without its cut-off last line."""
+
+    def __init__(self, raw, limit: int):
+        self._raw = raw
+        self._left = limit
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, buffer) -> int:
+        n = min(len(buffer), self._left)
+        if n <= 0:
+            return 0
+        data = self._raw.read(n)
+        buffer[:len(data)] = data
+        self._left -= len(data)
+        return len(data)
+
+    def close(self) -> None:
+        self._raw.close()
+        super().close()
+
+
+def _last_bytes(path: Path, n: int = 4096) -> bytes:
+    with path.open("rb") as f:
+        f.seek(0, os.SEEK_END)
+        size = f.tell()
+        f.seek(max(size - n, 0))
+        return f.read()
+
+
+def _text_log_cut(path: Path) -> tuple[int | None, list[str]]:
+    """(bytes to read, warnings) of a text log: up to its last line end when the last
+    line has none (a log cut off while it was written), else all of it (None)."""
+    size = path.stat().st_size
+    if size == 0:
+        return None, []
+    tail = _last_bytes(path)
+    warnings = []
+    limit = None
+    if not tail.endswith(b"\n"):
+        cut = tail.rfind(b"\n")
+        limit = size - len(tail) + cut + 1 if cut >= 0 else 0
+        warnings.append(f"the last line has no line end ({size - limit} bytes): the log was cut off; "
+                        "that line is left out")
+    if path.suffix.lower() == ".asc":
+        body = tail[:None if limit is None else limit - (size - len(tail))]
+        lines = [line.strip().lower() for line in body.splitlines() if line.strip()]
+        if not lines or lines[-1] != b"end triggerblock":
+            warnings.append("no closing 'end triggerblock': the ASC log was cut off (or its writer never "
+                            "finished it)")
+    return limit, warnings
+
+
+def _blf_problem(path: Path, reader) -> str | None:
+    """What the BLF file header says against the file: a file shorter than its header
+    says was cut off; a header with no size was never finished by its writer."""
+    declared = getattr(reader, "file_size", None)
+    if declared is None:
+        return None
+    actual = path.stat().st_size
+    if declared == 0:
+        return "the BLF header gives no file size: its writer never finished it; the log may be incomplete"
+    if actual < declared:
+        return (f"the file has {actual} bytes, its BLF header says {declared}: the log was cut off; "
+                "read as far as it goes")
+    return None
+
+
+class LogReport:
+    """What reading a log found besides its frames: warnings (a cut-off log)."""
+
+    def __init__(self):
+        self.warnings: list[str] = []
+        self.truncated = False
+
+    def warn(self, text: str, truncated: bool = True) -> None:
+        self.warnings.append(text)
+        self.truncated = self.truncated or truncated
+
+
+def read_messages(path, report: LogReport | None = None) -> Iterator[can.Message]:
     """The messages of a log in any format python-can reads (by suffix: .log candump,
-    .asc, .blf, .csv, .trc, ...). Raises FileNotFoundError or LogReadError."""
+    .asc, .blf, .csv, .trc, ...), one at a time. Raises FileNotFoundError or
+    LogReadError. A log cut off is read as far as it is whole; report (if given) gets
+    what was left out (LogReport.warnings)."""
     path = Path(path)
     if path.is_dir():
         raise LogReadError("is a directory, not a log file")
     if not path.is_file():
         raise FileNotFoundError(2, "no such file", str(path))
+    report = report if report is not None else LogReport()
+    suffix = path.suffix.lower()
     # python-can's readers report a malformed file, line or record with whatever the
     # parsing hit (ValueError, IndexError, struct.error, BLFParseError,
     # UnicodeDecodeError, ...): here every one of them means "not a readable log".
     try:
-        reader = can.LogReader(str(path))
+        if suffix in _TEXT_SUFFIXES:
+            limit, warnings = _text_log_cut(path)
+            for w in warnings:
+                report.warn(w)
+            if limit is not None:
+                text = io.TextIOWrapper(io.BufferedReader(_Upto(path.open("rb"), limit)), encoding="utf-8")
+                reader = _reader_for(suffix)(text)
+            else:
+                reader = _reader_for(suffix)(str(path), encoding="utf-8")
+        else:
+            reader = can.LogReader(str(path))
     except OSError as exc:
         raise LogReadError(f"cannot open ({exc.strerror or exc})") from None
     except ValueError as exc:
@@ -90,10 +203,24 @@ def read_messages(path) -> Iterator[can.Message]:
             try:
                 msg = next(messages)
             except StopIteration:
-                return
+                break
             except Exception as exc:
                 raise LogReadError(f"not a readable CAN log ({type(exc).__name__}: {exc})") from None
             yield msg
+    if suffix == ".blf":
+        problem = _blf_problem(path, reader)
+        if problem:
+            report.warn(problem)
+
+
+def _reader_for(suffix: str):
+    """python-can's reader class for a suffix (what can.LogReader picks)."""
+    from can.io.player import MESSAGE_READERS, _update_reader_plugins
+    _update_reader_plugins()
+    try:
+        return MESSAGE_READERS[suffix]
+    except KeyError:
+        raise ValueError(f"no reader for {suffix!r} files") from None
 
 
 def id_key(frame_id: int, extended: bool) -> str:
@@ -125,11 +252,11 @@ def frame_cost(frame: Frame, bitrate_bps: float, fd_bitrate_bps: float | None = 
     return bits, bits / bitrate_bps
 
 
-def _frames_of(source) -> tuple[Iterator[Frame], list[int]]:
+def _frames_of(source, report: LogReport) -> tuple[Iterator[Frame], list[int]]:
     skipped = [0]
 
     def from_log() -> Iterator[Frame]:
-        for msg in read_messages(source):
+        for msg in read_messages(source, report):
             if msg.is_error_frame:
                 skipped[0] += 1
                 continue
@@ -160,80 +287,141 @@ def _check_rate(name: str, value) -> float:
     return value
 
 
-def _windows(starts_us: list[int], busy_s: list[float], t0_us: int, window_s: float) -> list[float]:
-    window_us = round(window_s * _US_PER_S)
-    n_windows = (max(starts_us) - t0_us) // window_us + 1
-    loads = [0.0] * n_windows
-    for t_us, b in zip(starts_us, busy_s):
-        loads[(t_us - t0_us) // window_us] += b
-    return [100.0 * b / window_s for b in loads]
+class _Windows:
+    """Bus time per fixed window of window_us, aligned to t0_us, streamed: a window is
+    open only while a frame can still fall in it (REORDER_TOLERANCE_S behind the latest
+    frame), then closed into the running peak (and the listed series). Memory: the open
+    windows, whatever the span of the log."""
+
+    def __init__(self, t0_us: int, window_s: float, listed: int = 0):
+        self.t0_us = t0_us
+        self.window_us = round(window_s * _US_PER_S)
+        self.lag = max(int(math.ceil(REORDER_TOLERANCE_S * _US_PER_S / self.window_us)), 1)
+        self.open: dict[int, float] = {}
+        self.newest = None          # the largest window index seen
+        self.closed_below = None    # every window below this index is closed
+        self.peak_busy_s, self.peak_k = -1.0, 0
+        self.listed = listed
+        self.series: list[tuple[int, float]] = []
+        self.not_listed = 0
+
+    def add(self, t_us: int, busy_s: float) -> bool:
+        """False for a frame too far out of time order (its window is closed)."""
+        k = (t_us - self.t0_us) // self.window_us
+        if self.closed_below is not None and k < self.closed_below:
+            return False
+        self.open[k] = self.open.get(k, 0.0) + busy_s
+        if self.newest is None or k > self.newest:
+            self.newest = k
+            below = k - self.lag
+            if self.closed_below is None or below > self.closed_below:
+                self._close(lambda j: j < below)
+                self.closed_below = below
+        return True
+
+    def _close(self, which) -> None:
+        for j in sorted(j for j in self.open if which(j)):
+            busy = self.open.pop(j)
+            if busy > self.peak_busy_s:
+                self.peak_busy_s, self.peak_k = busy, j
+            if len(self.series) < self.listed:
+                self.series.append((j, busy))
+            elif self.listed:
+                self.not_listed += 1
+
+    def finish(self) -> None:
+        self._close(lambda j: True)
 
 
 def busload(frames: Iterable | str | os.PathLike, bitrate_bps: float, fd_bitrate_bps: float | None = None,
             exact: bool = True) -> dict:
     """Load statistics of frames: a log path (any python-can format) or an iterable of
-    Frame, (t_s, frame_id, data, extended[, ...]) tuples or can.Message.
+    Frame, (t_s, frame_id, data, extended[, ...]) tuples or can.Message, streamed (see
+    the module docstring).
 
     Returns frames, fd_frames, error_frames_skipped, total_bits, busy_s, duration_s,
     t_first_s, load_pct_mean, load_pct_peak_10ms (+ _start_s), load_pct_peak_1s
-    (+ _start_s), load_pct_per_1s (one entry per 1 s window from the first frame),
-    by_id {candump id: frames, bits, load_pct_mean}, and the settings used. See the
-    module docstring for the conventions.
+    (+ _start_s), load_pct_per_1s and load_pct_per_1s_start_s (the 1 s windows from the
+    first frame that hold a frame), by_id {candump id: frames, bits, load_pct_mean},
+    frames_out_of_order, warnings and truncated (a log cut off), and the settings used.
     """
     bitrate_bps = _check_rate("bitrate_bps", bitrate_bps)
     if fd_bitrate_bps is not None:
         fd_bitrate_bps = _check_rate("fd_bitrate_bps", fd_bitrate_bps)
-    source, skipped = _frames_of(frames)
+    report = LogReport()
+    source, skipped = _frames_of(frames, report)
 
-    starts_us: list[int] = []
-    busy: list[float] = []
+    windows: dict[str, _Windows] = {}
     by_id: dict[tuple[bool, int], list] = {}
-    total_bits = fd_frames = 0
-    end_s = None
+    n_frames = total_bits = fd_frames = late = 0
+    busy_total_s = 0.0
+    first_us = end_s = None
     for i, frame in enumerate(source):
         try:
             bits, duration_s = frame_cost(frame, bitrate_bps, fd_bitrate_bps, exact)
         except ValueError as exc:
             raise ValueError(f"frame {i + 1} (t={frame.t_s:.6f} s, id {id_key(frame.frame_id, frame.extended)}): "
                              f"{exc}") from None
-        starts_us.append(round(frame.t_s * _US_PER_S))
-        busy.append(duration_s)
+        if not math.isfinite(frame.t_s):
+            raise ValueError(f"frame {i + 1} (id {id_key(frame.frame_id, frame.extended)}): timestamp "
+                             f"{frame.t_s} is not a finite number of seconds")
+        t_us = round(frame.t_s * _US_PER_S)
+        if not windows:
+            windows = {name: _Windows(t_us, w, MAX_LISTED_WINDOWS if name == "1s" else 0)
+                       for name, w in WINDOWS_S.items()}
+        in_window = [w.add(t_us, duration_s) for w in windows.values()]
+        late += not all(in_window)
+        n_frames += 1
+        busy_total_s += duration_s
         total_bits += bits
         fd_frames += frame.fd
+        first_us = t_us if first_us is None else min(first_us, t_us)
         end_s = frame.t_s + duration_s if end_s is None else max(end_s, frame.t_s + duration_s)
         entry = by_id.setdefault((frame.extended, frame.frame_id), [0, 0, 0.0])
         entry[0] += 1
         entry[1] += bits
         entry[2] += duration_s
 
+    warnings = list(report.warnings)
+    if late:
+        warnings.append(f"{late} frame{'s' if late != 1 else ''} stamped more than {REORDER_TOLERANCE_S:g} s before "
+                        "a frame read earlier (the log is out of time order): counted in the totals and per id, "
+                        "in no window")
     result = {
-        "frames": len(starts_us),
+        "frames": n_frames,
         "fd_frames": fd_frames,
         "error_frames_skipped": skipped[0],
         "bitrate_bps": bitrate_bps,
         "fd_bitrate_bps": fd_bitrate_bps,
         "stuffing": "exact" if exact else "worst-case",
         "total_bits": total_bits,
-        "busy_s": float(sum(busy)),
+        "busy_s": float(busy_total_s),
+        "frames_out_of_order": late,
+        "warnings": warnings,
+        "truncated": report.truncated,
     }
-    if not starts_us:
+    if not n_frames:
         return result | {"duration_s": 0.0, "t_first_s": None, "load_pct_mean": 0.0,
                          "load_pct_peak_10ms": 0.0, "load_pct_peak_10ms_start_s": None,
                          "load_pct_peak_1s": 0.0, "load_pct_peak_1s_start_s": None,
-                         "load_pct_per_1s": [], "by_id": {}}
+                         "load_pct_per_1s": [], "load_pct_per_1s_start_s": [], "by_id": {}}
 
-    t0_us = min(starts_us)
-    t0_s = t0_us / _US_PER_S
-    duration_s = end_s - t0_s
-    result |= {"duration_s": duration_s, "t_first_s": t0_s,
-               "load_pct_mean": 100.0 * result["busy_s"] / duration_s}
-    for name, window_s in WINDOWS_S.items():
-        loads = _windows(starts_us, busy, t0_us, window_s)
-        k = max(range(len(loads)), key=loads.__getitem__)
-        result[f"load_pct_peak_{name}"] = loads[k]
-        result[f"load_pct_peak_{name}_start_s"] = t0_s + k * window_s
+    t_first_s = first_us / _US_PER_S
+    duration_s = end_s - t_first_s
+    result |= {"duration_s": duration_s, "t_first_s": t_first_s,
+               "load_pct_mean": 100.0 * busy_total_s / duration_s}
+    for name, w in windows.items():
+        w.finish()
+        window_s = WINDOWS_S[name]
+        t0_s = w.t0_us / _US_PER_S
+        result[f"load_pct_peak_{name}"] = 100.0 * w.peak_busy_s / window_s
+        result[f"load_pct_peak_{name}_start_s"] = t0_s + w.peak_k * window_s
         if name == "1s":
-            result["load_pct_per_1s"] = loads
+            result["load_pct_per_1s"] = [100.0 * b / window_s for _, b in w.series]
+            result["load_pct_per_1s_start_s"] = [t0_s + k * window_s for k, _ in w.series]
+            if w.not_listed:
+                result["warnings"].append(f"{w.not_listed} more 1 s windows with frames are not listed "
+                                          f"(at most {MAX_LISTED_WINDOWS})")
     result["by_id"] = {id_key(fid, ext): {"frames": n, "bits": b, "load_pct_mean": 100.0 * s / duration_s}
                        for (ext, fid), (n, b, s) in sorted(by_id.items())}
     return result

@@ -1,19 +1,41 @@
-"""The CAN database of the platoon, generated here and committed as fmu_setm.dbc.
+"""The CAN databases of the platoon, generated here and committed as fmu_setm.dbc and
+fmu_setm_secoc.dbc.
 
-The generator is the source of truth; the committed file is what external tools
-(`cantools decode`, bus analysers) read. Regenerate it with ``python -m can_bus.dbc``.
+The generator is the source of truth; the committed files are what external tools
+(`cantools decode`, bus analysers) read. Regenerate both with ``python -m can_bus.dbc``.
+
+fmu_setm.dbc is the bus of security modes none and e2e: classic CAN frames, every one
+ending in a CRC-8 over its data id and payload, with a 4-bit alive counter.
+
+fmu_setm_secoc.dbc is the bus of security mode secoc (AUTOSAR SecOC, can_bus.secoc):
+the same ids and signals, but ActuatorCmd_n and VehicleState_n are CAN FD frames of 16
+bytes sent with bit-rate switch:
+
+    bytes 0..7    the authentic PDU: the E2E-protected frame of fmu_setm.dbc
+                  (ActuatorCmd 6 bytes zero-padded to 8; VehicleState 8)
+    bytes 8..9    FreshnessValue: the low 16 bits of the 64-bit freshness counter of
+                  the frame id (big-endian, as cantools.autosar.secoc packs it)
+    bytes 10..15  Authenticator: the AES-128-CMAC truncated to its first 48 bits, over
+                  data id (16 bits: the frame id), the 8-byte authentic PDU and the full
+                  64-bit freshness value
+
+The rig's sensor and clock frames (PlantPosition_n, PlantVelocity_n, RigClock) travel
+on the rig's own channel, the plant's own wiring; they stay classic and E2E-protected.
 """
 
 from __future__ import annotations
 
 import argparse
+from collections import OrderedDict
 from pathlib import Path
 
 import cantools
 from cantools.database.can import Message, Node, Signal
+from cantools.database.can.formats.dbc import DbcAttribute, DbcAttributeDefinition, DbcSpecifics
 from cantools.database.conversion import BaseConversion
 
 DBC_PATH = Path(__file__).with_name("fmu_setm.dbc")
+SECOC_DBC_PATH = Path(__file__).with_name("fmu_setm_secoc.dbc")
 
 GATEWAY_NODE = "GW"
 # Actuator ids sit below the state ids so a command wins arbitration over state traffic.
@@ -33,6 +55,15 @@ STATE_LENGTH_BYTES = 8
 MAX_VEHICLES_LIMIT = 0x7F
 # The vehicles the committed DBC defines frames for (fmu_setm.scenario.model.MAX_VEHICLES).
 DBC_VEHICLES = 64
+
+# The secured (SecOC) layout, see the module docstring.
+SECOC_FRAME_BYTES = 16
+SECOC_PDU_BYTES = 8              # the authentic PDU, zero-padded to this length
+SECOC_FRESHNESS_BITS = 64        # the full freshness value, per frame id
+SECOC_FRESHNESS_TX_BITS = 16     # its low bits carried in the frame
+SECOC_MAC_TX_BITS = 48           # the leading bits of the CMAC carried in the frame
+SECOC_FRESHNESS_BYTE = SECOC_PDU_BYTES
+SECOC_MAC_BYTE = SECOC_PDU_BYTES + SECOC_FRESHNESS_TX_BITS // 8
 
 POSX_SCALE_M = 0.002
 POSX_BITS = 20
@@ -77,12 +108,12 @@ def state_frame_id(vehicle: int) -> int:
 
 
 def _signal(name, start, length, *, scale=1, offset=0, signed=False, minimum, maximum,
-            unit=None, comment, receivers):
+            unit=None, comment, receivers, byte_order="little_endian"):
     return Signal(
         name=name,
         start=start,
         length=length,
-        byte_order="little_endian",
+        byte_order=byte_order,
         is_signed=signed,
         conversion=BaseConversion.factory(scale=scale, offset=offset),
         minimum=minimum,
@@ -229,14 +260,74 @@ def dbc_text(max_vehicles: int = DBC_VEHICLES) -> str:
     return build_database(max_vehicles).as_dbc_string()
 
 
+def is_secured_name(name: str) -> bool:
+    """True for the messages mode secoc carries as secured CAN FD frames."""
+    return name.startswith(("ActuatorCmd_", "VehicleState_"))
+
+
+def _secured(message: Message) -> Message:
+    """message in the secured layout: its signals where they were, then the truncated
+    freshness value and MAC, in a 16-byte CAN FD frame."""
+    receivers = sorted({r for sig in message.signals for r in sig.receivers})
+    # bitstruct (cantools.autosar.secoc) packs both fields most significant bit first:
+    # big-endian signals, whose DBC start bit is the msb (bit 7 of their first byte)
+    signals = [*message.signals,
+               _signal("FreshnessValue", 8 * SECOC_FRESHNESS_BYTE + 7, SECOC_FRESHNESS_TX_BITS,
+                       minimum=0, maximum=(1 << SECOC_FRESHNESS_TX_BITS) - 1, receivers=receivers,
+                       byte_order="big_endian",
+                       comment=f"SecOC: the low {SECOC_FRESHNESS_TX_BITS} bits of the "
+                               f"{SECOC_FRESHNESS_BITS}-bit freshness counter of this frame id; "
+                               "the receiver rebuilds the full value."),
+               _signal("Authenticator", 8 * SECOC_MAC_BYTE + 7, SECOC_MAC_TX_BITS,
+                       minimum=0, maximum=(1 << SECOC_MAC_TX_BITS) - 1, receivers=receivers,
+                       byte_order="big_endian",
+                       comment=f"SecOC: the first {SECOC_MAC_TX_BITS} bits of the AES-128-CMAC "
+                               "(key of the sending node) over the data id (the frame id, 16 bits), "
+                               f"bytes 0..{SECOC_PDU_BYTES - 1} and the full freshness value.")]
+    return Message(
+        frame_id=message.frame_id,
+        name=message.name,
+        length=SECOC_FRAME_BYTES,
+        signals=signals,
+        senders=list(message.senders),
+        is_fd=True,
+        comment=f"{message.comment} Secured (AUTOSAR SecOC): CAN FD with bit-rate switch, "
+                f"bytes 0..{SECOC_PDU_BYTES - 1} the authentic PDU (zero-padded), "
+                f"{SECOC_FRESHNESS_BYTE}..{SECOC_MAC_BYTE - 1} FreshnessValue, "
+                f"{SECOC_MAC_BYTE}..{SECOC_FRAME_BYTES - 1} Authenticator.",
+    )
+
+
+def build_secoc_database(max_vehicles: int = DBC_VEHICLES) -> cantools.database.Database:
+    """The database of security mode secoc: build_database's, with ActuatorCmd_n and
+    VehicleState_n in the secured CAN FD layout (module docstring); a CAN FD bus, so the
+    DBC carries VFrameFormat StandardCAN_FD for them and CANFD_BRS."""
+    plain = build_database(max_vehicles)
+    messages = [_secured(m) if is_secured_name(m.name) else m for m in plain.messages]
+    bus_type = DbcAttributeDefinition(name="BusType", default_value="CAN", kind=None,
+                                      type_name="STRING")
+    dbc = DbcSpecifics(attributes=OrderedDict(BusType=DbcAttribute("CAN FD", bus_type)),
+                       attribute_definitions=OrderedDict(BusType=bus_type))
+    return cantools.database.Database(messages=messages, nodes=list(plain.nodes), version="",
+                                      dbc_specifics=dbc)
+
+
+def secoc_dbc_text(max_vehicles: int = DBC_VEHICLES) -> str:
+    return build_secoc_database(max_vehicles).as_dbc_string()
+
+
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(description="Write the platoon's CAN database.")
+    parser = argparse.ArgumentParser(description="Write the platoon's CAN databases "
+                                                 "(fmu_setm.dbc and fmu_setm_secoc.dbc).")
     parser.add_argument("--max-vehicles", type=int, default=DBC_VEHICLES)
     parser.add_argument("-o", "--output", type=Path, default=DBC_PATH)
+    parser.add_argument("--secoc-output", type=Path, default=SECOC_DBC_PATH)
     args = parser.parse_args(argv)
-    # newline="" keeps the file byte-identical to the generator on every platform.
+    # newline="" keeps the files byte-identical to the generator on every platform.
     args.output.write_text(dbc_text(args.max_vehicles), encoding="utf-8", newline="")
     print(f"wrote {args.output}")
+    args.secoc_output.write_text(secoc_dbc_text(args.max_vehicles), encoding="utf-8", newline="")
+    print(f"wrote {args.secoc_output}")
 
 
 if __name__ == "__main__":

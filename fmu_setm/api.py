@@ -6,15 +6,20 @@ import dataclasses
 import json
 import math
 import os
+import re
 import time
 from pathlib import Path
 
 from can_bus.log import log_epoch_problem
 from can_bus.timing import classic_bitrate_problem
 
+from . import signals
 from .errors import InputError
+from .fmi.build import ensure_plant_fmu
 from .results.baseline import CANDIDATE_PERIODS_S, BaselineSearch, baseline_search, candidate
+from .faults import FaultPlan
 from .results.compare import Comparison, comparison, headline
+from .results.security import SECURITY_MODES, security_row
 from .results.summary import summarize
 from .results.trace import write_trace
 from .scenario import Scenario, load_scenario
@@ -22,6 +27,16 @@ from .sim.buses import bus_settings, parse_bus
 from .sim.run import run_scenario
 
 SUMMARY = "summary.json"
+
+# every step of a run is recorded in memory (plant outputs and ECU signals, about 150
+# bytes per vehicle and step): a bound keeps a typo (duration_s = 1e300, step_s = 1e-9)
+# from filling the memory or running for ever. The paper is 2e5 vehicle-steps,
+# platoon64 for 50 s 3.2e6.
+MAX_VEHICLE_STEPS = 10_000_000
+# every ECU evaluates its whole RBF network at every step (the paper: 7 x 5 nodes)
+MAX_RBF_NODES = 10_000
+# a scenario's name names its output folder (results/<name>) and its files (<name>.ssp)
+_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.+-]{0,99}")
 
 
 def scenario_with(spec, bitrate_bps: int | None = None) -> Scenario:
@@ -32,6 +47,7 @@ def scenario_with(spec, bitrate_bps: int | None = None) -> Scenario:
         sc = spec
     else:
         sc = load_scenario(spec)
+    check_runnable(sc)
     if bitrate_bps is not None:
         problem = classic_bitrate_problem(bitrate_bps)
         if problem:
@@ -40,7 +56,41 @@ def scenario_with(spec, bitrate_bps: int | None = None) -> Scenario:
     return sc
 
 
+def check_runnable(sc: Scenario) -> None:
+    """What a valid scenario must also be to run here: a name that is a plain file name
+    (it names the output folder and files, and must never lead out of them), a size that
+    fits the memory (MAX_VEHICLE_STEPS), at least one edge (the spacing bounds and the
+    formation error are measured on edges: a lone vehicle is refused, not run into an
+    empty metric) and an RBF network of at most MAX_RBF_NODES nodes."""
+    check_name(sc.name)
+    steps = sc.duration_s / sc.step_s
+    vehicle_steps = steps * max(len(sc.vehicles), 1)
+    if not vehicle_steps <= MAX_VEHICLE_STEPS:
+        raise InputError("duration_s", f"{sc.duration_s:g} s at step_s {sc.step_s:g} s is {steps:.3g} steps x "
+                                       f"{len(sc.vehicles)} vehicles; at most {MAX_VEHICLE_STEPS:.0e} vehicle-steps "
+                                       "(every step is kept in memory): shorten the run or lengthen the step")
+    edges = sc.formation.validate([(v.offset_m[0], v.offset_m[1]) for v in sc.vehicles])
+    if not edges:
+        # the spacing bounds and the formation error are measured on the edges
+        raise InputError("formation.edges", f"no two of the {len(sc.vehicles)} vehicles talk to each other; a "
+                                            "run needs at least two vehicles and one edge between them")
+    rbf = sc.controller.rbf
+    if rbf.nodes_x * rbf.nodes_y > MAX_RBF_NODES:
+        raise InputError("controller.rbf.nodes_x", f"nodes_x x nodes_y = {rbf.nodes_x * rbf.nodes_y} nodes; at most "
+                                                   f"{MAX_RBF_NODES} (every ECU evaluates them all at every step)")
+
+
+def check_name(name: str, key: str = "name") -> None:
+    """A scenario (or case) name must be one plain path component: letters, digits and
+    `_ . + -`, not starting with a dot or dash, at most 100 characters."""
+    if not isinstance(name, str) or not _NAME.fullmatch(name):
+        raise InputError(key, f"{name!r} is not a plain name (letters, digits, _ . + -, not starting with "
+                              ". or -, at most 100 characters): it names the output folder and files, and "
+                              "must not lead out of them")
+
+
 def default_out_dir(sc: Scenario) -> Path:
+    check_name(sc.name)
     return Path("results") / sc.name
 
 
@@ -61,12 +111,15 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     sc = scenario_with(scenario, bitrate_bps)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc)
     every_s = sc.trace_every_s if trace_every_s is None else trace_every_s
-    if not every_s > 0:
-        raise InputError("trace_every_s", f"must be > 0 s (got {every_s})")
-    every = max(int(round(every_s / sc.step_s)), 1)
+    if not (every_s > 0 and math.isfinite(every_s)):
+        raise InputError("trace_every_s", f"must be > 0 s and finite (got {every_s})")
+    check_realtime(realtime)
+    # a sample period longer than the run samples t = 0 and nothing else
+    every = max(min(int(round(every_s / sc.step_s)), sc.n_steps + 1), 1)
     bus_spec = parse_bus(bus)
     _prepare(out)
-    result = run_scenario(sc, out, fmu_dir=Path(fmu_dir) if fmu_dir else None, bus_spec=bus_spec,
+    fmu_dir = _plant_fmu_dir(fmu_dir, out)
+    result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec,
                           progress=progress, realtime=realtime, log_epoch_s=epoch_s)
     summary = summarize(result)
     summary["realtime_speed"] = realtime
@@ -79,6 +132,30 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
         summary["figures"] = []
     _write_summary(out, summary)
     return summary
+
+
+# the wall-clock pacing's speed factor: 1e-6 paces a 1 ms step to 1000 s of wall time
+REALTIME_RANGE = (1e-6, 1e6)
+
+
+def check_realtime(speed: float | None, key: str = "realtime speed") -> None:
+    """A speed factor for the wall-clock pacing (None: not paced)."""
+    if speed is None:
+        return
+    lo, hi = REALTIME_RANGE
+    if not (isinstance(speed, (int, float)) and lo <= speed <= hi):
+        raise InputError(key, f"must be a speed factor in {lo:g}..{hi:g} x real time (got {speed})")
+
+
+def _plant_fmu_dir(fmu_dir, out: Path) -> Path:
+    """The folder of the plant FMU, built there first if missing. A signal is only noted
+    while it builds (fmu_setm.signals): a build cut short would leave a broken FMU that
+    every later run in that folder would load."""
+    folder = Path(fmu_dir) if fmu_dir else out / "fmus"
+    with signals.deferred():
+        ensure_plant_fmu(folder)
+    signals.check()
+    return folder
 
 
 def _log_epoch_s(value) -> float | None:
@@ -165,6 +242,31 @@ def compare(scenario="paper", out_dir=None, *, modes=None, fmu_dir=None, progres
     return result
 
 
+def compare_security(scenario="fault-forge-cmd", out_dir=None, *, modes=SECURITY_MODES, fmu_dir=None,
+                     progress_factory=None) -> dict:
+    """Run one fault campaign (its [[faults]]) under each security mode (none, e2e,
+    secoc); one row per mode (results.security.security_row): what got through, what
+    was rejected and detected, the safe states, the violations, the bus load."""
+    sc = scenario_with(scenario)
+    out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "security"
+    names = list(modes)
+    for m in names:
+        if m not in SECURITY_MODES:
+            raise InputError("modes", f"unknown security mode {m!r}; use some of {', '.join(SECURITY_MODES)}")
+    if not names:
+        raise InputError("modes", f"name at least one of {', '.join(SECURITY_MODES)}")
+    _prepare(out)
+    fmu_dir = Path(fmu_dir) if fmu_dir else out / "fmus"
+    rows = {}
+    for m in names:
+        variant = dataclasses.replace(sc, security=dataclasses.replace(sc.security, mode=m))
+        progress = progress_factory(m) if progress_factory else None
+        rows[m] = security_row(m, run(variant, out / m, figures=False, fmu_dir=fmu_dir, progress=progress))
+    result = {"scenario": sc.name, "faults": FaultPlan.from_scenario(sc).describe(), "modes": rows}
+    _write_json(out / "security.json", result)
+    return result
+
+
 def find_baseline(scenario="paper", out_dir=None, *, periods=CANDIDATE_PERIODS_S, fmu_dir=None,
                   progress_factory=None, bitrate_bps: int | None = None) -> BaselineSearch:
     """The cheapest periodic baseline on the scenario's bus: the periodic rule
@@ -209,18 +311,19 @@ def _split_buses(sc: Scenario, bus: str, sensor_bus: str | None) -> tuple[dict, 
 
 
 def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = None, speed: float = 1.0,
-        fmu_dir=None, command_timeout_s: float = 1.0, start_delay_s: float = 0.2,
+        fmu_dir=None, command_timeout_s: float | None = None, start_delay_s: float = 0.2,
         start_timeout_s: float = 300.0, drop=(), log=None) -> dict:
     """The plant side of a split run (see fmu_setm.sim.rig); writes summary.json and bus.log
     like run() and returns the summary."""
     from .sim.rig import run_rig
     sc = scenario_with(scenario)
+    check_realtime(speed)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "rig"
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
     _prepare(out)
     kw = {"log": log} if log is not None else {}
     result = run_rig(sc, out, bus=bus_cfg, sensor_bus=sensor_cfg, speed=speed,
-                     fmu_dir=Path(fmu_dir) if fmu_dir else None,
+                     fmu_dir=_plant_fmu_dir(fmu_dir, out),
                      command_timeout_s=command_timeout_s, start_delay_s=start_delay_s,
                      start_timeout_s=start_timeout_s, drop=tuple(drop), **kw)
     summary = summarize(result)

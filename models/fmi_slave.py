@@ -1,26 +1,80 @@
-"""The FMI 2.0 slave base of the controller and bus FMUs (pythonfmu).
+"""The FMI 2.0 slave base of the package's FMUs (pythonfmu): the plant, the ECU and the bus.
 
 Nothing here may raise into pythonfmu: pythonfmu 0.7 answers a Python exception with
 fmi2Fatal and releases the instance's Python objects without forgetting them, so the
 next call on the instance, or freeInstance, releases them again and the host interpreter
-crashes later, far from the cause. Misuse is therefore logged as an fmi2Error message
-and refused (the value stays, the getter answers NaN / 0 / False / ""), and doStep, the
-one call whose status a pythonfmu slave controls, answers fmi2Discard and does not
-advance. The plant FMU has the same rules written out on its own, because it must run
-without this package. Standard library and pythonfmu only: nothing of fmu_setm.
+crashes later, far from the cause. Misuse is therefore logged with status fmi2Error and
+refused; the FMU's binary is the status shim of fmu_setm/fmi/build.py, which makes a call
+that logged an error answer fmi2Error (pythonfmu alone would answer fmi2OK).
+
+The rules, the same in the three FMUs:
+
+- The FMI 2.0 co-simulation state machine: instantiated -> setupExperiment ->
+  enterInitializationMode -> exitInitializationMode -> doStep ... -> terminate. A call
+  in a state where FMI 2.0 does not allow it is an fmi2Error and changes nothing: doStep
+  before exitInitializationMode or after terminate, setupExperiment or
+  enterInitializationMode twice or late, exitInitializationMode outside initialisation,
+  terminate before initialisation or twice, any get before enterInitializationMode, any
+  set after terminate. Parameters may be set until exitInitializationMode, inputs until
+  terminate, outputs never; a value of the wrong type or an unknown value reference is
+  an fmi2Error. Values are checked where they are used: parameters (finite, in range) by
+  exitInitializationMode, which stays in initialisation mode when it refuses them (the
+  master may correct them and call it again); Real inputs (finite: not NaN, not
+  infinite) by every doStep.
+- doStep(t, h) is an fmi2Error and changes nothing unless t and h are finite, h > 0,
+  t + h <= TIME_LIMIT_S (below it the time still resolves COMMUNICATION_TOLERANCE_S) and
+  t is where the last step ended, within COMMUNICATION_TOLERANCE_S (the start time
+  before the first step; a co-simulation step must start where the last one ended).
+- A step whose outputs would come out non-finite (or, in the plant, one beyond the
+  integration's stability limit) answers fmi2Discard (the plant: its state stays at t,
+  and a shorter step may be tried) or, where the step cannot be taken
+  back (the ECU and the bus: their frames are out), fmi2Error with the outputs as they
+  were before it; such an instance refuses every further step, until setFMUstate
+  restores an earlier state or fmi2Reset.
+- Every refused call leaves the instance as it was and usable: FMI 2.0 lets a master
+  stop after an fmi2Error, these FMUs do not require it.
+- getFMUstate / setFMUstate: an FMU with CAN_GET_AND_SET_STATE keeps a deep copy of its
+  whole Python state (the state machine, the time, the physics or the controller, every
+  variable) and restores it exactly; one without declares canGetAndSetFMUstate="false"
+  and answers both with fmi2Error (setFMUstate changes nothing).
+
+Standard library and pythonfmu only: nothing of fmu_setm. The plant FMU carries a copy of
+this file in its resources (under the name fmu_setm.fmi.build gives it), so that it runs
+without this package.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 
 from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-_INF = math.inf
+# How far a step's currentCommunicationPoint may be from where the last step ended [s];
+# masters that count t = k * h and those that add h agree to a few units in the last place
+COMMUNICATION_TOLERANCE_S = 1e-9
+# The latest simulation time a step may reach [s]: up to 2**20 s (12 days) the time's
+# resolution (one unit in the last place, <= 2.3e-10 s) stays below a quarter of the
+# tolerance, and every step of at least the tolerance advances the time
+TIME_LIMIT_S = float(2 ** 20)
+
+INSTANTIATED, INITIALISING, STEPPING, TERMINATED = "instantiated", "initialisation mode", "stepping", "terminated"
+
+_isfinite = math.isfinite
 _REFUSED = {Real: math.nan, Integer: 0, Boolean: False, String: ""}
 _CALL = {Real: "Real", Integer: "Integer", Boolean: "Boolean", String: "String"}
+_A = {Real: "a Real", Integer: "an Integer", Boolean: "a Boolean", String: "a String"}
+_INT32 = 1 << 32
+
+# what pythonfmu and the class set up once and a state never carries: kept by
+# reference through getFMUstate / setFMUstate (log_queue is read by pythonfmu's C++
+# side, vars' getters are bound to this instance)
+_SHARED = frozenset({"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author",
+                     "license", "version", "copyright", "modelName", "description", "default_experiment",
+                     "_names", "_parameters", "_inputs", "_real_outputs", "_real_inputs",
+                     "_describing"})
 
 
 def forget_repeated_sys_path_entry(resources) -> None:
@@ -35,13 +89,41 @@ def forget_repeated_sys_path_entry(resources) -> None:
         sys.path[:] = sys.path[:first + 1] + [p for p in sys.path[first + 1:] if p != resources]
 
 
+def int32(value: int) -> int:
+    """value wrapped into a signed 32-bit FMI Integer (a running count wraps, as the
+    frame inputs' counts are read, modulo 2**32)."""
+    value = int(value) % _INT32
+    return value - _INT32 if value >= 1 << 31 else value
+
+
+class FmuState:
+    """What getFMUstate hands the master: a deep copy of the instance's own state."""
+
+    __slots__ = ("owner_class", "values")
+
+    def __init__(self, owner_class, values):
+        self.owner_class = owner_class
+        self.values = values
+
+
 class GuardedSlave(Fmi2Slave):
-    """Variables by kind, with what FMI allows to be set when; a guarded doStep.
+    """Variables by kind with what FMI allows to be set when, the FMI state machine, a
+    guarded doStep and the FMU state (see the module docstring).
 
     Subclasses declare variables with `add`, check parameters in `_initialise()`
-    (returning a list of problems), advance in `_step(t_s, h_s) -> bool`, and close
-    files in `_finish()`.
+    (returning a list of problems), advance in `_step(t_s, h_s) -> bool` (False: the step
+    was not taken, fmi2Discard, the subclass has logged why), and close files in
+    `_finish()`. CHECKS_OWN_OUTPUTS spares the generic check of the Real outputs after
+    each step (and the copy of them before it) where `_step` checks them itself and
+    never raises. CAN_GET_AND_SET_STATE must match the FMU's canGetAndSetFMUstate;
+    STATE_SHARED names further attributes kept by reference in a state (immutable
+    objects, and anything shared with them: the scenario, a frame codec).
     """
+
+    CAN_GET_AND_SET_STATE = False
+    STATE_SHARED: frozenset = frozenset()
+    # True: _step itself never leaves a non-finite output (it checks before it commits)
+    CHECKS_OWN_OUTPUTS = False
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
@@ -49,10 +131,16 @@ class GuardedSlave(Fmi2Slave):
         self._names = {Real: {}, Integer: {}, Boolean: {}, String: {}}
         self._parameters = {Real: {}, Integer: {}, Boolean: {}, String: {}}
         self._inputs = {Real: {}, Integer: {}, Boolean: {}, String: {}}
+        self._real_outputs = []
+        self._real_inputs = []
         self._settable = self._parameters_and_inputs()
+        self._phase = INSTANTIATED
+        self._experiment_set = False
         self._start_time_s = 0.0
-        self._ready = False
-        self._terminated = False
+        self._time_s = 0.0
+        self._failed = ""
+        self._can_step = False   # stepping and not failed
+        self._describing = False
 
     def add(self, kind, name: str, start, causality, text: str, variability=None, initial=None) -> int:
         if variability is None:
@@ -74,6 +162,10 @@ class GuardedSlave(Fmi2Slave):
             self._parameters[kind][vr] = name
         elif causality == Fmi2Causality.input:
             self._inputs[kind][vr] = name
+        elif causality == Fmi2Causality.output and kind is Real:
+            self._real_outputs.append(name)
+        if causality == Fmi2Causality.input and kind is Real:
+            self._real_inputs.append(name)
         if causality in (Fmi2Causality.parameter, Fmi2Causality.input):
             # settable from instantiation on: masters set parameters before
             # enterInitializationMode as well as in it
@@ -83,45 +175,150 @@ class GuardedSlave(Fmi2Slave):
     def _parameters_and_inputs(self):
         return {k: {**self._parameters[k], **self._inputs[k]} for k in self._names}
 
+    def to_xml(self, model_options=None):
+        # the builder reads the start values through the getters before any FMI call
+        self._describing = True
+        try:
+            return super().to_xml(model_options or {})
+        finally:
+            self._describing = False
+
     # --- FMI life cycle ----------------------------------------------------------------
 
-    def setup_experiment(self, start_time, stop_time, tolerance):
-        self._start_time_s = float(start_time)
+    def _out_of_order(self, call: str, allowed) -> bool:
+        """Log and return True when `call` is not allowed in the current phase."""
+        if self._phase in allowed:
+            return False
+        self.log(f"{call} refused: not allowed in {self._phase} (FMI 2.0 allows it in "
+                 f"{' or '.join(allowed)})", Fmi2Status.error)
+        return True
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if self._out_of_order("setupExperiment", (INSTANTIATED,)):
+            return
+        if not -TIME_LIMIT_S <= start_time <= TIME_LIMIT_S:   # NaN fails too
+            self.log(f"setupExperiment refused: startTime must be finite and within "
+                     f"+-{TIME_LIMIT_S:g} s, got {start_time!r}", Fmi2Status.error)
+            return
+        if stop_time is not None and not stop_time >= start_time:
+            self.log(f"setupExperiment refused: stopTime {stop_time!r} is before startTime "
+                     f"{start_time!r}", Fmi2Status.error)
+            return
+        self._start_time_s = self._time_s = float(start_time)
+        self._experiment_set = True
 
     def enter_initialization_mode(self):
+        if self._out_of_order("enterInitializationMode", (INSTANTIATED,)):
+            return
+        if not self._experiment_set:
+            self.log("enterInitializationMode refused: call setupExperiment first", Fmi2Status.error)
+            return
+        self._phase = INITIALISING
         self._settable = self._parameters_and_inputs()
 
     def exit_initialization_mode(self):
+        if self._out_of_order("exitInitializationMode", (INITIALISING,)):
+            return
         try:
             problems = self._initialise()
         except Exception as err:  # a bug, but see the module docstring: it must not escape
             problems = [repr(err)]
         if problems:
-            self.log("exitInitializationMode: " + "; ".join(problems)
-                     + "; every doStep will be refused", Fmi2Status.error)
-        self._ready = not problems
+            self.log("exitInitializationMode refused: " + "; ".join(problems)
+                     + "; still in initialisation mode: correct the parameters and call "
+                     "it again", Fmi2Status.error)
+            return
+        self._phase = STEPPING
+        self._time_s = self._start_time_s
+        self._failed = ""
+        self._can_step = True
         self._settable = dict(self._inputs)
 
     def do_step(self, current_time, step_size):
-        if not self._ready or self._terminated:
-            why = ("the instance is terminated" if self._terminated else
-                   "the instance is not (validly) initialised: call enterInitializationMode "
-                   "and exitInitializationMode first")
-        elif not 0.0 <= step_size < _INF:
-            why = f"step_size must be finite and >= 0, got {step_size!r}"
-        elif not -_INF < current_time < _INF:
-            why = f"current_time must be finite, got {current_time!r}"
-        else:
-            try:
-                return bool(self._step(float(current_time), float(step_size)))
-            except Exception as err:
-                self.log(f"doStep at t={current_time!r} failed: {err!r}", Fmi2Status.error)
-                return False
-        self.log(f"doStep at t={current_time!r} refused: {why}", Fmi2Status.error)
+        t_s, h_s = current_time, step_size
+        # every check of _step_refused (NaN fails each comparison); the reasons are spelled
+        # out only for a refused step
+        d = t_s - self._time_s
+        if (self._can_step and h_s > 0.0 and t_s + h_s <= TIME_LIMIT_S and t_s + h_s > t_s
+                and -COMMUNICATION_TOLERANCE_S <= d <= COMMUNICATION_TOLERANCE_S):
+            for name in self._real_inputs:
+                if not _isfinite(getattr(self, name)):
+                    break
+            else:
+                if self.CHECKS_OWN_OUTPUTS:
+                    return self._checked_step(t_s, h_s)
+                return self._guarded_step(t_s, h_s)
+        self.log(f"doStep at t={current_time!r} with h={step_size!r} refused: "
+                 f"{self._step_refused(t_s, h_s)}", Fmi2Status.error)
         return False
 
+    def _checked_step(self, t_s, h_s):
+        try:
+            taken = self._step(t_s, h_s)
+        except Exception as err:
+            self._fail(t_s, (), f"failed: {err!r}")
+            return False
+        if taken:
+            self._time_s = t_s + h_s
+        return taken
+
+    def _guarded_step(self, t_s, h_s):
+        before = [getattr(self, name) for name in self._real_outputs]
+        try:
+            taken = bool(self._step(t_s, h_s))
+        except Exception as err:
+            self._fail(t_s, before, f"failed: {err!r}")
+            return False
+        if not taken:
+            return False
+        bad = [name for name in self._real_outputs if not _isfinite(getattr(self, name))]
+        if bad:
+            self._fail(t_s, before, "its outputs came out non-finite: " + ", ".join(
+                f"{name}={getattr(self, name)!r}" for name in bad))
+            return False
+        self._time_s = t_s + h_s
+        return True
+
+    def _step_refused(self, t, h) -> str:
+        if self._phase != STEPPING:
+            return ("the instance is terminated" if self._phase == TERMINATED else
+                    "the instance is not (validly) initialised") + (
+                f": not allowed in {self._phase}, doStep follows a successful "
+                "exitInitializationMode and precedes terminate")
+        if self._failed:
+            return (f"an earlier step failed ({self._failed}); setFMUstate to an earlier state "
+                    "or fmi2Reset first")
+        if not math.isfinite(t):
+            return f"current_time (currentCommunicationPoint) must be finite, got {t!r}"
+        if not (h > 0.0 and math.isfinite(h)):
+            return f"step_size (communicationStepSize) must be finite and > 0, got {h!r}"
+        if not t + h <= TIME_LIMIT_S:
+            return f"the step would end after {TIME_LIMIT_S:g} s, the latest time this FMU resolves"
+        if not t + h > t:
+            return "communicationStepSize is below the time's resolution at this time"
+        if abs(t - self._time_s) > COMMUNICATION_TOLERANCE_S:
+            return (f"the step must start where the last one ended, t={self._time_s!r} "
+                    f"(within {COMMUNICATION_TOLERANCE_S:g} s)")
+        for name in self._real_inputs:
+            value = getattr(self, name)
+            if not math.isfinite(value):
+                return f"input {name} is {value!r}: a Real input must be finite (not NaN or infinite)"
+        return "no reason found (a bug)"
+
+    def _fail(self, t_s, before, why):
+        for name, value in zip(self._real_outputs, before):
+            setattr(self, name, value)
+        self._failed = f"doStep at t={t_s!r}: {why}"
+        self._can_step = False
+        self.log(self._failed + "; the outputs are those before it and every further step "
+                 "is refused", Fmi2Status.error)
+
     def terminate(self):
-        self._terminated = True
+        if self._out_of_order("terminate", (STEPPING,)):
+            return
+        self._phase = TERMINATED
+        self._can_step = False
+        self._settable = {k: {} for k in self._names}
         try:
             self._finish()
         except Exception as err:
@@ -136,15 +333,58 @@ class GuardedSlave(Fmi2Slave):
     def _finish(self) -> None:
         pass
 
+    # --- FMU state ---------------------------------------------------------------------
+
+    def _state_memo(self) -> dict:
+        shared = _SHARED | self.STATE_SHARED
+        return {id(v): v for k, v in self.__dict__.items() if k in shared}
+
+    def _get_fmu_state(self):
+        if not self.CAN_GET_AND_SET_STATE:
+            self.log("getFMUstate refused: this FMU cannot restore its state "
+                     "(canGetAndSetFMUstate=\"false\")", Fmi2Status.error)
+            return None
+        shared = _SHARED | self.STATE_SHARED
+        try:
+            values = copy.deepcopy({k: v for k, v in self.__dict__.items() if k not in shared},
+                                   self._state_memo())
+        except Exception as err:
+            self.log(f"getFMUstate failed: {err!r}", Fmi2Status.error)
+            return None
+        return FmuState(type(self), values)
+
+    def _set_fmu_state(self, state):
+        if not self.CAN_GET_AND_SET_STATE:
+            self.log("setFMUstate refused: this FMU cannot restore its state "
+                     "(canGetAndSetFMUstate=\"false\"); nothing changed", Fmi2Status.error)
+            return
+        if not isinstance(state, FmuState) or state.owner_class is not type(self):
+            self.log("setFMUstate refused: not a state of this FMU; nothing changed", Fmi2Status.error)
+            return
+        shared = _SHARED | self.STATE_SHARED
+        try:
+            # copied again, so that one state can be set any number of times
+            values = copy.deepcopy(state.values, self._state_memo())
+        except Exception as err:
+            self.log(f"setFMUstate failed: {err!r}; nothing changed", Fmi2Status.error)
+            return
+        for k in [k for k in self.__dict__ if k not in shared and k not in values]:
+            del self.__dict__[k]
+        self.__dict__.update(values)
+
     # --- variable access ---------------------------------------------------------------
 
     def _get(self, kind, vrs):
+        if self._phase == INSTANTIATED and not self._describing:
+            self.log(f"get{_CALL[kind]} refused: not allowed in {INSTANTIATED} (FMI 2.0 allows "
+                     "it from enterInitializationMode on)", Fmi2Status.error)
+            return [_REFUSED[kind]] * len(vrs)
         names = self._names[kind]
         try:
             return [getattr(self, names[vr]) for vr in vrs]
         except KeyError:
             return [getattr(self, names[vr]) if vr in names
-                    else self._refuse(f"get{_CALL[kind]}", vr, f"not a {_CALL[kind]} variable",
+                    else self._refuse(f"get{_CALL[kind]}", vr, f"not {_A[kind]} variable",
                                       _REFUSED[kind]) for vr in vrs]
 
     def _set(self, kind, vrs, values, convert):
@@ -152,9 +392,9 @@ class GuardedSlave(Fmi2Slave):
         for vr, value in zip(vrs, values):
             name = names.get(vr)
             if name is None:
-                why = (f"not a {_CALL[kind]} variable" if vr not in self._names[kind] else
-                       "may not be set now: outputs never, parameters only before "
-                       "exitInitializationMode")
+                why = (f"not {_A[kind]} variable" if vr not in self._names[kind] else
+                       f"may not be set in {self._phase}: outputs never, parameters only before "
+                       "exitInitializationMode, inputs until terminate")
                 self._refuse(f"set{_CALL[kind]}", vr, why)
             else:
                 setattr(self, name, convert(value))

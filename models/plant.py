@@ -16,6 +16,9 @@ GRAVITY_MPS2 = 9.81
 # Rolling resistance changes sign with the speed; tanh keeps the force smooth so the
 # integrator never sees a discontinuity at standstill.
 ROLLING_SMOOTHING_MPS = 0.1
+# Classic RK4 is stable for lambda * h in [-2.785, 0] on a real negative eigenvalue
+# lambda; the bound below keeps 10 % of it for the speed changing within the step.
+RK4_STABLE_LAMBDA_H = 2.5
 
 
 @dataclass(frozen=True)
@@ -128,6 +131,16 @@ def acceleration_mps2(vx: float, vy: float, fx_n: float, fy_n: float,
     """v' = (F_actuator - F_resist + w) / m, with F_actuator already saturated."""
     rx, ry = resistance_n(vx, vy, p)
     return (fx_n - rx + w[0]) / p.mass_kg, (fy_n - ry + w[1]) / p.mass_kg
+
+
+def max_stable_substep_s(vx_mps: float, p: PlantParams) -> float:
+    """The longest RK4 step [s] that is stable at longitudinal speed vx_mps: the speed
+    equations are decoupled with eigenvalues -d(resistance)/dv / m, largest in magnitude
+    at standstill, where the smoothed rolling resistance is steepest."""
+    lam_x_per_s = (p.air_density_kgpm3 * p.drag_area_m2 * abs(vx_mps)
+                   + p.mass_kg * GRAVITY_MPS2 * p.rolling_coeff / ROLLING_SMOOTHING_MPS) / p.mass_kg
+    lam_per_s = max(lam_x_per_s, p.lateral_damping_nspm / p.mass_kg)
+    return RK4_STABLE_LAMBDA_H / lam_per_s if lam_per_s > 0.0 else math.inf
 
 
 def step_rk4(t_s: float, state: tuple[float, float, float, float], fx_cmd_n: float,

@@ -1,5 +1,6 @@
 import dataclasses
 import shutil
+import uuid
 
 import pytest
 
@@ -66,3 +67,30 @@ def pytest_unconfigure(config):
 def pytest_addoption(parser):
     parser.addoption("--fmu-setm-normal-exit", action="store_true",
                      help="let the interpreter finalise normally at the end (to hunt the exit-time crash)")
+
+
+def simbus_channel(prefix: str, bitrate_bps: int = 500_000):
+    """A fixture body: a fresh simbus channel, (name, node(node_name, bitrate=..., **kw));
+    every node shut down and the channel discarded after the test."""
+    import can
+    from can_bus.interfaces.simbus import SimChannel
+    name = f"{prefix}-{uuid.uuid4().hex[:8]}"
+    nodes = []
+
+    def node(node_name, bitrate=bitrate_bps, **kw):
+        b = can.Bus(interface="simbus", channel=name, bitrate=bitrate, node_name=node_name, **kw)
+        nodes.append(b)
+        return b
+
+    yield name, node
+    for b in nodes:
+        b.shutdown()
+    SimChannel.discard(name)
+
+
+def drain(bus) -> list:
+    """Every frame already delivered to bus."""
+    out = []
+    while (m := bus.recv(0)) is not None:
+        out.append(m)
+    return out

@@ -251,8 +251,12 @@ def test_in_order_stream_accepted(codec):
     rx = E2EReceiver(codec)
     frames = _stream(codec, 0, [i % 16 for i in range(40)])
     assert all(rx.accept(fid, data) is not None for fid, data in frames)
-    assert rx.stats() == {"accepted": 40, "drops_crc": 0, "drops_counter": 0, "lost": 0,
-                          "unknown": 0, "superseded": 0}
+    s = rx.stats()
+    assert {k: s[k] for k in ("accepted", "drops_crc", "drops_counter", "lost", "unknown", "superseded",
+                              "ok_some_lost", "repeated", "wrong_sequence", "resyncs", "timeouts")} == \
+        {"accepted": 40, "drops_crc": 0, "drops_counter": 0, "lost": 0, "unknown": 0, "superseded": 0,
+         "ok_some_lost": 0, "repeated": 0, "wrong_sequence": 0, "resyncs": 0, "timeouts": 0}
+    assert s["by_kind"] == {}
 
 
 def test_first_frame_accepted_with_any_counter(codec):
@@ -315,7 +319,8 @@ def test_receiver_never_raises_on_garbage(codec):
     for _ in range(3000):
         rx.accept(rng.choice(ids), rng.randbytes(rng.randrange(0, 9)))
     s = rx.stats()
-    assert sum(v for k, v in s.items() if k != "lost") == 3000
+    # every frame ends in exactly one of these
+    assert s["accepted"] + s["drops_crc"] + s["drops_counter"] + s["unknown"] == 3000
 
 
 def test_receive_can_message(codec):

@@ -10,8 +10,9 @@ from pathlib import Path
 import can
 import pytest
 
+from can_bus.busload import busload
 from can_bus.interfaces.simbus import IFS_BITS, SimChannel
-from can_bus.timing import frame_bits
+from can_bus.timing import fd_frame_bits, frame_bits
 
 BITRATE = 500_000
 BIT_S = 1.0 / BITRATE
@@ -135,6 +136,165 @@ def test_latency_is_queueing_plus_transmission(channel):
     assert tr[0x100].start_s == 0.0
     assert tr[0x101].start_s == pytest.approx(tr[0x100].bits * BIT_S)
     assert tr[0x101].delivered_s - tr[0x101].queued_s > tr[0x100].delivered_s - tr[0x100].queued_s
+
+
+# ---- every kind of frame: 29-bit, remote, CAN FD, error, malformed ------------------------
+
+DATA_BIT_S = 1.0 / 2_000_000     # the default data bitrate
+
+
+def test_a_29_bit_frame_is_timed_in_the_extended_format(channel):
+    """Issue 11: one 29-bit frame ended a run; its id and flag reach the bit count."""
+    name, node = channel
+    a, rx = node(), node()
+    a.send(can.Message(arbitration_id=0x1ABCDEF0, data=b"\x01\x02", timestamp=0.0))   # python-can's default: 29 bits
+    ch = SimChannel.get(name)
+    ch.advance(0.01)
+    (got,) = drain(rx)
+    assert got.is_extended_id and got.arbitration_id == 0x1ABCDEF0
+    bits = frame_bits(0x1ABCDEF0, b"\x01\x02", extended=True)
+    assert bits >= 67 + 16                     # 67 + 8n bits unstuffed, IFS included
+    assert got.timestamp == pytest.approx((bits - IFS_BITS) * BIT_S)
+    assert ch.stats.sent_by_kind == {"extended": 1}
+
+
+@pytest.mark.parametrize("brs", [True, False])
+def test_a_64_byte_fd_frame_is_timed_at_both_rates(channel, brs):
+    """Issue 11: a 64-byte CAN FD frame raised inside advance."""
+    name, node = channel
+    a, rx = node(), node()
+    data = bytes(range(64))
+    a.send(can.Message(arbitration_id=0x123, is_extended_id=False, is_fd=True, bitrate_switch=brs, data=data,
+                       timestamp=0.0))
+    ch = SimChannel.get(name)
+    assert ch.data_bitrate_bps == 2_000_000
+    ch.advance(0.01)
+    (got,) = drain(rx)
+    assert got.is_fd and bytes(got.data) == data and got.bitrate_switch == brs
+    fd = fd_frame_bits(0x123, data, False, brs, nominal_bitrate_bps=BITRATE,
+                       data_bitrate_bps=2_000_000 if brs else None)
+    (tr,) = ch.stats.delivered
+    assert tr.kind == "fd" and tr.bits == fd.arbitration_bits + fd.data_phase_bits
+    assert tr.wire_s == pytest.approx(fd.duration_s)
+    # the arbitration phase and the trailer at the nominal rate, the data phase at the data rate
+    expected_s = fd.arbitration_bits * BIT_S + fd.data_phase_bits * DATA_BIT_S
+    assert tr.wire_s == pytest.approx(expected_s)
+    assert got.timestamp == pytest.approx(expected_s - IFS_BITS * BIT_S)
+    assert ch.busy_s() == pytest.approx(expected_s)
+    assert (fd.data_phase_bits > 500) == brs      # 512 data bits at least, when they are at the data rate
+
+
+def test_one_data_bitrate_per_channel(channel):
+    name, node = channel
+    a = node(data_bitrate=5_000_000)
+    assert SimChannel.get(name).data_bitrate_bps == 5_000_000
+    node()                                       # joining without one takes the channel's
+    with pytest.raises(ValueError, match="one data bitrate per bus"):
+        node(data_bitrate=2_000_000)
+    a.send(can.Message(arbitration_id=0x10, is_extended_id=False, is_fd=True, bitrate_switch=True, data=bytes(64),
+                       timestamp=0.0))
+    ch = SimChannel.get(name)
+    ch.advance(0.01)
+    fd = fd_frame_bits(0x10, bytes(64), nominal_bitrate_bps=BITRATE, data_bitrate_bps=5_000_000)
+    assert ch.stats.delivered[0].wire_s == pytest.approx(fd.duration_s)
+
+
+def test_arbitration_compares_the_bits_of_either_format(channel):
+    """Dominant wins bit by bit: a 29-bit id whose first 11 bits are lower beats an
+    11-bit id; an 11-bit frame beats a 29-bit one with the same first 11 bits (RTR or
+    SRR, then IDE); a data frame beats the remote frame of its id."""
+    name, node = channel
+    nodes = [node() for _ in range(5)]
+    rx = node()
+    frames = [
+        can.Message(arbitration_id=0x100, is_extended_id=False, is_remote_frame=True, dlc=2, timestamp=0.0),
+        can.Message(arbitration_id=0x100 << 18, is_extended_id=True, data=b"\x01", timestamp=0.0),
+        can.Message(arbitration_id=0x100, is_extended_id=False, data=b"\x02", timestamp=0.0),
+        can.Message(arbitration_id=(0x0FF << 18) | 0x3FFFF, is_extended_id=True, data=b"\x03", timestamp=0.0),
+        can.Message(arbitration_id=0x0FF, is_extended_id=False, is_fd=True, data=bytes(12), timestamp=0.0),
+    ]
+    for n, m in zip(nodes, frames):
+        n.send(m)
+    SimChannel.get(name).advance(0.01)
+    got = [(m.arbitration_id, m.is_extended_id, m.is_remote_frame) for m in drain(rx)]
+    assert got == [(0x0FF, False, False), ((0x0FF << 18) | 0x3FFFF, True, False), (0x100, False, False),
+                   (0x100, False, True), (0x100 << 18, True, False)]
+
+
+def test_what_cannot_go_on_a_wire_is_counted_by_kind_and_never_raises(channel):
+    name, node = channel
+    a, rx = node(), node()
+    for m in [can.Message(),                                                     # 29-bit id 0, no data: fine
+              can.Message(is_error_frame=True),
+              can.Message(arbitration_id=0x800, is_extended_id=False),          # 11-bit id out of range
+              can.Message(arbitration_id=2 ** 29),                               # 29-bit id out of range
+              can.Message(arbitration_id=0x10, is_extended_id=False, data=bytes(9)),
+              can.Message(arbitration_id=0x10, is_extended_id=False, is_fd=True, data=bytes(9)),
+              can.Message(arbitration_id=0x10, is_extended_id=False, is_fd=True, is_remote_frame=True),
+              can.Message(arbitration_id=0x10, is_extended_id=False, is_remote_frame=True, dlc=16)]:
+        a.send(m)
+    ch = SimChannel.get(name)
+    ch.advance(0.01)
+    assert [(m.arbitration_id, m.is_extended_id) for m in drain(rx)] == [(0, True)]
+    assert ch.stats.rejected_by_kind == {"error": 1, "malformed": 6}
+    assert ch.stats.sent_by_kind == {"extended": 1}
+
+
+def test_a_remote_frame_takes_its_dlc_onto_the_wire_and_a_data_frame_its_data(channel):
+    name, node = channel
+    a, rx = node(), node()
+    a.send(can.Message(arbitration_id=0x55, is_extended_id=False, is_remote_frame=True, dlc=8, timestamp=0.0))
+    lying = can.Message(arbitration_id=0x56, is_extended_id=False, data=b"\x01\x02", dlc=7, timestamp=0.0)
+    a.send(lying)
+    lying.data[0] = 0xEE                          # the queue holds its own copy
+    ch = SimChannel.get(name)
+    ch.advance(0.01)
+    remote, data = drain(rx)
+    assert remote.is_remote_frame and remote.dlc == 8
+    assert (bytes(data.data), data.dlc) == (b"\x01\x02", 2)
+    trs = ch.stats.delivered
+    assert trs[0].bits == frame_bits(0x55, b"", rtr=True, dlc=8)
+    assert trs[1].bits == frame_bits(0x56, b"\x01\x02")
+
+
+def test_transmissions_give_busload_their_format(channel):
+    """What the run's summary counts the load from: busload over the transmissions'
+    frames (29-bit, remote, FD with bit rate switch) agrees with the bus's own time."""
+    name, node = channel
+    a, b = node(), node()
+    a.send(can.Message(arbitration_id=0x1ABCDEF0, data=b"\x01", timestamp=0.0))
+    a.send(can.Message(arbitration_id=0x101, is_extended_id=False, is_remote_frame=True, dlc=6, timestamp=0.0))
+    b.send(can.Message(arbitration_id=0x123, is_extended_id=False, is_fd=True, bitrate_switch=True,
+                       error_state_indicator=True, data=bytes(range(48)), timestamp=0.0))
+    b.send(msg(0x081, b"\x01\x02\x03", 0.0))
+    ch = SimChannel.get(name)
+    ch.advance(0.01)
+    trs = ch.stats.delivered
+    assert [t.kind for t in trs] == ["classic", "remote", "fd", "extended"]     # 0x081, 0x101, 0x123, base 0x6AF
+    load = busload([t.frame() for t in trs], BITRATE, fd_bitrate_bps=ch.data_bitrate_bps)
+    assert load["frames"] == 4 and load["fd_frames"] == 1
+    assert load["total_bits"] == sum(t.bits for t in trs)
+    assert load["busy_s"] == pytest.approx(ch.busy_s())
+
+
+def test_pending_and_dropped_frames_count_their_bus_time(channel):
+    name, node = channel
+    a = node(tx_queue_depth=2, node_name="ecu")
+    fd = dict(arbitration_id=0x20, is_extended_id=False, is_fd=True, bitrate_switch=True, data=bytes(64),
+              timestamp=0.0)
+    for _ in range(3):
+        a.send(can.Message(**fd))
+    a.send(can.Message(arbitration_id=0x1ABCDEF0, data=b"\x01", timestamp=0.0))
+    ch = SimChannel.get(name)
+    one = fd_frame_bits(0x20, bytes(64), nominal_bitrate_bps=BITRATE, data_bitrate_bps=2_000_000)
+    ext_bits = frame_bits(0x1ABCDEF0, b"\x01", extended=True)
+    assert ch.stats.drops == {"ecu": 2}
+    assert ch.stats.dropped_bits == one.arbitration_bits + one.data_phase_bits + ext_bits
+    assert ch.stats.dropped_s == pytest.approx(one.duration_s + ext_bits * BIT_S)
+    ch.advance(1e-4)                              # the first is on the wire, the second queued
+    assert len(ch.pending()) == 2
+    assert ch.pending_bits() == 2 * (one.arbitration_bits + one.data_phase_bits)
+    assert ch.pending_s() == pytest.approx(2 * one.duration_s)
 
 
 # ---- driving a channel: the README's snippet, and clock="wall" --------------------------

@@ -160,7 +160,7 @@ def test_an_fmu_refusing_during_cosim_is_a_simulation_error(paper_toml, tmp_path
     monkeypatch.setattr(cli.cosim, "check_log", lambda log: None)
     assert cli.main(["cosim", str(e.ssp), "--log", str(tmp_path / "no" / "bus.log")]) == 1
     line = one_line(capsys.readouterr().err)
-    assert line.startswith("fmu-setm: error: CAN ") and "cannot write log_path" in line, line
+    assert line.startswith("fmu-setm: error: CAN") and "cannot write log_path" in line, line
 
 
 def test_library_errors_never_carry_a_cli_flag():

@@ -34,7 +34,12 @@ def test_export_writes_the_system_and_says_what(short_export):
                  "FmuSetmCanBus.fmu", "FmuSetmEcu_in.csv", "FmuSetmEcu_ref.csv", "FmuSetmEcu_ref.opt",
                  "FmuSetmCanBus_ref.csv", "FmuSetmVehiclePlant_ref.csv"):
         assert (out / name).is_file(), name
-    assert "short.ssp  (SSP: 9 components, 84 connections)" in proc.stdout
+    # the count the command prints is the system's own: 4 plants, 4 ECUs, the bus
+    from fmu_setm.fmi.system import system_structure
+    from fmu_setm.scenario import load_scenario
+    n_conn = len(system_structure(load_scenario(str(d / "short.toml"))).connections)
+    assert n_conn > 84        # beside the frames: the plants' outputs for the safe state and the radars
+    assert f"short.ssp  (SSP: 9 components, {n_conn} connections)" in proc.stdout
     assert proc.stdout.count("(fmpy validate: no problems)") == 3
     # nothing half-written is left beside the results
     assert not [p for p in out.iterdir() if p.name.endswith(".partial") or p.name.startswith("fmu_setm_export_")]
@@ -61,7 +66,7 @@ def test_cosim_runs_the_export_and_logs_the_bus(short_export):
 
 @pytest.mark.parametrize("args, text", [
     (("export", "nosuch", "--out", "{d}/x"), "no such scenario file"),
-    (("export", "paper", "--out", "{d}/afile"), "cannot create"),
+    (("export", "paper", "--out", "{d}/afile"), "is a file; give a folder"),
     (("cosim", "{d}/missing.ssp"), "no such file"),
     (("cosim", "{d}/afile"), "not a readable SSP"),
     (("cosim", "{d}/out/short.ssp", "--stop-time", "0"), "--stop-time"),

@@ -287,7 +287,9 @@ def test_setting_an_output_or_a_fixed_parameter_after_initialisation_is_refused(
     messages = []
     with plant_instance(md, unzip_dir, vr, "readonly", messages=messages) as fmu:
         before = fmu.getReal([vr[name]])
-        fmu.setReal([vr[name]], [1.0])
+        with pytest.raises(FMICallException) as exc:
+            fmu.setReal([vr[name]], [1.0])
+        assert exc.value.status == fmi2Error
         assert fmu.getReal([vr[name]]) == before
         assert errors_mentioning(messages, f"({name}) refused")
         fmu.doStep(0.0, DT_S)
@@ -297,9 +299,11 @@ def test_setting_an_output_or_a_fixed_parameter_after_initialisation_is_refused(
 def test_wrong_type_access_is_refused(md, unzip_dir, vr):
     messages = []
     with plant_instance(md, unzip_dir, vr, "types", messages=messages) as fmu:
-        assert math.isnan(fmu.getReal([vr["substeps"]])[0])
-        assert fmu.getInteger([vr["x_m"]]) == [0]
-        fmu.setInteger([vr["mass_kg"]], [5])
+        for call in (lambda: fmu.getReal([vr["substeps"]]), lambda: fmu.getInteger([vr["x_m"]]),
+                     lambda: fmu.setInteger([vr["mass_kg"]], [5])):
+            with pytest.raises(FMICallException) as exc:
+                call()
+            assert exc.value.status == fmi2Error
         assert fmu.getReal([vr["mass_kg"]]) == [PlantParams().mass_kg]
         assert len(errors_mentioning(messages, "refused")) == 3
         fmu.doStep(0.0, DT_S)
@@ -308,11 +312,22 @@ def test_wrong_type_access_is_refused(md, unzip_dir, vr):
 
 def test_invalid_parameters_are_reported_and_no_step_is_taken(md, unzip_dir, vr):
     messages = []
-    with plant_instance(md, unzip_dir, vr, "bad", reals={"mass_kg": -1.0},
-                        integers={"substeps": 0}, messages=messages) as fmu:
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip_dir, modelIdentifier=MODEL_IDENTIFIER,
+                    instanceName="bad")
+    fmu.instantiate(callbacks=collecting_callbacks(messages), loggingOn=True)
+    try:
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.setReal([vr["mass_kg"]], [-1.0])
+        fmu.setInteger([vr["substeps"]], [0])
+        with pytest.raises(FMICallException) as exc:
+            fmu.exitInitializationMode()
+        assert exc.value.status == fmi2Error
         assert errors_mentioning(messages, "mass_kg must be > 0")
         assert errors_mentioning(messages, "substeps must be >= 1")
         with pytest.raises(FMICallException) as exc:
             fmu.doStep(0.0, DT_S)
         assert exc.value.status in (fmi2Discard, fmi2Error)
+    finally:
+        fmu.freeInstance()
     gc.collect()

@@ -83,7 +83,10 @@ def test_read_ssp_reads_through_fmpy_and_adds_what_fmpy_leaves_out(ssp, monkeypa
     assert len(calls) == 1
     ssd = real(str(ssp))
     assert [c.name for c in system.components] == [c.name for c in ssd.system.elements]
-    assert len(system.connections) == len(ssd.system.connections) == 84
+    from fmu_setm.fmi.system import system_structure
+    from fmu_setm.scenario import load_scenario
+    assert len(system.connections) == len(ssd.system.connections) == \
+        len(system_structure(load_scenario("paper")).connections)
     # fmpy keeps no connector type and no default experiment: those are read here
     assert {kind for c in system.components for _, _, kind in c.connectors} == {"Real", "Integer", "Boolean"}
     assert ssd.defaultExperiment is None

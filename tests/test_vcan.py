@@ -64,6 +64,63 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path):
     assert s["constraints"]["violations"] == 0
 
 
+def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path):
+    """A simulated run's bus.log (simulation time on the 1e9 s epoch) replayed with its
+    own timing by canplayer (vcan0=can0), captured on vcan0 by python-can with the
+    kernel's receive timestamps: every frame, in order, never ahead of the log's timing
+    and spread over the log's span. The installed can-utils' canplayer has no -o; it
+    keeps the log's timing by default (-t would drop it). The capture is a socket read
+    by this process with a large receive buffer, not candump: candump in the emulated
+    guest once lost the last frames of the capture."""
+    import dataclasses
+    import socket
+    import threading
+
+    from fmu_setm import api
+    canplayer = shutil.which("canplayer")
+    assert canplayer, "can-utils must be installed where vcan tests run"
+    sc = dataclasses.replace(load_scenario(str(HIL)), duration_s=2.0)
+    s = api.run(sc, tmp_path / "run", figures=False)
+    assert s["bus"]["time_base"] == "simulation" and s["bus"]["log_epoch_s"] == 1e9
+    logged = list(can.LogReader(str(tmp_path / "run" / "bus.log")))
+    assert len(logged) == s["bus"]["frames"] > 500
+    assert logged[0].timestamp >= 1e9
+    captured = []
+    done = threading.Event()
+    with can.Bus(interface="socketcan", channel="vcan0") as rx:
+        rx.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 23)
+
+        def read():
+            while not (done.is_set() and len(captured) >= len(logged)):
+                msg = rx.recv(0.2)
+                if msg is not None:
+                    captured.append(msg)
+                elif done.is_set():
+                    return
+
+        reader = threading.Thread(target=read, daemon=True)
+        reader.start()
+        time.sleep(0.5)
+        play = subprocess.run([canplayer, "-I", str(tmp_path / "run" / "bus.log"), "vcan0=can0"],
+                              capture_output=True, text=True, timeout=300)
+        deadline = time.monotonic() + 60.0
+        while len(captured) < len(logged) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        done.set()
+        reader.join(5.0)
+    assert play.returncode == 0, play.stderr
+    assert [(m.channel, m.arbitration_id, bytes(m.data)) for m in captured] == \
+        [("vcan0", m.arbitration_id, bytes(m.data)) for m in logged]
+    # timing: canplayer sends a frame once its time since the first frame has come
+    # (polling every 1 ms); a guest kernel without KVM may run late, never early
+    log_rel = [m.timestamp - logged[0].timestamp for m in logged]
+    cap_rel = [m.timestamp - captured[0].timestamp for m in captured]
+    late_s = [c - l for c, l in zip(cap_rel, log_rel)]
+    assert min(late_s) > -0.005, min(late_s)
+    assert max(late_s) < 1.0, max(late_s)
+    assert cap_rel[-1] >= log_rel[-1] - 0.005
+
+
 def test_split_run_matches_the_in_process_run(can_rig, in_process):
     rig = can_rig(str(HIL), speed=0.1)
     first = rig.expect(0x081, within_s=300.0)         # AV1's first command reaches the bus
@@ -127,3 +184,101 @@ def test_killing_one_ecu_is_noticed_and_survived(can_rig, tmp_path, monkeypatch)
         assert "no state frame from vehicle 3" in rig.log(n)
     assert "ECU_3" in rig.log("rig") and "safe state" in rig.log("rig")
     assert s["constraints"]["violations"] == 0
+
+
+SECOC_FORGE = """
+
+[security]
+mode = "secoc"          # keys derived from the seed (tests only)
+
+[[faults]]
+kind = "forge"
+frame = "ActuatorCmd_2"
+from_s = 1.5
+rate_hz = 1000.0
+force_x_n = -9000.0     # full braking, if it got through
+force_y_n = 0.0
+with_keys = false
+"""
+
+
+def test_secoc_forged_commands_on_vcan0_are_fd_frames_and_all_refused(tmp_path):
+    """SecOC on vcan0 (CAN FD: the sockets opened with fd=True, vcan0 at MTU 72): the
+    rig's attacker forges ActuatorCmd_2 at 1 kHz from 1.5 s, four ECU processes run the
+    formation. Every ActuatorCmd_2 on the wire is a 16-byte FD frame; the forgeries the
+    rig logged are exactly those an independent SecOC receiver refuses and as many as the
+    attacker sent; the gateway refused every one it read; only ECU_2's own commands
+    reached AV2; ECU_2's process raised the spoofing alarm, the gateway the auth_failure
+    alarm; no safe state, no violated bound. The rig runs in this process (run_rig, the
+    same as `fmu-setm rig`), so its ECUs' reports join its result."""
+    import collections
+    import json
+
+    from can_bus.dbc import actuator_frame_id
+    from fmu_setm.nodes.security import protection_of
+    from fmu_setm.results.summary import security_summary, violation_mask
+    from fmu_setm.sim.buses import bus_settings
+    from fmu_setm.sim.rig import run_rig
+
+    mtu = Path("/sys/class/net/vcan0/mtu").read_text().strip()
+    assert mtu == "72", f"vcan0 has MTU {mtu}: CAN FD needs `ip link set vcan0 mtu 72` before `up`"
+    text = HIL.read_text().replace("duration_s = 4.0", "duration_s = 3.0").replace(
+        'name = "hil"', 'name = "hil-secoc-forge"')
+    assert "duration_s = 3.0" in text and "hil-secoc-forge" in text
+    path = tmp_path / "forge.toml"
+    path.write_text(text + SECOC_FORGE)
+    sc = load_scenario(str(path))
+    from_s, fid = 1.5, actuator_frame_id(2)
+    logs = {v: open(tmp_path / f"ecu{v}.log", "w") for v in range(1, 5)}
+    procs = {v: subprocess.Popen([sys.executable, "-m", "fmu_setm", "ecu", str(path), "--vehicle", str(v),
+                                  "--bus", "socketcan:vcan0", "--sensor-bus", "socketcan:vcan1",
+                                  "--report", str(tmp_path / f"ecu{v}.json")],
+                                 stdout=logs[v], stderr=subprocess.STDOUT) for v in range(1, 5)}
+
+    def reports():
+        for p in procs.values():
+            p.wait(120)
+        return {v: json.loads((tmp_path / f"ecu{v}.json").read_text()) for v in procs}
+
+    rig_log = open(tmp_path / "rig.log", "w")
+    try:
+        r = run_rig(sc, tmp_path / "rig", bus=bus_settings(sc, ("socketcan", "vcan0")),
+                    sensor_bus=bus_settings(sc, ("socketcan", "vcan1")), speed=0.1, log=rig_log,
+                    command_timeout_s=sc.bus.command_timeout_s, ecu_reports=reports)
+    finally:
+        for p in procs.values():
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+        rig_log.close()
+        for f in logs.values():
+            f.close()
+    ecu_log = {v: (tmp_path / f"ecu{v}.log").read_text() for v in procs}
+    for v, p in procs.items():
+        assert p.returncode == 0, ecu_log[v]
+    rep = reports()
+    rig_text = (tmp_path / "rig.log").read_text()
+    assert "security secoc (CAN FD)" in rig_text and "every ECU is up" in rig_text, rig_text
+    # the wire, as the rig's monitor logged it (candump format, FD flagged)
+    wire = [m for m in can.LogReader(str(tmp_path / "rig" / "bus.log")) if m.arbitration_id == fid]
+    assert wire and all(m.is_fd and len(m.data) == 16 for m in wire)
+    check = protection_of(sc).receiver()
+    forged = collections.Counter(bytes(m.data) for m in wire if check.receive(m, 0.0) is None)
+    sec = security_summary(r)
+    sent = sec["faults"]["attacker_sent"]["faults[0]"]
+    assert sent >= (sc.duration_s - from_s) / sc.step_s
+    assert sum(forged.values()) == sent == sec["frames_by_sender"]["ATTACKER"]["0x082"]
+    assert len(wire) - sent <= rep[2]["events"]          # the rest is ECU_2's own
+    t_end = r.t_s[-1]
+    read = [(t, bytes(d)) for t, i, d in r.frames if i == fid]
+    n_before_end = sum(1 for t, d in read if d in forged and t < t_end - sc.step_s / 2)
+    assert n_before_end <= r.gateway_stats["auth_failures"] <= sum(1 for _, d in read if d in forged)
+    assert sec["commands_applied"]["AV2"] <= sum(1 for _, d in read if d not in forged) <= rep[2]["events"]
+    spoofs = [a for a in rep[2]["alarms"] if a["kind"] == "spoofing"]
+    assert [(a["id"], a["node"]) for a in spoofs] == [("0x082", "ECU_2")], ecu_log[2]
+    # stamped with ECU_2's own clock, late or early by its lag behind the rig's
+    assert abs(spoofs[0]["t_s"] - from_s) < 0.5
+    assert [a["id"] for a in sec["alarms"] if a["kind"] == "auth_failure" and a["node"] == "GW"] == ["0x082"]
+    assert all(rep[v]["alarms"] == [] for v in (1, 3, 4))
+    assert sec["safe_states"] == [], rig_text
+    assert int(violation_mask(r).sum()) == 0

@@ -6,6 +6,20 @@ medium is idle, the pending frame with the lowest identifier (of all nodes) wins
 occupies the bus for its exact length (stuff bits included) at the configured bitrate;
 every other node receives it at its end of frame, stamped with that instant.
 
+Any python-can message a node sends is taken, never raised on (can_bus.frames.frame_kind
+names its kind): classic and 29-bit data frames, remote frames, CAN FD frames of every
+FD length (timed by can_bus.timing.fd_frame_bits: the arbitration phase at the channel's
+bitrate and, with bitrate_switch, the data phase at its data bitrate, one per channel
+like the bitrate). Arbitration compares the arbitration fields bit by bit, as the wire
+does: an 11-bit frame beats a 29-bit one with the same first 11 bits, a data frame the
+remote frame of its id. What no controller can put on a wire (an error frame, a
+malformed message: id out of range, a classic frame of more than 8 bytes, an FD length
+outside the FD set, a remote FD frame, a DLC outside 4 bits) is not transmitted and is
+counted by kind (ChannelStats.rejected_by_kind); what a node's queue took is counted by
+kind too (sent_by_kind). A data frame carries its data, and its DLC on the wire is what
+that data gives (a message's dlc field that disagrees with its data is not sent): the
+receivers get the DLC the wire carried.
+
 A channel has one of two clocks, chosen by the node that opens it (`clock=`; a node that
 joins an open channel may leave it out, or must name the same one):
 
@@ -38,16 +52,22 @@ from __future__ import annotations
 import copy
 import heapq
 import itertools
+import math
 import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 from can import BusABC, Message
 
-from ..timing import frame_bits
+from ..busload import Frame
+from ..frames import CLASSIC, EXTENDED, FD, MALFORMED, REMOTE, frame_kind
+from ..timing import fd_frame_bits, frame_bits
 
 DEFAULT_BITRATE_BPS = 500_000
+# CAN FD's usual data-phase rate (the scenario's [bus].data_bitrate_bps default too)
+DEFAULT_DATA_BITRATE_BPS = 2_000_000
 DEFAULT_TX_QUEUE_DEPTH = 32
 # ACK delimiter to EOF end: receivers take a frame at the end of EOF; the 3-bit
 # interframe space that frame_bits() counts still keeps the medium busy
@@ -57,12 +77,43 @@ CLOCKS = ("sim", "wall")
 
 @dataclass
 class Transmission:
+    """One frame that crossed the bus. bits: all its bits, IFS included (for an FD frame
+    with bit rate switch, data_phase_bits of them at the data bitrate); wire_s: the time
+    it kept the medium busy, IFS included (what bus load sums)."""
+
     frame_id: int
     queued_s: float
     start_s: float
     delivered_s: float
     bits: int
     sender: str
+    kind: str = CLASSIC
+    wire_s: float = 0.0
+    data_phase_bits: int = 0
+    extended: bool = False
+    remote: bool = False
+    fd: bool = False
+    brs: bool = False
+    esi: bool = False
+    dlc: int = 0
+    data: bytes = b""
+
+    def frame(self) -> Frame:
+        """This frame as can_bus.busload counts it, stamped with its start on the wire."""
+        return Frame(self.start_s, self.frame_id, self.data, self.extended, self.remote, self.fd,
+                     self.brs, self.esi, self.dlc if self.remote else None)
+
+
+class Wire(NamedTuple):
+    """How a frame goes on a channel's wire: its kind, its bits (IFS included; of them
+    data_phase_bits at the data bitrate), the bus time they take (wire_s) and the time
+    from its start to its end of frame, when receivers take it (to_eof_s)."""
+
+    kind: str
+    bits: int
+    data_phase_bits: int
+    wire_s: float
+    to_eof_s: float
 
 
 @dataclass
@@ -71,7 +122,76 @@ class ChannelStats:
     drops: dict[str, int] = field(default_factory=dict)        # node name -> frames dropped
     drops_by_id: dict[int, int] = field(default_factory=dict)
     dropped_bits: int = 0                                      # what the dropped frames would have taken
+    dropped_s: float = 0.0                                     # ... and their bus time [s]
     max_queue_depth: dict[str, int] = field(default_factory=dict)
+    # frames a node's queue took, by kind (classic, extended, remote, fd)
+    sent_by_kind: dict[str, int] = field(default_factory=dict)
+    # frames refused because they cannot go on a wire, by kind (error, malformed)
+    rejected_by_kind: dict[str, int] = field(default_factory=dict)
+
+
+_WIRE_KINDS = (CLASSIC, EXTENDED, REMOTE, FD)
+
+
+def arbitration_key(frame_id: int, extended: bool, remote: bool) -> int | float:
+    """A number that orders frames as bitwise arbitration does, lowest first.
+
+    Arbitration compares SOF .. RTR (RRS for FD) bit by bit, dominant (0) winning: the
+    base id (the first 11 bits), then for an 11-bit frame RTR and IDE = 0, for a 29-bit
+    one SRR = 1, IDE = 1, the 18 extended id bits and RTR. The key is the base id plus a
+    fraction that encodes the rest in that order; an 11-bit data frame's key is its id,
+    as an int."""
+    if not extended:
+        return frame_id + 0.25 if remote else frame_id
+    base, ext = frame_id >> 18, frame_id & 0x3FFFF
+    # 2 * ext + remote < 2**19, so the fraction in [0.5, 1) is exact in a float
+    return base + 0.5 + (2 * ext + int(remote)) / 2 ** 20
+
+
+def wire(msg: Message, bitrate_bps: float, data_bitrate_bps: float) -> tuple[Wire, Message | None]:
+    """(how msg goes on the wire, the frame as it goes) at these rates; a message that
+    cannot go on a wire gives its kind (error or malformed), zero bits and None. Never
+    raises."""
+    kind = frame_kind(msg)
+    if kind not in _WIRE_KINDS:
+        return Wire(kind, 0, 0, 0.0, 0.0), None
+    try:
+        fid = int(msg.arbitration_id)
+        extended = bool(msg.is_extended_id)
+        data_bits = 0
+        if kind == REMOTE:
+            data, dlc = b"", int(msg.dlc)
+            nominal = frame_bits(fid, b"", extended, rtr=True, dlc=dlc)
+        else:
+            data = bytes(msg.data)
+            dlc = len(data)
+            if kind == FD:
+                brs = bool(msg.bitrate_switch)
+                nominal, data_bits, _ = fd_frame_bits(
+                    fid, data, extended, brs, nominal_bitrate_bps=bitrate_bps,
+                    data_bitrate_bps=data_bitrate_bps if brs else None, esi=bool(msg.error_state_indicator))
+            else:
+                nominal = frame_bits(fid, data, extended)
+    except (TypeError, ValueError, OverflowError, AttributeError):
+        # e.g. a remote frame whose DLC does not fit 4 bits, data that is no bytes
+        return Wire(MALFORMED, 0, 0, 0.0, 0.0), None
+    bit_s = 1.0 / bitrate_bps
+    data_phase_s = data_bits * (1.0 / data_bitrate_bps) if data_bits else 0.0
+    # the interframe space is at the nominal rate: an FD frame switches back in its CRC
+    # delimiter
+    tx = copy.copy(msg)
+    tx.arbitration_id = fid
+    tx.data = bytearray(data)
+    tx.dlc = dlc
+    return Wire(kind, nominal + data_bits, data_bits, nominal * bit_s + data_phase_s,
+                (nominal - IFS_BITS) * bit_s + data_phase_s), tx
+
+
+def _check_rate(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or value <= 0 or value != int(value):
+        raise ValueError(f"simbus: {name} must be a whole number of bit/s > 0, not {value!r}")
+    return int(value)
 
 
 class SimChannel:
@@ -80,11 +200,15 @@ class SimChannel:
     _channels: dict[str, "SimChannel"] = {}
     _lock = threading.Lock()
 
-    def __init__(self, name: str, bitrate_bps: int, clock: str = "sim"):
+    def __init__(self, name: str, bitrate_bps: int, clock: str = "sim",
+                 data_bitrate_bps: int = DEFAULT_DATA_BITRATE_BPS):
+        """bitrate_bps: the nominal (arbitration) rate; data_bitrate_bps: the data phase
+        of a CAN FD frame with bit rate switch."""
         if clock not in CLOCKS:
             raise ValueError(f"simbus: clock must be one of {', '.join(map(repr, CLOCKS))}, not {clock!r}")
         self.name = name
-        self.bitrate_bps = bitrate_bps
+        self.bitrate_bps = _check_rate("bitrate", bitrate_bps)
+        self.data_bitrate_bps = _check_rate("data_bitrate", data_bitrate_bps)
         self.clock = clock
         self.nodes: list[SimBus] = []
         self.idle_at_s = 0.0
@@ -97,15 +221,20 @@ class SimChannel:
         self._t0 = time.monotonic()
 
     @classmethod
-    def get(cls, name: str, bitrate_bps: int | None = None, clock: str | None = None) -> "SimChannel":
+    def get(cls, name: str, bitrate_bps: int | None = None, clock: str | None = None,
+            data_bitrate_bps: int | None = None) -> "SimChannel":
         with cls._lock:
             ch = cls._channels.get(name)
             if ch is None:
-                ch = cls._channels[name] = SimChannel(name, bitrate_bps or DEFAULT_BITRATE_BPS, clock or "sim")
+                ch = cls._channels[name] = SimChannel(name, bitrate_bps or DEFAULT_BITRATE_BPS, clock or "sim",
+                                                      data_bitrate_bps or DEFAULT_DATA_BITRATE_BPS)
             else:
                 if bitrate_bps is not None and bitrate_bps != ch.bitrate_bps:
                     raise ValueError(f"simbus channel {name!r} runs at {ch.bitrate_bps} bit/s, "
                                      f"not {bitrate_bps}: one bitrate per bus")
+                if data_bitrate_bps is not None and data_bitrate_bps != ch.data_bitrate_bps:
+                    raise ValueError(f"simbus channel {name!r} runs its FD data phase at "
+                                     f"{ch.data_bitrate_bps} bit/s, not {data_bitrate_bps}: one data bitrate per bus")
                 if clock is not None and clock != ch.clock:
                     raise ValueError(f"simbus channel {name!r} follows the {ch.clock!r} clock, "
                                      f"not {clock!r}: one clock per bus")
@@ -172,7 +301,6 @@ class SimChannel:
     def _run_to(self, t_s: float) -> None:
         if t_s < self.now_s:
             raise ValueError(f"simbus time cannot go back ({t_s} < {self.now_s})")
-        bit_s = 1.0 / self.bitrate_bps
         while True:
             if self.in_flight is not None:
                 tr, msg = self.in_flight
@@ -184,15 +312,21 @@ class SimChannel:
             if nxt is None or nxt[0] >= t_s:
                 break
             start, entry, node = nxt
-            fid, _, queued_s, msg = entry
+            _, _, queued_s, msg, w = entry
             if entry is node.tx_heap[0]:
                 heapq.heappop(node.tx_heap)
             else:
                 node.tx_heap.remove(entry)
                 heapq.heapify(node.tx_heap)
-            bits = frame_bits(fid, bytes(msg.data), extended=msg.is_extended_id, rtr=msg.is_remote_frame)
-            tr = Transmission(fid, queued_s, start, start + (bits - IFS_BITS) * bit_s, bits, node.node_name)
-            self.idle_at_s = start + bits * bit_s
+            # what the wire takes was settled when the frame was queued: nothing here
+            # can raise on a frame
+            remote = w.kind == REMOTE
+            tr = Transmission(msg.arbitration_id, queued_s, start, start + w.to_eof_s, w.bits, node.node_name,
+                              w.kind, w.wire_s, w.data_phase_bits, bool(msg.is_extended_id), remote,
+                              w.kind == FD, w.kind == FD and bool(msg.bitrate_switch),
+                              w.kind == FD and bool(msg.error_state_indicator), msg.dlc,
+                              b"" if remote else bytes(msg.data))
+            self.idle_at_s = start + w.wire_s
             self.in_flight = (tr, msg)
         self.now_s = t_s
 
@@ -208,7 +342,26 @@ class SimChannel:
             node.rx_queue.append(rx)
 
     def busy_s(self) -> float:
-        return sum(tr.bits for tr in self.stats.delivered) / self.bitrate_bps
+        """Bus time of every frame delivered so far, IFS included [s]."""
+        return sum(tr.wire_s for tr in self.stats.delivered)
+
+    def pending(self) -> list[tuple[Message, Wire]]:
+        """Every frame not delivered yet: queued at a node, or on the wire now."""
+        out = [(e[3], e[4]) for nd in self.nodes for e in nd.tx_heap]
+        if self.in_flight is not None:
+            tr, msg = self.in_flight
+            out.append((msg, Wire(tr.kind, tr.bits, tr.data_phase_bits, tr.wire_s, tr.delivered_s - tr.start_s)))
+        return out
+
+    def pending_bits(self) -> int:
+        """Bits of the frames not delivered yet (queued or on the wire), IFS included;
+        for an FD frame with bit rate switch some are at the data bitrate: pending_s
+        is the bus time they ask for."""
+        return sum(w.bits for _, w in self.pending())
+
+    def pending_s(self) -> float:
+        """Bus time the frames not delivered yet would take, IFS included [s]."""
+        return sum(w.wire_s for _, w in self.pending())
 
 
 class SimBus(BusABC):
@@ -218,14 +371,18 @@ class SimBus(BusABC):
 
     def __init__(self, channel="simbus", bitrate: int | None = None, receive_own_messages: bool = False,
                  tx_queue_depth: int = DEFAULT_TX_QUEUE_DEPTH, node_name: str | None = None,
-                 clock: str | None = None, **kwargs):
+                 clock: str | None = None, data_bitrate: int | None = None, **kwargs):
         """clock: "sim" (simulation time, advanced by SimChannel.advance) or "wall" (the
         channel advances by itself to the wall clock); None takes the open channel's, or
-        "sim" for a new one."""
+        "sim" for a new one. bitrate, data_bitrate [bit/s]: the nominal rate and the CAN
+        FD data-phase rate (python-can's names); None takes the open channel's, or
+        500 kbit/s and 2 Mbit/s for a new one."""
         if tx_queue_depth < 1:
             raise ValueError("simbus: tx_queue_depth must be >= 1")
-        self.sim = SimChannel.get(str(channel), int(bitrate) if bitrate else None, clock)
-        self.channel_info = f"simbus {channel} @ {self.sim.bitrate_bps} bit/s"
+        self.sim = SimChannel.get(str(channel), int(bitrate) if bitrate else None, clock,
+                                  int(data_bitrate) if data_bitrate else None)
+        self.channel_info = (f"simbus {channel} @ {self.sim.bitrate_bps} bit/s, "
+                             f"FD data phase {self.sim.data_bitrate_bps} bit/s")
         self.receive_own_messages = receive_own_messages
         self.tx_queue_depth = tx_queue_depth
         self.node_name = node_name or f"node{next(self._names)}"
@@ -238,7 +395,9 @@ class SimBus(BusABC):
     def send(self, msg: Message, timeout: float | None = None) -> None:
         """Queue msg at msg.timestamp (simulation time; on a wall-clock channel, at the
         channel's time). A full queue drops the frame and counts it: a controller whose
-        transmit buffers are full cannot take it either."""
+        transmit buffers are full cannot take it either. A message that cannot go on a
+        wire is counted by its kind and not sent; the queue keeps a copy of the frame,
+        as a controller's transmit buffer does, so the caller may reuse msg."""
         if self.sim.clock == "wall":
             with self.sim._cond:
                 self.sim._catch_up()
@@ -247,16 +406,29 @@ class SimBus(BusABC):
             return
         self._queue(msg, msg.timestamp)
 
-    def _queue(self, msg: Message, at_s: float) -> None:
-        stats = self.sim.stats
+    def _queue(self, msg: Message, at_s) -> None:
+        sim = self.sim
+        stats = sim.stats
+        w, tx = wire(msg, sim.bitrate_bps, sim.data_bitrate_bps)
+        if tx is None:
+            # a controller refuses what it cannot put on the wire
+            stats.rejected_by_kind[w.kind] = stats.rejected_by_kind.get(w.kind, 0) + 1
+            return
         if len(self.tx_heap) >= self.tx_queue_depth:
             stats.drops[self.node_name] = stats.drops.get(self.node_name, 0) + 1
-            stats.drops_by_id[msg.arbitration_id] = stats.drops_by_id.get(msg.arbitration_id, 0) + 1
-            stats.dropped_bits += frame_bits(msg.arbitration_id, bytes(msg.data), extended=msg.is_extended_id,
-                                             rtr=msg.is_remote_frame)
+            stats.drops_by_id[tx.arbitration_id] = stats.drops_by_id.get(tx.arbitration_id, 0) + 1
+            stats.dropped_bits += w.bits
+            stats.dropped_s += w.wire_s
             return
-        queued = max(at_s, self.sim.now_s)
-        heapq.heappush(self.tx_heap, (msg.arbitration_id, next(self._seq), queued, msg))
+        stats.sent_by_kind[w.kind] = stats.sent_by_kind.get(w.kind, 0) + 1
+        # a stamp that is no finite time (None, NaN, inf) queues the frame now
+        try:
+            at_s = float(at_s)
+        except (TypeError, ValueError):
+            at_s = sim.now_s
+        queued = at_s if math.isfinite(at_s) and at_s > sim.now_s else sim.now_s
+        key = arbitration_key(tx.arbitration_id, bool(tx.is_extended_id), w.kind == REMOTE)
+        heapq.heappush(self.tx_heap, (key, next(self._seq), queued, tx, w))
         depth = len(self.tx_heap)
         if depth > stats.max_queue_depth.get(self.node_name, 0):
             stats.max_queue_depth[self.node_name] = depth

@@ -2,26 +2,50 @@
 
 Every error ends as one line on stderr, `fmu-setm: error: KEY: RULE`, and the exit
 status of its class (fmu_setm.errors: 2 for bad input, 1 for a failed run or export, 1
-for anything unexpected); Ctrl-C ends with 130. `--debug` prints the whole chain
-instead. The library names its own parameters (`bitrate_bps`, `out_dir`); the line
-names the flag of the subcommand typed (`--bitrate`, `--out`) when there is one.
+for anything unexpected). SIGINT (Ctrl-C) and SIGTERM end every command with one line
+and exit 130 / 143 (fmu_setm.signals: acted on between steps, never inside an FMU call;
+a run stopped in the stepper also prints, on stdout, the last step it completed).
+`--debug` prints the whole chain instead. The library names its own parameters
+(`bitrate_bps`, `out_dir`); the line names the flag of the subcommand typed (`--bitrate`,
+`--out`) when there is one.
 """
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import os
-import signal
 import sys
-import threading
-import traceback
 
-from fmu_setm import __version__
-from fmu_setm.errors import SetmError
-from fmu_setm.cli import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario, stress
+from fmu_setm import signals
 
-SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, export, cosim, busload, rig, ecu, stress)
+
+def _as_program() -> bool:
+    """True when this import is the fmu-setm program starting (python -m fmu_setm, the
+    console script), not a library or test importing the CLI."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    if spec is not None and spec.name in ("fmu_setm.__main__", "fmu_setm.cli.__main__"):
+        return True
+    return os.path.basename(getattr(main, "__file__", "") or "") in ("fmu-setm", "fmu-setm.exe")
+
+
+if _as_program():
+    # before the heavy imports below: a signal during them is noted, and main() acts on it
+    signals.install()
+    signals.hold()
+
+import argparse  # noqa: E402  (after the handler, on purpose)
+import contextlib  # noqa: E402
+import signal  # noqa: E402
+import traceback  # noqa: E402
+
+from fmu_setm import __version__  # noqa: E402
+from fmu_setm.errors import SetmError  # noqa: E402
+from fmu_setm.cli import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario, stress  # noqa: E402
+from fmu_setm.cli import keys  # noqa: E402
+from fmu_setm.cli import sweep  # noqa: E402
+
+SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, export, cosim, busload, rig, ecu, stress, keys)
+SUBCOMMANDS += (sweep,)
 
 # the library's key -> the flag that sets it; used only when the subcommand typed has
 # that flag (a scenario key such as `bus.bitrate_bps` stays as it is)
@@ -36,9 +60,20 @@ FLAG_OF_KEY = {
     "vehicle": "--vehicle",
     "order": "--order",
     "stop time / step": "--stop-time",
+    "sweep_duration_s": "--sweep-duration",
+    "sweep_runs": "--sweep-runs",
+    "workers": "--workers",
+    "set": "--set",
 }
 
 INTERRUPTED = "fmu-setm: interrupted; results of this run are incomplete (no summary.json)"
+TERMINATED = "fmu-setm: terminated (SIGTERM); results of this run are incomplete (no summary.json)"
+
+# commands with FMU calls outside the stepper (fmpy's simulate_fmu in the cross-checks,
+# the master for exported systems, fmpy's and libcosim's masters in bench --exported):
+# there a signal is only noted, and acted on at the next check (cosim: every step) or when
+# the command returns. Every other command is stopped at once outside the stepper's loop.
+DEFERRED = {"cosim", "export", "build-fmus", "bench"}
 
 
 class _Parser(argparse.ArgumentParser):
@@ -107,59 +142,83 @@ def error_line(exc: BaseException, flags: set[str] = frozenset()) -> str:
             "rerun with --debug for the traceback")
 
 
-@contextlib.contextmanager
-def _noting_ctrl_c(pressed: list):
-    """Ctrl-C raises KeyboardInterrupt as usual, and is noted in `pressed`: when it lands
-    inside a plant FMU's Python code, the FMU's C++ wrapper (pythonfmu) turns it into a
-    failed FMI call, and the run then ends with an FMU error instead; it is still an
-    interruption (exit 130)."""
-    if threading.current_thread() is not threading.main_thread() \
-            or signal.getsignal(signal.SIGINT) is not signal.default_int_handler:
-        yield   # SIGINT ignored or handled by someone else: leave it so
-        return
+def interrupted_line(signum: int) -> str:
+    return TERMINATED if signum == signal.SIGTERM else INTERRUPTED
 
-    def on_sigint(signum, frame):
-        pressed.append(signum)
-        raise KeyboardInterrupt
 
-    signal.signal(signal.SIGINT, on_sigint)
+def _interrupted(exc: BaseException | None, debug: bool) -> int:
+    signals.hold()   # from here every signal is only noted
+    signum = getattr(exc, "signum", None) or signals.pending() or signal.SIGINT
+    if debug and exc is not None:
+        traceback.print_exc()
+    step, t_s = getattr(exc, "step", None), getattr(exc, "t_s", None)
+    if step is not None and t_s is not None:
+        # what was simulated and logged: bus.log holds every frame delivered by t_s
+        with contextlib.suppress(OSError, ValueError):
+            print(f"fmu-setm: stopped after step {step} at t = {t_s:.6f} s (simulation time)", flush=True)
+    if _is_terminal(sys.stderr):
+        print(file=sys.stderr)   # end a progress bar's line first
+    print(interrupted_line(signum), file=sys.stderr)
+    return signals.exit_code(signum)
+
+
+def _is_terminal(stream) -> bool:
     try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        return bool(stream.isatty())
+    except (AttributeError, OSError, ValueError):
+        return False
 
 
-def main(argv=None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def main(argv=None, *, _exiting: bool = False) -> int:
+    """The command line; returns the exit status. _exiting: the process ends right after
+    (entry()), so signals stay noted-only on the way out."""
+    with signals.handling():
+        signals.release()   # what was noted during the imports is acted on from here
+        try:
+            return _main(argv)
+        finally:
+            signals.hold()
+            signals.reset()
+            if not _exiting:
+                signals.release()
+
+
+def _main(argv) -> int:
+    debug = "--debug" in (sys.argv[1:] if argv is None else argv)
+    try:
+        signals.check()
+        parser = build_parser()
+        args = parser.parse_args(argv)
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc, debug)
     if getattr(args, "command", None) is None:
         # no command: the usage and every command, on stderr, exit 2 (a usage error, as
         # argparse ends every other one)
         parser.print_help(sys.stderr)
         return 2
     debug = getattr(args, "debug", False)
-    pressed: list = []
     try:
-        with _noting_ctrl_c(pressed):
-            return args.func(args) or 0
-    except KeyboardInterrupt:
-        if debug:
-            traceback.print_exc()
-        print(INTERRUPTED, file=sys.stderr)
-        return 130
+        scope = signals.deferred() if args.command in DEFERRED else contextlib.nullcontext()
+        with scope:
+            code = args.func(args) or 0
+        signals.check()   # noted in a deferred command after its last check
+        return code
+    except KeyboardInterrupt as exc:
+        return _interrupted(exc, debug)
     except Exception as exc:  # noqa: BLE001 - every error ends as one line (or the chain with --debug)
+        signals.hold()
+        if signals.pending() is not None:
+            # a signal that an FMU's wrapper or a library turned into an error of its own
+            return _interrupted(None, debug) if not debug else _interrupted(exc, debug)
         if debug:
             traceback.print_exc()
-        if pressed:   # Ctrl-C that came back as an FMU error
-            print(INTERRUPTED, file=sys.stderr)
-            return 130
-        if not debug:
+        else:
             print(error_line(exc, _flags(parser, args)), file=sys.stderr)
         return exc.exit_code if isinstance(exc, SetmError) else 1
 
 
 def entry() -> None:
-    code = main()
+    code = main(_exiting=True)
     # Everything is written and closed by now. Skip the interpreter's teardown: the
     # plant FMU's C++ wrapper (pythonfmu) has been seen to corrupt the heap while the
     # process exits, which would turn a finished run into a crash (see docs/method.md).

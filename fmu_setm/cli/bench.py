@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import json
+import math
 
+from fmu_setm import api
+from fmu_setm.errors import InputError
 from fmu_setm.sim.bench import bench
-from fmu_setm.scenario import load_scenario
+from fmu_setm.sweep import bench as sweep_bench
 
 
 def add_parser(sub):
@@ -17,14 +20,18 @@ def add_parser(sub):
                    help="also run the exported system (fmu-setm export) under this package's master, "
                         "fmpy's SSP master and libcosim, against the in-process run")
     p.add_argument("--json", action="store_true", help="print one JSON object")
+    sweep_bench.add_arguments(p)
     p.set_defaults(func=main)
 
 
 def main(args) -> int:
-    sc = load_scenario(args.scenario)
-    if args.repeat < 1:
-        from fmu_setm.errors import InputError
-        raise InputError("--repeat", "must be >= 1")
+    if args.sweep:
+        return sweep_bench.main(args)
+    sc = api.scenario_with(args.scenario)
+    if not 1 <= args.repeat <= 1000:
+        raise InputError("--repeat", f"must be in 1..1000 (got {args.repeat})")
+    if not (math.isfinite(args.profile_s) and args.profile_s >= 0):
+        raise InputError("--profile-s", f"must be a number of seconds >= 0, 0 for no profile (got {args.profile_s})")
     r = bench(sc, repeat=args.repeat, profile_s=args.profile_s,
               exported_from=args.scenario if args.exported else None)
     if args.json:

@@ -23,6 +23,8 @@ def add_parser(sub):
 
 def main(args) -> int:
     sc = load_scenario(args.scenario)
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError("--out", f"{args.out} is a file; give a folder")
     try:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

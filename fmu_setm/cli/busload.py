@@ -50,6 +50,9 @@ def main(args) -> int:
     except ValueError as exc:
         # a frame the timing model rejects, e.g. FD with bit rate switch and no --fd-bitrate
         raise InputError(args.file, str(exc)) from None
+    if res["warnings"]:
+        # a log cut off, frames out of order: one line, and the result still printed
+        print(f"fmu-setm: warning: {args.file}: {'; '.join(res['warnings'])}", file=sys.stderr)
     try:
         print(json.dumps(res, indent=2) if args.json else report(args.file, res), flush=True)
     except BrokenPipeError:
@@ -76,9 +79,8 @@ def report(name: str, res: dict) -> str:
               f"load: mean {res['load_pct_mean']:.2f} %, peak 10 ms {res['load_pct_peak_10ms']:.2f} % "
               f"(window from {res['load_pct_peak_10ms_start_s']:.3f} s), peak 1 s {res['load_pct_peak_1s']:.2f} % "
               f"(window from {res['load_pct_peak_1s_start_s']:.3f} s)", ""]
-    t0_s = res["t_first_s"]
-    rows = [[f"{t0_s + k:.3f}", load] for k, load in enumerate(res["load_pct_per_1s"])]
-    lines += ["load per 1 s window", render(["from s", "load %"], rows), ""]
+    rows = [[f"{start_s:.3f}", load] for start_s, load in zip(res["load_pct_per_1s_start_s"], res["load_pct_per_1s"])]
+    lines += ["load per 1 s window (those with frames)", render(["from s", "load %"], rows), ""]
     rows = [[key, v["frames"], v["bits"], v["load_pct_mean"]] for key, v in res["by_id"].items()]
     lines += ["per id", render(["id", "frames", "bits", "load %"], rows)]
     if res["load_pct_peak_10ms"] > 100:

@@ -19,6 +19,9 @@ def add_parser(sub):
                                             "with --find-baseline results/<scenario>/baseline)")
     p.add_argument("--bitrate", type=int, metavar="BPS", help="bitrate of the simulated bus (default: the scenario's)")
     p.add_argument("--modes", help=f"comma-separated subset of {','.join(api.COMPARE_MODES)}")
+    p.add_argument("--security", action="store_true",
+                   help="instead: the scenario's fault campaign ([[faults]]) under security modes none, e2e and "
+                        "secoc side by side (with --modes: a subset of them)")
     p.add_argument("--find-baseline", action="store_true",
                    help="instead: the periodic rule at " + ", ".join(f"{1000 * q:g}" for q in CANDIDATE_PERIODS_S)
                         + " ms; the longest period that settles, breaks no bound and fits the bus (offered "
@@ -29,13 +32,18 @@ def add_parser(sub):
 def main(args) -> int:
     sc = api.scenario_with(args.scenario, args.bitrate)
     if args.find_baseline:
-        if args.modes:
+        if args.modes is not None:
             raise InputError("modes", "--find-baseline runs the periodic rule only; leave out --modes")
         res = api.find_baseline(sc, args.out,
                                 progress_factory=lambda p: ProgressBar(f"periodic {1000 * p:g} ms"))
         print(baseline_report(res))
         return 0
-    modes = [m.strip() for m in args.modes.split(",")] if args.modes else None
+    modes = [m.strip() for m in args.modes.split(",")] if args.modes is not None else None
+    if args.security:
+        res = api.compare_security(sc, args.out, modes=modes or api.SECURITY_MODES,
+                                   progress_factory=lambda m: ProgressBar(f"security {m}"))
+        print(security_report(res))
+        return 0
     res = api.compare(sc, args.out, modes=modes, progress_factory=lambda m: ProgressBar(f"compare {m}"))
     print(report(res))
     return 0
@@ -81,6 +89,27 @@ def report(res: dict) -> str:
                         f"than delta2 alone ({fmt(rules['switched']['settling_time_s'])} s vs "
                         f"{fmt(rules['fixed-delta2']['settling_time_s'])} s: "
                         f"{'holds' if c['faster_transient_than_delta2'] else 'does not hold'})"))
+    return "\n".join(out)
+
+
+SECURITY_HEADERS = ["mode", "attack", "forged", "rejected", "alarms", "1st alarm s",
+                    "safe", "violations", "min gap m", "load %", "plain %"]
+SECURITY_LEGEND = ("attack: frames the attacker put on the wire; forged: commands the actuators "
+                   "applied beyond what their own ECUs sent; rejected: frames the gateway refused (CRC, counter, "
+                   "MAC, replay); alarms: episodes by kind (s spoofing, f flooding, r replay, a auth failure); "
+                   "safe: actuators that went to their safe state; load: the protected frames' share of the "
+                   "bus, plain: the same frames without protection")
+_ALARM_LETTER = {"spoofing": "s", "flooding": "f", "replay": "r", "auth_failure": "a"}
+
+
+def security_report(res: dict) -> str:
+    """api.compare_security: one row per security mode."""
+    rows = [[m, r["attacker_frames"], r["forged_applied"], r["rejected"],
+             " ".join(f"{_ALARM_LETTER.get(k, k)}{n}" for k, n in sorted(r["alarms"].items())) or "-",
+             r["first_alarm_s"], r["safe_states"], r["violations"], r["min_spacing_m"], r["load_pct"],
+             r["load_pct_plain"]] for m, r in res["modes"].items()]
+    out = [wrap(f"scenario {res['scenario']}: " + ("; ".join(res["faults"]) or "no [[faults]]")), "",
+           render(SECURITY_HEADERS, rows), "", wrap(SECURITY_LEGEND)]
     return "\n".join(out)
 
 

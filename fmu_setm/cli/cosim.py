@@ -6,6 +6,7 @@ import math
 import os
 from pathlib import Path
 
+from fmu_setm import signals
 from fmu_setm.fmi.master import ORDERS, simulate_system
 from fmu_setm.errors import InputError
 from fmu_setm.cli.progress import ProgressBar
@@ -13,6 +14,8 @@ from fmu_setm.fmi.ssp import read_ssp
 
 # what the summary prints; everything else is not kept while running
 _PRINTED = ("updates", "frames_delivered", "busy_s")
+# a bound on the loop, so a typo (--stop-time 1e300) does not run for ever
+MAX_STEPS = 10_000_000
 
 
 def add_parser(sub):
@@ -39,6 +42,16 @@ def check_log(log: Path) -> None:
         raise InputError("--log", f"cannot write {log}: folder {folder} is not writable; choose another")
 
 
+def _read(ssp: Path):
+    try:
+        return read_ssp(ssp)
+    except InputError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any file that is not what export writes
+        raise InputError(str(ssp), f"not a readable SSP ({type(exc).__name__}: {' '.join(str(exc).split())}); "
+                                   "give the .ssp that `fmu-setm export` wrote") from None
+
+
 def main(args) -> int:
     if not args.ssp.is_file():
         raise InputError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
@@ -47,10 +60,17 @@ def main(args) -> int:
     if args.log is not None:
         check_log(args.log)
     params = {"CAN.log_path": str(args.log)} if args.log else None
-    record = [f"{c.name}.{name}" for c in read_ssp(args.ssp).components
+    system = _read(args.ssp)
+    stop_s = system.stop_s if args.stop_time is None else args.stop_time
+    steps = (stop_s - system.start_s) / system.step_s if system.step_s > 0 else math.inf
+    if not steps <= MAX_STEPS:
+        raise InputError("--stop-time", f"{stop_s:g} s at the system's step {system.step_s:g} s is {steps:.3g} "
+                                        f"steps; at most {MAX_STEPS:.0e}")
+    record = [f"{c.name}.{name}" for c in system.components
               for name, causality, _ in c.connectors if causality == "output" and name in _PRINTED]
     res = simulate_system(args.ssp, stop_time_s=args.stop_time, order=args.order, parameters=params,
-                          record=record, progress=ProgressBar(f"cosim {args.order}"))
+                          record=record, progress=signals.checked(ProgressBar(f"cosim {args.order}"),
+                                                   step_s=system.step_s, start_s=system.start_s))
     t_end = res.t_s[-1]
     updates = [int(res[f"{c.name}.updates"][-1]) for c in res.system.components if f"{c.name}.updates" in res.outputs]
     frames = int(res["CAN.frames_delivered"][-1]) if "CAN.frames_delivered" in res.outputs else 0

@@ -6,6 +6,15 @@ import json
 from pathlib import Path
 
 from fmu_setm import api
+from fmu_setm.errors import InputError
+
+
+def check_writable(path: Path, flag: str) -> None:
+    """A file the command writes at its end: bad input before it starts, not after."""
+    if path.is_dir():
+        raise InputError(flag, f"cannot write {path}: it is a folder; give a file name")
+    if not path.parent.is_dir():
+        raise InputError(flag, f"cannot write {path}: no folder {path.parent}; create it or choose another")
 
 
 def add_parser(sub):
@@ -19,6 +28,8 @@ def add_parser(sub):
 
 
 def main(args) -> int:
+    if args.report is not None:
+        check_writable(args.report, "--report")
     r = api.ecu(args.scenario, args.vehicle, bus=args.bus, sensor_bus=args.sensor_bus, report=args.report)
     print(json.dumps({k: r[k] for k in ("vehicle", "events", "frames_sent", "ended")}))
     return 0

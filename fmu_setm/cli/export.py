@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from fmu_setm import api, signals
+from fmu_setm.errors import InputError
 from fmu_setm.fmi.export import export
 from fmu_setm.cli.progress import ProgressBar
 
@@ -19,8 +21,13 @@ def add_parser(sub):
 
 
 def main(args) -> int:
+    # checked first (the name names the .ssp), and --out: export writes into a temp
+    # folder and moves the files there at the end
+    api.scenario_with(args.scenario)
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError("--out", f"{args.out} is a file; give a folder")
     res = export(args.scenario, args.out, cross_check=not args.no_cross_check,
-                 progress=ProgressBar("cross-check run"))
+                 progress=signals.checked(ProgressBar("cross-check run")))
     n = len(res.system.components)
     print(f"{res.ssp}  (SSP: {n} components, {len(res.system.connections)} connections)")
     print(f"{res.osp}  (OSP libcosim, FMUs beside it)")

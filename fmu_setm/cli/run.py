@@ -10,7 +10,7 @@ from fmu_setm import api
 from fmu_setm.errors import InputError
 from fmu_setm.sim.buses import parse_bus
 from fmu_setm.cli.progress import ProgressBar
-from fmu_setm.cli.table import fmt, render, wrap
+from fmu_setm.cli.table import alarm_lines, fmt, render, wrap
 from fmu_setm.results.summary import PERIODIC_RATE_HZ
 
 
@@ -38,7 +38,10 @@ def main(args) -> int:
     sc = api.scenario_with(args.scenario, args.bitrate)
     every = sc.step_s if args.trace_every_step else args.trace_every
     out = args.out or api.default_out_dir(sc)
-    parse_bus(args.bus)   # a bad spec is the only line, not after the note below
+    bus_spec = parse_bus(args.bus)   # a bad spec is the only line, not after the note below
+    api.check_realtime(args.realtime)
+    if bus_spec is not None and bus_spec[0] not in ("simbus", "virtual"):
+        probe_bus(sc, bus_spec)   # an interface that will not open: its line alone, not after the note
     if args.realtime is None and args.bus and not args.bus.startswith(("simbus:", "virtual:")):
         print(f"fmu-setm: note: running as fast as it can on {args.bus}; frames are stamped with the "
               "kernel's clock, so their spacing is not the simulated timing (--realtime paces the run)",
@@ -50,6 +53,14 @@ def main(args) -> int:
     print(f"\nwrote {out}/: summary.json, {s['bus']['log']}, trace.csv"
           + (f", {len(s['figures'])} figures" if s["figures"] else ""))
     return 0
+
+
+def probe_bus(sc, bus_spec) -> None:
+    """Open and close one node on the bus, so an interface that does not exist is its
+    own one line (with how to create it) before anything else is printed."""
+    from fmu_setm.sim.buses import bus_settings, open_node
+    node = open_node(bus_settings(sc, bus_spec), "probe")
+    node.shutdown()
 
 
 def _log_epoch(text: str) -> float:
@@ -102,6 +113,14 @@ def report(s: dict) -> str:
     lines = [wrap(f"scenario {s['scenario']}: {s['duration_s']:g} s at {s['step_s'] * 1000:g} ms, "
                   f"trigger {s['trigger']['mode']}"), "", wrap(which), "",
              render(comm_headers, comm), "", render(motion_headers, motion), ""] + [wrap(n) for n in notes]
+    sec = s.get("security")
+    if sec is not None and (sec["mode"] != "e2e" or sec["alarms"] or sec["faults"]["plan"] or sec["safe_states"]):
+        # a run with a campaign, a protection other than the default, or something detected
+        lines += ["", wrap(f"security: {sec['mode']}; rejected {sec['auth_failures']} as not authentic, "
+                           f"{sec['replays']} as replays; safe states entered "
+                           f"{sum(1 for c in sec['safe_states'] if c['entered'])}")]
+        lines += [wrap("fault " + line) for line in sec["faults"]["plan"]]
+        lines += alarm_lines(sec["alarms"])
     return "\n".join(lines)
 
 

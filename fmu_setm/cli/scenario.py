@@ -39,6 +39,7 @@ def main_list(args) -> int:
 
 
 def main_check(args) -> int:
-    sc = load_scenario(args.file)
+    from fmu_setm import api   # the rules of a run too: a plain name, a size that fits
+    sc = api.scenario_with(args.file)
     print(f"{args.file}: ok ({len(sc.vehicles)} vehicles, {sc.duration_s:g} s at {sc.step_s:g} s)")
     return 0

@@ -36,3 +36,28 @@ def wrap(text: str, width: int = WIDTH) -> str:
 def widest(text: str) -> int:
     """The widest line of text, in columns."""
     return max((len(line) for line in text.splitlines()), default=0)
+
+
+ALARMS_SHOWN = 10
+
+
+def alarm_lines(alarms: list[dict], limit: int = ALARMS_SHOWN, width: int = WIDTH) -> list[str]:
+    """summary.json's security.alarms as lines of at most width columns: a title, one
+    line per alarm (time, kind, id, vehicle, who saw it), at most `limit` of them, then
+    "... and N more"."""
+    if not alarms:
+        return ["security alarms: none"]
+    lines = [f"security alarms: {len(alarms)}"]
+    for a in alarms[:limit]:
+        vehicle = f"vehicle {a['vehicle']}" if a.get("vehicle") is not None else "no vehicle"
+        line = (f"  t = {fmt(float(a['t_s']), 6):>12} s  {str(a['kind']):<12}  {str(a['id']):<10}  "
+                f"{vehicle:<11}  seen by {a['node']}")
+        lines.append(line if len(line) <= width else line[:width - 3] + "...")
+    if len(alarms) > limit:
+        lines.append(f"  ... and {len(alarms) - limit} more (summary.json: security.alarms)")
+    return lines
+
+
+def print_alarms(alarms: list[dict], file=None, limit: int = ALARMS_SHOWN) -> None:
+    """Print alarm_lines (to stdout unless file is given)."""
+    print("\n".join(alarm_lines(alarms, limit)), file=file)

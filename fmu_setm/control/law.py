@@ -90,6 +90,7 @@ class VehicleLaw:
         self._zone_v = tuple(self.safety.zone_share * (hi - lo) for lo, hi in (b.vx_mps, b.vy_mps))
         self._zone_d = self.safety.zone_share * (dhi - dlo)
         self.filter_engaged = 0   # events at which the safety filter changed the command
+        self.last_f_hat = (0.0, 0.0)   # the drift estimate of the last command [m/s^2]
 
     def set_neighbour_weight(self, index: int, weight: float) -> None:
         """Change a_ij of neighbour `index` (0-based vehicle index); 0 drops it from the
@@ -152,10 +153,12 @@ class VehicleLaw:
         return cm.gain(cm.clamp_inside(v, lo, hi, cm.edge_width(lo, hi)), lo, hi)
 
     # ---- at events only ----------------------------------------------------------------
-    def command(self, err: Errors, p, v, neigh_p, neigh_v, v_ref, a_ref, safe_p=None, safe_v=None) -> tuple[float, float]:
+    def command(self, err: Errors, p, v, neigh_p, neigh_v, v_ref, a_ref, safe_p=None, safe_v=None,
+                safe_a=None) -> tuple[float, float]:
         """Force command (N) at an event: the backstepping acceleration, through the
         safety filter, less the drift the network estimates, times the mass. safe_p,
-        safe_v: the neighbours the safety filter may trust (default: all)."""
+        safe_v: the neighbours the safety filter may trust (default: all); safe_a: their
+        measured accelerations, each (ax, ay) or None (acceleration_window's neigh_a)."""
         g, b = self.gains, self.bounds
         # z1' from the latest data the vehicle has (gap 3): own velocity, neighbours'
         # velocities as last received, the reference's velocity
@@ -176,10 +179,11 @@ class VehicleLaw:
             dalpha = cm.gain(vs, lo, hi) * dvs
             accel.append((dalpha - g.k2_per_s * err.z2[axis]) / self._gain_v(v[axis], lo, hi))
         f_hat = self.net.output(self.net.features(v))
+        self.last_f_hat = (float(f_hat[0]), float(f_hat[1]))
         if self.limits is not None:
             window = acceleration_window(p, v, neigh_p if safe_p is None else safe_p,
                                          neigh_v if safe_v is None else safe_v, b, self.limits, self.mass_kg,
-                                         (float(f_hat[0]), float(f_hat[1])), self.safety, accel)
+                                         (float(f_hat[0]), float(f_hat[1])), self.safety, accel, safe_a)
             filtered = [min(max(a, lo_a), hi_a) for a, (lo_a, hi_a) in zip(accel, window)]
             f = (float(f_hat[0]), float(f_hat[1]))
             saturated = [min(max(a, lo_a), hi_a) for a, (lo_a, hi_a) in
@@ -188,6 +192,21 @@ class VehicleLaw:
                 self.filter_engaged += 1   # a bound, not only the actuator's limit, decided
             accel = filtered
         return (self.mass_kg * (accel[0] - f_hat[0]), self.mass_kg * (accel[1] - f_hat[1]))
+
+
+    def held_leaves_window(self, force, p, v, safe_p, safe_v, safe_a, tolerance_mps2: float) -> bool:
+        """Whether the acceleration a held force (N) gives now lies outside the safety
+        filter's window, from this step's data, by more than tolerance_mps2 (the ECU's
+        degraded mode fires on it). False without the plant's limits (no filter)."""
+        if self.limits is None:
+            return False
+        # the drift as the last command estimated it: it changes slowly, and a network
+        # evaluation every step would cost more than the rest of the step
+        f = self.last_f_hat
+        a = [force[0] / self.mass_kg + f[0], force[1] / self.mass_kg + f[1]]
+        window = acceleration_window(p, v, safe_p, safe_v, self.bounds, self.limits, self.mass_kg, f, self.safety,
+                                     a, safe_a)
+        return any(x < lo - tolerance_mps2 or x > hi + tolerance_mps2 for x, (lo, hi) in zip(a, window))
 
 
 def _clip(value: float, limit: float) -> float:

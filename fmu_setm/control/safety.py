@@ -25,10 +25,23 @@ The spacing window is applied inside the speed window (the speed is measured, a
 spacing rests on a neighbour's estimate), and the result is clipped to what the
 actuator can give. The ECU leaves out neighbours it has not heard from for
 [bus].state_timeout_s: their estimates are guesses.
+
+Degraded mode (nodes.ecu): a neighbour that is silent or distrusted is watched by own
+sensors, its acceleration measured (neigh_a). Lanes are held, so for it the spacing
+bounds become bounds on the longitudinal separation at the present lateral offset, kept
+in the same braking-distance form but with a gentle relative deceleration
+(watched_decel_mps2) and the neighbour's own acceleration matched on top: a vehicle that
+follows a braking neighbour early and gently leaves the vehicles behind it, which know
+nothing of that braking, inside their own reserve.
+
+The actuator's safe state (safe_stop_accel, nodes.gateway): with no command from its
+ECU, controlled braking towards the lower speed bound, lateral speed to 0, through the
+same window from the vehicle's own sensors.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -50,6 +63,13 @@ class SafetyConfig:
     # the zone near a bound in which the trigger also fires on approach (share of the
     # bound's interval; control.law.Errors.headroom, control.trigger.approach_fires)
     zone_share: float = 0.1
+    # a neighbour watched by own sensors (its acceleration measured; nodes.ecu degraded
+    # mode): the relative deceleration the gap is managed with [m/s^2], at most the
+    # share above. Gentle and early instead of late and hard: the braking-distance
+    # form with all of a_s lets the gap close until a_s is needed, and a vehicle that
+    # then brakes that hard is what the one behind it, which knows nothing of its
+    # acceleration, cannot follow
+    watched_decel_mps2: float = 1.0
 
 
 def capability_mps2(limits: Limits, mass_kg: float, axis: int, sign: float) -> float:
@@ -60,9 +80,14 @@ def capability_mps2(limits: Limits, mass_kg: float, axis: int, sign: float) -> f
 
 
 def acceleration_window(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg: float, f_hat,
-                        cfg: SafetyConfig, proposed) -> list[tuple[float, float]]:
+                        cfg: SafetyConfig, proposed, neigh_a=None) -> list[tuple[float, float]]:
     """[(lo, hi)] per axis: the accelerations [m/s^2] that keep the bounds. proposed: the
-    law's accelerations, used for the other axis of a diagonal neighbour."""
+    law's accelerations, used for the other axis of a diagonal neighbour. neigh_a: per
+    neighbour its measured acceleration (ax, ay) or None (a neighbour watched by own
+    sensors, nodes.ecu degraded mode; None for all: every neighbour taken as holding its
+    speed, as its frames tell no acceleration). A neighbour accelerating towards a bound
+    (one ahead braking, one behind falling back) leaves i that much less of its share
+    to stop the gap closing, and i must match it on top."""
     lam = cfg.speed_rate_per_s
     m = bounds.margin_mps
     speed = []
@@ -71,8 +96,12 @@ def acceleration_window(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg:
     spacing = [[-math.inf, math.inf], [-math.inf, math.inf]]
     dlo, dhi = bounds.spacing_m
     ls = cfg.spacing_rate_per_s
-    for q, w in zip(neigh_p, neigh_v):
+    for idx, (q, w) in enumerate(zip(neigh_p, neigh_v)):
         rx, ry = p[0] - q[0], p[1] - q[1]
+        aj = neigh_a[idx] if neigh_a is not None else None
+        if aj is not None:
+            _watched(spacing[0], rx, ry, v[0] - w[0], aj[0], dlo, dhi, limits, mass_kg, cfg)
+            continue
         d = math.hypot(rx, ry)
         if d == 0.0:
             continue  # coincident estimates have no direction
@@ -113,6 +142,49 @@ def actuator_window(limits: Limits, mass_kg: float, f_hat) -> list[tuple[float, 
              capability_mps2(limits, mass_kg, axis, 1.0) + f_hat[axis]) for axis in (0, 1)]
 
 
+def _watched(window: list, rx: float, ry: float, rvx: float, ajx: float, dlo: float, dhi: float,
+             limits: Limits, mass_kg: float, cfg: SafetyConfig) -> None:
+    """Narrow the longitudinal window for a neighbour j watched by own sensors, its
+    acceleration measured (rx, ry: p_i - p_j; rvx: v_i - v_j along x; ajx: j's
+    longitudinal acceleration). Vehicles hold their lanes, so with the lateral offset
+    ry as it is the spacing bounds are bounds on the longitudinal separation
+    e = |rx|: e <= sqrt(d_max^2 - ry^2), and e >= sqrt(d_min^2 - ry^2) when the lanes
+    are closer than d_min, each kept like a gap in the braking-distance form with
+    watched_decel_mps2 relative to j (gentle and early, never more than the share of
+    i's actuator that j's own acceleration leaves), and j's acceleration matched on
+    top. Along x the braking is three times the steering: a diagonal neighbour moving
+    away is followed, not steered towards."""
+    s = 1.0 if rx >= 0.0 else -1.0          # i ahead of (or level with) j: +1
+    e = s * rx
+    de = s * rvx                             # > 0: the separation grows
+    dj = -s * ajx                            # j's part of e'': > 0 grows it
+    ls = cfg.spacing_rate_per_s
+    share = cfg.braking_share
+    margin = cfg.spacing_margin_m
+    # the upper bound: e'' = s a_i + dj <= -(need_u), i braking towards j along -s
+    room_u = math.sqrt(max((dhi - margin) ** 2 - ry * ry, 0.0))
+    a_back = share * capability_mps2(limits, mass_kg, 0, -s)
+    away = max(dj, 0.0)
+    need_u = _needed(de, room_u - e, min(cfg.watched_decel_mps2, max(a_back - away, 0.1 * a_back)), ls) + away
+    _bound_x(window, s, -need_u, upper=True)
+    # the lower bound: only where the lanes alone do not keep it
+    lo_d = dlo + margin
+    if abs(ry) < lo_d:
+        room_l = math.sqrt(lo_d * lo_d - ry * ry)
+        a_fwd = share * capability_mps2(limits, mass_kg, 0, s)
+        toward = max(-dj, 0.0)
+        need = _needed(-de, e - room_l, min(cfg.watched_decel_mps2, max(a_fwd - toward, 0.1 * a_fwd)), ls) + toward
+        _bound_x(window, s, need, upper=False)
+
+
+def _bound_x(window: list, s: float, bound: float, upper: bool) -> None:
+    """s a <= bound (upper) or s a >= bound on the longitudinal window."""
+    if (s > 0) == upper:
+        window[1] = min(window[1], s * bound)
+    else:
+        window[0] = max(window[0], s * bound)
+
+
 def _needed(closing_mps: float, gap_m: float, a_share_mps2: float, rate_per_s: float) -> float:
     """The acceleration away from the bound [m/s^2] a gap of gap_m closing at
     closing_mps asks for: none while the closing speed is below what a_share_mps2 can
@@ -135,3 +207,64 @@ def _along(window: list, n, k: int, other: int, need: float, proposed, lower: bo
         window[0] = max(window[0], bound)
     else:
         window[1] = min(window[1], bound)
+
+
+@dataclass(frozen=True)
+class SafeStopConfig:
+    """The actuator's safe state (nodes.gateway): a minimal-risk manoeuvre that brakes
+    the vehicle, comfortably, towards the lower speed bound and holds its lane."""
+    # deceleration of the manoeuvre [m/s^2]: well inside ISO 15622's -3.5 m/s^2 comfort
+    # limit, and within the reserve the safety filter keeps (1 - braking_share of the
+    # actuator, about 1 m/s^2 for these masses), so even a neighbour that takes the
+    # vehicle for one holding its speed (its frames tell no acceleration) stays clear
+    decel_mps2: float = 1.0
+    # the target: this far above the lower longitudinal speed bound (at least the
+    # bounds' own margin), so the neighbours behind keep braking authority inside their
+    # speed window (lambda_v (v - lo - eta)) when they slow to it [m/s]
+    speed_margin_mps: float = 1.0
+    speed_gain_per_s: float = 1.0     # how fast the speed settles on the target
+    lateral_gain_per_s: float = 2.0   # lateral speed driven to 0: stay in the lane
+    # kept inside the spacing bounds (at least the filter's own spacing_margin_m) [m]:
+    # more than the ECUs keep, so where a healthy neighbour presses on the bound it is
+    # this vehicle, which filters every step from exact sensing, that holds it, with
+    # room for the neighbour's event-triggered overshoot
+    spacing_margin_m: float = 0.5
+
+
+def safe_stop_target_mps(bounds, stop: SafeStopConfig) -> float:
+    """The longitudinal speed the safe state brakes towards [m/s]."""
+    return bounds.vx_mps[0] + max(stop.speed_margin_mps, bounds.margin_mps)
+
+
+def safe_stop_accel(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg: float,
+                    cfg: SafetyConfig = SafetyConfig(), stop: SafeStopConfig = SafeStopConfig(),
+                    neigh_a=None) -> tuple[float, float]:
+    """(ax, ay) [m/s^2] of the safe state, from the vehicle's own sensors only: its
+    position p and velocity v, and the measured positions and velocities of its
+    formation neighbours (radar/lidar), and their accelerations if measured (neigh_a,
+    as acceleration_window takes them).
+
+    The manoeuvre's proposal (brake at most decel_mps2 towards safe_stop_target_mps,
+    lateral speed to 0) is clipped into the same acceleration_window as the ECU's
+    command, so the spacing bounds win over the manoeuvre, both ways: the vehicle ahead
+    slower or braking harder makes it brake harder; a follower closing in faster than
+    its own filter brakes makes it brake less, or move on (not to be run into); a
+    neighbour pulling away to the upper bound is followed. Measured in the paper's
+    scenario with ECU 3 dead at 10 s (tests/test_degradation.py): braking everywhere
+    gave 0 violations only in this form; taking the window from above only (never
+    speeding up for a bound) left its event-triggered neighbours to catch the whole
+    deceleration, and the pinned leader, which knows nothing of it, ran into the
+    vehicle ahead (4.7 m). The actuator has no drift estimate: the window is the
+    actuator's own, f_hat = 0 (drag and rolling resistance only add braking; the
+    braking share covers the gusts)."""
+    if stop.spacing_margin_m > cfg.spacing_margin_m:
+        cfg = dataclasses.replace(cfg, spacing_margin_m=stop.spacing_margin_m)
+    target = safe_stop_target_mps(bounds, stop)
+    ax = -stop.speed_gain_per_s * (v[0] - target)
+    ax = min(max(ax, -stop.decel_mps2), stop.decel_mps2)
+    ay = -stop.lateral_gain_per_s * v[1]
+    ay = min(max(ay, -stop.decel_mps2), stop.decel_mps2)
+    proposed = [ax, ay]
+    (lo_x, hi_x), (lo_y, hi_y) = acceleration_window(p, v, neigh_p, neigh_v, bounds, limits, mass_kg, (0.0, 0.0),
+                                                     cfg, proposed, neigh_a)
+    return min(max(ax, lo_x), hi_x), min(max(ay, lo_y), hi_y)

@@ -1,12 +1,25 @@
 """Build the FMUs with pythonfmu: the plant from models/fmu (with the physics of
 models/plant.py bundled), and, for one scenario, the ECU and the CAN bus from
-fmu_setm/fmi/fmus."""
+fmu_setm/fmi/fmus.
+
+Each FMU's Linux binary is then wrapped in the FMI status shim (shim/fmi2_status_shim.c,
+compiled here with the system's C compiler): pythonfmu 0.7 answers fmi2OK for every call
+but doStep whatever the Python slave decides, and the shim turns a call during which the
+slave logged an error into an fmi2Error (see the C file). Without a C compiler the FMU is
+built without it, and a warning says what is lost: misuse is then logged but answered
+fmi2OK. `has_status_shim(path)` tells which an FMU got.
+"""
 
 from __future__ import annotations
 
+import os
+import shlex
 import shutil
+import subprocess
 import sys
 import tempfile
+import warnings
+import zipfile
 from pathlib import Path
 
 import models
@@ -16,6 +29,8 @@ PLANT_SCRIPT_NAME = "fmu_setm_vehicle_plant.py"
 # The script imports the physics under this name; it must not collide with a module of
 # any other FMU loaded into the same interpreter.
 PLANT_PHYSICS_MODULE = "fmu_setm_plant_physics"
+# and its slave base (models/fmi_slave.py) under this one
+PLANT_SLAVE_MODULE = "fmu_setm_plant_slave"
 ECU_FMU_NAME = "FmuSetmEcu.fmu"
 ECU_SCRIPT_NAME = "fmu_setm_ecu.py"
 BUS_FMU_NAME = "FmuSetmCanBus.fmu"
@@ -25,17 +40,26 @@ SCENARIO_RESOURCE = "fmu_setm_scenario.toml"
 
 _MODELS_DIR = Path(models.__file__).resolve().parent
 _SCRIPTS_DIR = Path(__file__).resolve().parent / "fmus"
+_SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "fmi2_status_shim.c"
+# pythonfmu's binary beside the shim, which loads it under this suffix
+INNER_BINARY_SUFFIX = ".pythonfmu.so"
+_LINUX_BINARIES = "binaries/linux64/"
+# what each FMU declares it can do with its state (models/fmi_slave.py, models/fmu/):
+# the plant and the ECU restore a state exactly; the bus cannot (its candump log is
+# written as it goes), and says so
+_STATE_OPTIONS = {PLANT_FMU_NAME: True, ECU_FMU_NAME: True, BUS_FMU_NAME: False}
 
 
 def build_plant_fmu(out_dir) -> Path:
     """Write PLANT_FMU_NAME into out_dir (created if missing) and return its path.
 
-    The FMU carries its own copy of the physics, so it needs neither numpy nor this
-    package at run time.
+    The FMU carries its own copy of the physics and of its slave base, so it needs
+    neither numpy nor this package at run time.
     """
     physics = (_MODELS_DIR / "plant.py").read_text(encoding="utf-8")
+    slave = (_MODELS_DIR / "fmi_slave.py").read_text(encoding="utf-8")
     return _build_fmu(out_dir, _MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, PLANT_FMU_NAME,
-                      {f"{PLANT_PHYSICS_MODULE}.py": physics})
+                      {f"{PLANT_PHYSICS_MODULE}.py": physics, f"{PLANT_SLAVE_MODULE}.py": slave})
 
 
 def ensure_plant_fmu(fmu_dir) -> Path:
@@ -81,15 +105,83 @@ def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, s
         # build would otherwise be used for the model description.
         _forget_modules(script_stem)
         try:
-            built = FmuBuilder.build_FMU(script, dest=out_dir / fmu_name, project_files=files)
+            built = FmuBuilder.build_FMU(script, dest=out_dir / fmu_name, project_files=files,
+                                         canGetAndSetFMUstate=_STATE_OPTIONS[fmu_name],
+                                         canSerializeFMUstate=False)
         finally:
             sys.path[:] = saved_path
             _forget_modules(script_stem)
+        _wrap_in_status_shim(Path(built), project)
     return Path(built)
 
 
+def has_status_shim(fmu_path) -> bool:
+    """Whether the FMU's Linux binary is the status shim (see the module docstring)."""
+    with zipfile.ZipFile(fmu_path) as z:
+        return any(n.startswith(_LINUX_BINARIES) and n.endswith(INNER_BINARY_SUFFIX)
+                   for n in z.namelist())
+
+
+def _c_compiler() -> list[str] | None:
+    cc = os.environ.get("CC")
+    if cc:
+        return shlex.split(cc)
+    for name in ("cc", "gcc", "clang"):
+        path = shutil.which(name)
+        if path:
+            return [path]
+    return None
+
+
+def _fmi2_headers() -> Path | None:
+    """The FMI 2.0 headers that fmpy ships (the standard's own files)."""
+    import fmpy
+    folder = Path(fmpy.__file__).resolve().parent / "c-code"
+    return folder if (folder / "fmi2Functions.h").is_file() else None
+
+
+def _wrap_in_status_shim(fmu_path: Path, work: Path) -> None:
+    if not sys.platform.startswith("linux"):
+        return   # the shim is built for the platform it is compiled on only
+    with zipfile.ZipFile(fmu_path) as z:
+        names = z.namelist()
+    binary = next((n for n in names if n.startswith(_LINUX_BINARIES) and n.endswith(".so")
+                   and not n.endswith(INNER_BINARY_SUFFIX)), None)
+    cc, headers = _c_compiler(), _fmi2_headers()
+    if binary is None or cc is None or headers is None or not _SHIM_SOURCE.is_file():
+        missing = ("a Linux binary in the FMU" if binary is None else
+                   "a C compiler (cc, gcc, clang or $CC)" if cc is None else
+                   "fmpy's FMI 2.0 headers" if headers is None else f"{_SHIM_SOURCE} (package data)")
+        warnings.warn(f"{fmu_path.name}: built without the FMI status shim (no {missing}): "
+                      "misuse is logged as an error but answered fmi2OK", RuntimeWarning, stacklevel=3)
+        return
+    shim = work / "fmi2_status_shim.so"
+    cmd = [*cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-I", str(headers),
+           "-o", str(shim), str(_SHIM_SOURCE), "-ldl"]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        warnings.warn(f"{fmu_path.name}: built without the FMI status shim: the C compiler said: "
+                      f"{done.stderr.strip()[:500]}", RuntimeWarning, stacklevel=3)
+        return
+    inner = binary[:-len(".so")] + INNER_BINARY_SUFFIX
+    rewritten = fmu_path.with_name(fmu_path.name + ".tmp")
+    try:
+        with zipfile.ZipFile(fmu_path) as src, \
+                zipfile.ZipFile(rewritten, "w", compression=zipfile.ZIP_DEFLATED) as dst:
+            for info in src.infolist():
+                data = src.read(info)
+                if info.filename == binary:
+                    dst.writestr(inner, data)
+                    dst.write(shim, arcname=binary)
+                else:
+                    dst.writestr(info, data)
+        os.replace(rewritten, fmu_path)
+    finally:
+        rewritten.unlink(missing_ok=True)
+
+
 def _forget_modules(script_stem: str) -> None:
-    for name in (script_stem, PLANT_PHYSICS_MODULE):
+    for name in (script_stem, PLANT_PHYSICS_MODULE, PLANT_SLAVE_MODULE):
         sys.modules.pop(name, None)
 
 

@@ -8,8 +8,10 @@ end, an error, Ctrl-C.
 
 from __future__ import annotations
 
+import itertools
 import shutil
 import tempfile
+import weakref
 from ctypes import byref
 from pathlib import Path
 
@@ -17,7 +19,7 @@ from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2Error, fmi2Integer, fmi2Real,
-                       fmi2True, fmi2ValueReference, fmi2Warning)
+                       fmi2True, fmi2ValueReference, fmi2Warning, printLogMessage)
 from fmpy.logging import addLoggerProxy
 
 from ..errors import InputError, SimulationError
@@ -25,15 +27,44 @@ from ..errors import InputError, SimulationError
 _CTYPE = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
 
 
+# fmpy formats the variadic FMI logger's message in C (addLoggerProxy) and hands it to ONE
+# global Python logger, the one registered last, for every instance in the process: each
+# instance's own logger would get every instance's messages, and a freed one would be
+# called still (a crash). So one logger, alive as long as the process, is registered,
+# and it hands each message to the instance whose componentEnvironment the callbacks
+# carry; messages of callbacks that are not this module's (fmpy's default ones) go to
+# fmpy's own printer, as they would without this module.
+_SINKS: dict = {}
+_NEXT_ENVIRONMENT = itertools.count(1)
+
+
+def _dispatch(env, instance, status, category, message):
+    ref = _SINKS.get(env)
+    callbacks = ref() if ref is not None else None
+    if callbacks is not None:
+        callbacks.on_message(status, message.decode(errors="replace"))
+    elif env is None:
+        printLogMessage(env, instance, status, category, message)
+
+
+_DISPATCHER = fmi2CallbackLoggerTYPE(_dispatch)
+
+
 def logging_callbacks(on_message) -> fmi2CallbackFunctions:
     """FMI 2.0 callbacks that hand every message the FMU logs to on_message(status,
-    text). Keep the returned object alive as long as the instance."""
+    text), and only that FMU's. Keep the returned object alive as long as the instance."""
     callbacks = fmi2CallbackFunctions()
-    callbacks.logger = fmi2CallbackLoggerTYPE(
-        lambda env, instance, status, category, message: on_message(status, message.decode(errors="replace")))
+    env = next(_NEXT_ENVIRONMENT)
+    # the callbacks keep on_message; the table only points at them, so an instance that
+    # holds its callbacks does not live on through it
+    callbacks.on_message = on_message
+    _SINKS[env] = weakref.ref(callbacks)
+    weakref.finalize(callbacks, _SINKS.pop, env, None)
+    callbacks.logger = _DISPATCHER
+    callbacks.componentEnvironment = env
     callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
     callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(callbacks))  # the FMI logger is variadic: fmpy formats in C
+    addLoggerProxy(byref(callbacks))
     return callbacks
 
 

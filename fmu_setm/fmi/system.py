@@ -2,7 +2,13 @@
 bus FMUs of a scenario, as an SSP/OSP system structure.
 
 Components are listed ECUs, plants, bus: a Gauss-Seidel master stepping them in that
-order reproduces the in-process run step for step (fmi.master).
+order reproduces the in-process run step for step (fmi.master), faults and security
+included. Besides the frames (can_bus.fmi_frames; 16-byte slots under SecOC) the wiring
+carries what the in-process run's pieces read of each other: every plant's outputs into
+the bus (AVi_x_m ...: the actuator's own sensors for its safe state) and its
+neighbours' ECUs (radar{k}_x_m ...: degraded mode), the bus's ECU_i_distrusted (its
+intrusion alarms) and ECU_i_rx{k}_unheard (the campaign's losses at ECU i's receiver)
+into ECU i.
 """
 
 from __future__ import annotations
@@ -10,6 +16,8 @@ from __future__ import annotations
 from can_bus import fmi_frames
 from can_bus.dbc import actuator_name, state_name
 from can_bus.log import DEFAULT_LOG_EPOCH_S
+
+from models.plant import OUTPUT_NAMES
 
 from ..nodes.sensors import SENSOR_NAMES
 from ..scenario import Scenario, neighbour_slots, plant_start_values, slot_count
@@ -20,6 +28,32 @@ from .ssp import Component, Connection, SystemStructure
 
 BUS_COMPONENT = "CAN"
 SENSORS = SENSOR_NAMES
+# what an ECU's radar/lidar measures of a neighbour (its FMU's radar{k}_* inputs)
+RADAR = ("x_m", "y_m", "vx_mps", "vy_mps")
+
+
+def frame_bytes(sc: Scenario) -> int:
+    """The data bytes of every frame slot of the scenario's system (can_bus.fmi_frames):
+    16 under SecOC (its secured frames are 16-byte CAN FD frames), else 8."""
+    return fmi_frames.FD_FRAME_BYTES if sc.security.mode == "secoc" else fmi_frames.FRAME_BYTES
+
+
+def slot_variables(slot: fmi_frames.Slot, what: str) -> list[tuple[str, str, str]]:
+    """(name, FMI type, description) of every variable of a frame slot; what: whose
+    frame ("ECU_1's last actuator frame")."""
+    out = [(slot.count, "Integer", f"frames so far: {what}")]
+    for k, name in enumerate(slot.words):
+        out.append((name, "Integer", f"data bytes {4 * k}-{4 * k + 3} (little endian) of {what}"))
+    if slot.format is not None:
+        out.append((slot.format, "Integer", f"data length (bits 0-6), CAN FD (bit 8), bit rate switch (bit 9) of {what}"))
+    if slot.time is not None:
+        out.append((slot.time, "Real", f"delivery time [s] of {what}"))
+    return out
+
+
+def bus_sense_input(i: int, output: str) -> str:
+    """The bus FMU's input of vehicle i's plant output (its actuator's safe state)."""
+    return f"AV{i}_{output}"
 
 
 def _number(i: int, n_vehicles: int) -> str:
@@ -44,6 +78,11 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
     ecus, plants = [], []
     connections = []
     n_slots = slot_count(sc)
+    nb = frame_bytes(sc)
+
+    def slot_connectors(prefix, causality, with_time=False):
+        return [(name, causality, kind) for name, kind, _ in
+                slot_variables(fmi_frames.Slot(prefix, with_time, nb), "")]
     bus = Component(BUS_COMPONENT, BUS_FMU, parameters=[
         ("bitrate_bps", "Integer", int(sc.bus.bitrate_bps)),
         ("tx_queue_depth", "Integer", int(sc.bus.tx_queue_depth)),
@@ -54,36 +93,51 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
         e = Component(ecu, ECU_FMU, parameters=[("vehicle", "Integer", i)])
         e.connectors += [(s, "input", "Real") for s in SENSORS] + [("sensors_valid", "input", "Boolean")]
         for k in range(1, n_slots + 1):
-            names = fmi_frames.signal_names(f"rx{k}", with_time=True)
-            e.connectors += [(nm, "input", "Integer") for nm in names[:3]] + [(names[3], "input", "Real")]
+            e.connectors += slot_connectors(f"rx{k}", "input", with_time=True)
         for kind in ("actuator", "state"):
-            e.connectors += [(nm, "output", "Integer") for nm in fmi_frames.signal_names(f"tx_{kind}")]
+            e.connectors += slot_connectors(f"tx_{kind}", "output")
         e.connectors += [("updates", "output", "Integer"), ("force_x_cmd_n", "output", "Real"),
                          ("force_y_cmd_n", "output", "Real")]
         start = plant_start_values(sc, i - 1)
         p = Component(plant, PLANT_FMU, parameters=[
             (name, "Integer" if isinstance(v, int) else "Real", v) for name, v in start.items()])
         p.connectors += [("force_x_cmd_n", "input", "Real"), ("force_y_cmd_n", "input", "Real")]
-        p.connectors += [(s, "output", "Real") for s in SENSORS] + [("sensors_valid", "output", "Boolean")]
+        p.connectors += [(s, "output", "Real") for s in OUTPUT_NAMES] + [("sensors_valid", "output", "Boolean")]
+        # the actuator's safe state (the gateway inside the bus) reads the vehicle's sensors
+        bus.connectors += [(bus_sense_input(i, s), "input", "Real") for s in OUTPUT_NAMES]
+        connections += [Connection(plant, s, BUS_COMPONENT, bus_sense_input(i, s)) for s in OUTPUT_NAMES]
         connections += [Connection(plant, s, ecu, s) for s in SENSORS + ("sensors_valid",)]
         for kind in ("actuator", "state"):
-            src = fmi_frames.signal_names(f"tx_{kind}")
-            dst = fmi_frames.signal_names(f"ECU_{i}_{kind}")
-            bus.connectors += [(nm, "input", "Integer") for nm in dst]
+            src = fmi_frames.signal_names(f"tx_{kind}", data_bytes=nb)
+            dst = fmi_frames.signal_names(f"ECU_{i}_{kind}", data_bytes=nb)
+            bus.connectors += slot_connectors(f"ECU_{i}_{kind}", "input")
             connections += [Connection(ecu, a, BUS_COMPONENT, b) for a, b in zip(src, dst)]
-        state = fmi_frames.signal_names(state_name(i), with_time=True)
-        bus.connectors += [(nm, "output", "Integer") for nm in state[:3]] + [(state[3], "output", "Real")]
+        bus.connectors += slot_connectors(state_name(i), "output", with_time=True)
         force = (f"{actuator_name(i)}_force_x_n", f"{actuator_name(i)}_force_y_n")
         bus.connectors += [(nm, "output", "Real") for nm in force]
+        bus.connectors += [(f"AV{i}_safe_state", "output", "Integer"), (f"ECU_{i}_distrusted", "output", "Integer")]
+        e.connectors += [(f"radar{k}_{q}", "input", "Real") for k in range(1, n_slots + 1) for q in RADAR]
+        e.connectors += [(f"rx{k}_unheard", "input", "Integer") for k in range(1, n_slots + 1)]
+        e.connectors += [("distrusted", "input", "Integer"), ("alarms", "output", "Integer"),
+                         ("silent", "output", "Integer"), ("degraded", "output", "Integer")]
+        connections += [Connection(BUS_COMPONENT, f"ECU_{i}_distrusted", ecu, "distrusted")]
         connections += [Connection(BUS_COMPONENT, force[0], plant, "force_x_cmd_n"),
                         Connection(BUS_COMPONENT, force[1], plant, "force_y_cmd_n")]
         ecus.append(e)
         plants.append(p)
     for i in range(1, n + 1):
         for k, j in enumerate(neighbour_slots(sc, i - 1), start=1):
-            src = fmi_frames.signal_names(state_name(j + 1), with_time=True)
-            dst = fmi_frames.signal_names(f"rx{k}", with_time=True)
+            src = fmi_frames.signal_names(state_name(j + 1), with_time=True, data_bytes=nb)
+            dst = fmi_frames.signal_names(f"rx{k}", with_time=True, data_bytes=nb)
             connections += [Connection(BUS_COMPONENT, a, ecu_component(i, n), b) for a, b in zip(src, dst)]
+            # the campaign's losses at this ECU's receiver, drawn in the bus
+            bus.connectors.append((f"ECU_{i}_rx{k}_unheard", "output", "Integer"))
+            connections.append(Connection(BUS_COMPONENT, f"ECU_{i}_rx{k}_unheard", ecu_component(i, n),
+                                          f"rx{k}_unheard"))
+            # the neighbour seen by this vehicle's own radar/lidar (degraded mode)
+            connections += [Connection(plant_component(j + 1, n), q, ecu_component(i, n), f"radar{k}_{q}")
+                            for q in RADAR]
     bus.connectors += [("frames_delivered", "output", "Integer"), ("frames_dropped", "output", "Integer"),
-                       ("busy_s", "output", "Real")]
+                       ("busy_s", "output", "Real"), ("frames_rejected", "output", "Integer"),
+                       ("alarms", "output", "Integer"), ("auth_failures", "output", "Integer")]
     return SystemStructure(sc.name, ecus + plants + [bus], connections, 0.0, sc.duration_s, sc.step_s)

@@ -9,24 +9,43 @@ A neighbour whose last state frame is older than state_timeout_s is reported onc
 dropped from the law (its weight a_ij set to 0: the remaining graph carries the
 formation) until its next frame arrives, when its weight comes back. This is the one
 rule for every runtime: in-process, split, and inside the ECU FMU.
+
+Degraded mode: a neighbour that is silent, or distrusted (distrust(j, ...), called by
+an intrusion detector for a spoofed or babbling vehicle, until trust(j, ...)), is
+dropped from the formation term the same way, and where the law and the safety filter
+need its position and velocity they come from this vehicle's own sensors of it (step's
+`sensed`: a radar or lidar; in simulation the neighbour's true plant outputs). Without
+a sensor reading the law keeps the last trusted estimate, extrapolated, and the safety
+filter leaves the neighbour out once that estimate is older than state_timeout_s (a
+guess is nothing to brake for). The frames of a distrusted neighbour are still checked
+(the receiver keeps its counters) but never become its estimate. With no silent or
+distrusted neighbour, sensing is not read: the nominal path is the event-triggered one.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import can
 
-from can_bus.bus import make_message
 from can_bus.codec import FrameCodec, unwrap_x
-from can_bus.e2e import E2EReceiver, TxCounter
+from can_bus.e2e import TxCounter
+from can_bus.protection import Protection, make_protection
 from can_bus.dbc import actuator_frame_id, state_frame_id
 
 from ..control.law import Errors, VehicleLaw
 from ..control.trigger import Trigger, approach_fires
 from ..scenario import (build_law, initial_position, initial_velocity, neighbours_of, reference_profile,
                         trigger_config)
+
+
+# degraded mode: the time constant of the tracked acceleration of a sensed neighbour [s]
+TRACK_TAU_S = 0.05
+# degraded mode: how far the held command's acceleration may lie outside the safety
+# window before the ECU fires [m/s^2] (smaller: more frames while a bound binds)
+DEGRADED_TOLERANCE_MPS2 = 0.2
 
 
 @dataclass
@@ -61,22 +80,31 @@ class EcuStats:
     safety_filter_events: int = 0   # events at which the safety filter changed the command
     silences: list[tuple[float, int]] = field(default_factory=list)  # (t_s, neighbour vehicle)
     returns: list[tuple[float, int]] = field(default_factory=list)   # (t_s, neighbour vehicle) heard again
+    # (t_s, neighbour vehicle, reason) of every distrust(), (t_s, neighbour vehicle) of every trust()
+    distrusts: list[tuple[float, int, str]] = field(default_factory=list)
+    trusts: list[tuple[float, int]] = field(default_factory=list)
+    degraded_steps: int = 0         # steps with a silent or distrusted neighbour
+    sensed_steps: int = 0           # of those, steps with a neighbour taken from own sensors
+    degraded_events: int = 0        # events fired because the held command left the safety window
 
 
 class Ecu:
     def __init__(self, vehicle: int, law: VehicleLaw, trigger: Trigger, bus: can.BusABC,
                  initial_neighbours: dict[int, NeighbourEstimate], codec: FrameCodec,
                  reference, state_timeout_s: float = 1.0, max_silence_s: float = 0.0,
-                 bus_time_is_simulation: bool = True):
+                 bus_time_is_simulation: bool = True, protection: Protection | None = None):
         """vehicle: 1-based number (frame ids); initial_neighbours: what each neighbour's
-        ECU knows at t = 0 (the formation's start-up exchange), keyed by 1-based number."""
+        ECU knows at t = 0 (the formation's start-up exchange), keyed by 1-based number;
+        protection: how frames are protected (can_bus.protection; default e2e)."""
         self.vehicle = vehicle
         self.law = law
         self.trigger = trigger
         self.bus = bus
         self.codec = codec
         self.reference = reference
-        self.rx = E2EReceiver(codec)
+        self.protection = protection if protection is not None else make_protection("e2e", codec=codec)
+        self.rx = self.protection.receiver()
+        self._sender = self.protection.sender(f"ECU_{vehicle}")
         self.tx = TxCounter()
         self.neighbour_ids = [n.index + 1 for n in law.neighbours]
         self.estimates = dict(initial_neighbours)
@@ -90,12 +118,21 @@ class Ecu:
         self._act_id = actuator_frame_id(vehicle)
         self._state_id = state_frame_id(vehicle)
         self._silent: set[int] = set()
+        self._distrusted: dict[int, str] = {}
+        # silent or distrusted: out of the formation term, watched by own sensors
+        self.degraded: set[int] = set()
         self._weight_of = {n.index + 1: n.weight for n in law.neighbours}
         self._next_silence_check_s = 0.0
         self.z2_event: tuple[float, float] | None = None
         self.t_event_s = 0.0
         self._state_sent_s = 0.0
         self._headroom_best = 1.0
+        self._held: tuple[float, float] | None = None   # the force last commanded [N]
+        # degraded mode: neighbour -> (t_s, sensed velocity, tracked acceleration)
+        self._tracks: dict[int, tuple] = {}
+        # degraded mode: the held command's acceleration may leave the safety window by
+        # this much before the ECU fires for it [m/s^2]
+        self.degraded_tolerance_mps2 = DEGRADED_TOLERANCE_MPS2
         self._adapt_period_s = law.rbf.adapt_period_s
         self._next_adapt_s = 0.0
         self.last_trigger = (0.0, 0.0)
@@ -104,12 +141,16 @@ class Ecu:
 
     @classmethod
     def from_scenario(cls, sc, vehicle: int, bus: can.BusABC, *, codec: FrameCodec | None = None,
-                      bus_time_is_simulation: bool = True) -> "Ecu":
-        """Vehicle `vehicle`'s (1-based) ECU as the scenario configures it, on `bus`."""
+                      bus_time_is_simulation: bool = True, protection: Protection | None = None) -> "Ecu":
+        """Vehicle `vehicle`'s (1-based) ECU as the scenario configures it, on `bus`;
+        protection: the run's (nodes.security.protection_of), else the scenario's."""
+        from .security import protection_of
         i = vehicle - 1
+        codec = codec or FrameCodec()
         return cls(vehicle, build_law(sc, i), Trigger(trigger_config(sc)), bus, initial_estimates(sc, i),
-                   codec or FrameCodec(), reference_profile(sc), sc.bus.state_timeout_s,
-                   sc.trigger.max_silence_s, bus_time_is_simulation=bus_time_is_simulation)
+                   codec, reference_profile(sc), sc.bus.state_timeout_s,
+                   sc.trigger.max_silence_s, bus_time_is_simulation=bus_time_is_simulation,
+                   protection=protection if protection is not None else protection_of(sc, codec))
 
     def receive(self, t_s: float, own_x_m: float) -> None:
         """Drain the bus of frames already delivered; keep neighbours' state frames."""
@@ -121,25 +162,57 @@ class Ecu:
             j = self._state_ids.get(msg.arbitration_id)
             if j is None:
                 continue  # not addressed to this ECU's control (another vehicle's frames)
-            dec = self.rx.receive(msg)
-            if dec is None:
-                continue
+            dec = self.rx.receive(msg, t_s)
+            if dec is None or j in self._distrusted:
+                continue  # refused; or from a neighbour whose frames may be forged
             v = dec.values
             t_frame = msg.timestamp if self.bus_time_is_simulation else t_s
             self.estimates[j] = NeighbourEstimate(t_frame, unwrap_x(v["x_wrapped_m"], own_x_m),
                                                   v["y_m"], v["vx_mps"], v["vy_mps"])
             if j in self._silent:
                 self._silent.discard(j)
-                self.law.set_neighbour_weight(j - 1, self._weight_of[j])
+                self._update_degraded(j)
                 self.stats.returns.append((t_s, j))
             self._next_silence_check_s = min(self._next_silence_check_s, t_frame + self.state_timeout_s)
 
-    def step(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> bool:
+    def distrust(self, j: int, t_s: float, reason: str) -> None:
+        """Stop trusting neighbour j's (1-based) frames from t_s (an intrusion detector
+        saw it spoofed or babbling): it leaves the formation term, its estimate stays
+        the last trusted one, and own sensors watch it."""
+        if j not in self._weight_of or j in self._distrusted:
+            return
+        self._distrusted[j] = reason
+        self.stats.distrusts.append((t_s, j, reason))
+        self._update_degraded(j)
+
+    def trust(self, j: int, t_s: float) -> None:
+        """Trust neighbour j's frames again from t_s; it rejoins the formation term with
+        its next state frame (at once if its last trusted one is still fresh)."""
+        if self._distrusted.pop(j, None) is None:
+            return
+        self.stats.trusts.append((t_s, j))
+        self._update_degraded(j)
+
+    def _update_degraded(self, j: int) -> None:
+        if j in self._silent or j in self._distrusted:
+            self.degraded.add(j)
+            self.law.set_neighbour_weight(j - 1, 0.0)
+        else:
+            self.degraded.discard(j)
+            self.law.set_neighbour_weight(j - 1, self._weight_of[j])
+
+    def step(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float,
+             sensed: Mapping[int, Sequence[float]] | None = None) -> bool:
         """Evaluate the trigger at t_s with own sensors; on an event send the frames.
-        Returns True when the ECU fired (a new actuator command)."""
+        sensed: what own sensors measure of the neighbours, 1-based number -> (x_m,
+        y_m, vx_mps, vy_mps) (anything with .get); read only for silent or distrusted
+        neighbours. Returns True when the ECU fired (a new actuator command)."""
         law, est = self.law, self.estimates
         ref_p, ref_v, ref_a = self.reference.at(t_s)
         neigh_p = [e.position_at(t_s) for e in map(est.__getitem__, self.neighbour_ids)]
+        watched = None
+        if self.degraded:
+            watched = self._watch(t_s, neigh_p, sensed)
         v = (vx_mps, vy_mps)
         v_ref = (ref_v, 0.0)
         err = law.errors((x_m, y_m), v, neigh_p, (ref_p, 0.0), v_ref)
@@ -166,26 +239,109 @@ class Ecu:
             self._headroom_best = err.headroom
         if t_s >= self._next_silence_check_s:
             self._check_silence(t_s)
+        safe = None
+        if watched is not None:
+            safe = self._safety_view(neigh_p, watched)
+            if not fire and self._held is not None:
+                # degraded mode: a neighbour's data no longer moves z2 (its weight is 0),
+                # so the safety filter itself is the trigger: fire once the held command
+                # leaves the window the filter gives with this step's sensing
+                fire = law.held_leaves_window(self._held, (x_m, y_m), v, *safe, self.degraded_tolerance_mps2)
+                if fire:
+                    self.stats.degraded_events += 1
         if not fire:
             if self.max_silence_s and t_s - self._state_sent_s >= self.max_silence_s:
                 # the heartbeat: neighbours must tell a calm vehicle from a dead one
                 self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
             return False
         neigh_v = [(est[j].vx_mps, est[j].vy_mps) for j in self.neighbour_ids]
-        # the safety filter trusts only neighbours heard from within the timeout
-        heard = [k for k, j in enumerate(self.neighbour_ids) if j not in self._silent]
-        fx, fy = law.command(err, (x_m, y_m), v, neigh_p, neigh_v, v_ref, (ref_a, 0.0),
-                             [neigh_p[k] for k in heard], [neigh_v[k] for k in heard])
+        if safe is None:
+            # the safety filter trusts only neighbours heard from within the timeout
+            heard = [k for k, j in enumerate(self.neighbour_ids) if j not in self._silent]
+            fx, fy = law.command(err, (x_m, y_m), v, neigh_p, neigh_v, v_ref, (ref_a, 0.0),
+                                 [neigh_p[k] for k in heard], [neigh_v[k] for k in heard])
+        else:
+            fx, fy = law.command(err, (x_m, y_m), v, neigh_p, neigh_v, v_ref, (ref_a, 0.0), *safe)
         if not (math.isfinite(fx) and math.isfinite(fy)):
             raise FloatingPointError(f"vehicle {self.vehicle}: non-finite command at t={t_s:.3f} s")
         self._send(self._act_id, lambda c: self.codec.encode_actuator(self.vehicle, fx, fy, c), t_s)
         self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
+        self._held = (fx, fy)
         self.z2_event = z2
         self.t_event_s = t_s
         self._headroom_best = err.headroom
         self.stats.events += 1
         self.stats.safety_filter_events = law.filter_engaged
         return True
+
+    def _watch(self, t_s: float, neigh_p: list, sensed) -> dict[int, tuple]:
+        """Degraded mode: put own sensor readings of the silent or distrusted neighbours
+        into neigh_p (in place); returns j -> (velocity, acceleration or None) of every
+        degraded neighbour the safety filter may use: sensed (the acceleration tracked
+        from the sensed velocity), or a last trusted estimate still fresh (none)."""
+        self.stats.degraded_steps += 1
+        out = {}
+        seen = False
+        tracks = self._tracks
+        for k, j in enumerate(self.neighbour_ids):
+            if j not in self.degraded:
+                continue
+            got = sensed.get(j) if sensed is not None else None
+            if got is not None:
+                neigh_p[k] = (got[0], got[1])
+                vj = (got[2], got[3])
+                out[j] = (vj, self._track(tracks, j, t_s, vj))
+                seen = True
+            else:
+                tracks.pop(j, None)
+                if t_s - self.estimates[j].t_s <= self.state_timeout_s:
+                    e = self.estimates[j]
+                    out[j] = ((e.vx_mps, e.vy_mps), None)
+        for j in [j for j in tracks if j not in self.degraded]:
+            del tracks[j]
+        if seen:
+            self.stats.sensed_steps += 1
+        return out
+
+    @staticmethod
+    def _track(tracks: dict, j: int, t_s: float, vj) -> tuple[float, float] | None:
+        """Neighbour j's acceleration [m/s^2] from its sensed velocity, as a radar
+        tracker has it: the velocity's difference quotient through a first-order low
+        pass (TRACK_TAU_S); None at the first reading."""
+        prev = tracks.get(j)
+        if prev is None:
+            tracks[j] = (t_s, vj, None)
+            return None
+        t0, v0, a0 = prev
+        h = t_s - t0
+        if h <= 0.0:
+            return a0
+        raw = ((vj[0] - v0[0]) / h, (vj[1] - v0[1]) / h)
+        if a0 is None:
+            a = raw
+        else:
+            g = h / (TRACK_TAU_S + h)
+            a = (a0[0] + g * (raw[0] - a0[0]), a0[1] + g * (raw[1] - a0[1]))
+        tracks[j] = (t_s, vj, a)
+        return a
+
+    def _safety_view(self, neigh_p: list, watched: dict) -> tuple[list, list, list]:
+        """(positions, velocities, accelerations or None) of the neighbours the safety
+        filter may use in degraded mode: every trusted one heard within the timeout
+        (from its frames, no acceleration), every degraded one watched (_watch)."""
+        ps, vs, accs = [], [], []
+        est = self.estimates
+        for k, j in enumerate(self.neighbour_ids):
+            got = watched.get(j)
+            if got is not None:
+                ps.append(neigh_p[k])
+                vs.append(got[0])
+                accs.append(got[1])
+            elif j not in self.degraded:
+                ps.append(neigh_p[k])
+                vs.append((est[j].vx_mps, est[j].vy_mps))
+                accs.append(None)
+        return ps, vs, accs
 
     def trigger_signals(self, e2, z2n2) -> tuple:
         """(|e|, the |e| at which the rule fires, sigma) from |e|^2 and |z2|^2 as
@@ -205,7 +361,7 @@ class Ecu:
 
     def _send(self, frame_id: int, encode, t_s: float) -> None:
         """Send the frame encode(counter) makes, with the next alive counter of its id."""
-        self.bus.send(make_message(frame_id, encode(self.tx.next(frame_id)), t_s))
+        self.bus.send(self._sender.message(frame_id, encode(self.tx.next(frame_id)), t_s))
         self.stats.frames_sent += 1
 
     def _check_silence(self, t_s: float) -> None:
@@ -219,7 +375,7 @@ class Ecu:
             if t_s - last > self.state_timeout_s:
                 self._silent.add(j)
                 self.stats.silences.append((t_s, j))
-                self.law.set_neighbour_weight(j - 1, 0.0)
+                self._update_degraded(j)
             else:
                 deadline = min(deadline, last + self.state_timeout_s)
         self._next_silence_check_s = deadline

@@ -119,6 +119,24 @@ class RunResult(SignalRecord):
     # what the ECUs computed at every step besides z1, z2, v*: name -> (n+1, N), e.g.
     # e_norm, threshold, sigma (the trigger), w_norm (the RBF weights); None in the rig
     ecu_signals: dict | None = None
+    # security (issue 11), all empty where a run has no protection, faults or detector,
+    # so such a run summarises as before (results.summary.security_summary):
+    # [security].mode as run (None: the scenario's)
+    security_mode: str | None = None
+    # fmu_setm.nodes.ids.IntrusionDetector.alarms: {t_s, id, kind, node, vehicle}
+    alarms: list = field(default_factory=list)
+    # receiver node ("GW", "ECU_2") -> its protection receiver's stats() (can_bus.protection)
+    protection_stats: dict = field(default_factory=dict)
+    # fmu_setm.faults: FaultPlan.stats() (lost_by_receiver, corrupted), plus "attacker":
+    # AttackerStage.stats() (sent, refused) and "plan": FaultPlan.describe()
+    fault_stats: dict = field(default_factory=dict)
+    # sender node -> {id text: frames}, where the bus does not tell (a real bus: the rig
+    # knows no senders); None: taken from sim_stats' transmissions (simbus)
+    frames_by_sender: dict | None = None
+    # nodes.gateway.Gateway.transitions: (t_s, vehicle index, entered) of every safe-state change
+    safe_states: list = field(default_factory=list)
+    # (t_s, vehicle, neighbour, why), 1-based: an ECU took a neighbour to its own sensors
+    degraded: list = field(default_factory=list)
 
     OUTPUTS = OUTPUT_NAMES
 

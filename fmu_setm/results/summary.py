@@ -6,14 +6,18 @@ from typing import NotRequired, TypedDict
 
 import numpy as np
 
-from can_bus.busload import busload
+from can_bus.busload import Frame, busload, id_key
 from can_bus.dbc import (ACTUATOR_LENGTH_BYTES, DBC_PATH, STATE_LENGTH_BYTES, actuator_frame_id,
                          state_frame_id)
 from can_bus.rta import Message as RtaMessage
 from can_bus.rta import analyse
 
 from can_bus.bus import SIMULATED_INTERFACES
+from can_bus.dbc import ecu_node
+from can_bus.interfaces.simbus import IFS_BITS
+from can_bus.timing import fd_frame_bits, frame_bits
 
+from ..faults import ATTACKER_NODE, FaultPlan
 from ..scenario import Scenario
 from .record import RunResult
 
@@ -36,6 +40,17 @@ class E2EStats(TypedDict, total=False):
     unknown: int
     superseded: int
     dropped_on_request: int       # the gateway of a split run told to drop commands
+    # AUTOSAR E2E's classification (can_bus.e2e) and the receivers of can_bus.protection
+    ok_some_lost: int
+    repeated: int
+    wrong_sequence: int
+    resyncs: int
+    timeouts: int
+    by_kind: dict[str, int]       # frames ignored by kind (can_bus.frames: fd, extended, ...)
+    auth_failures: int            # secoc: bad MAC
+    replays: int                  # secoc: stale freshness
+    no_key: int                   # secoc: a sender without a key
+    ignored_distrusted: int       # the gateway: commands of a vehicle an alarm made it distrust
 
 
 class VehicleSummary(TypedDict):
@@ -168,6 +183,80 @@ class SplitInfo(TypedDict):
     sensor_bus: str
 
 
+class Alarm(TypedDict):
+    """One intrusion alarm (fmu_setm.nodes.ids): once per episode of (id, kind)."""
+    t_s: float
+    id: str                       # "0x082"
+    kind: str                     # spoofing | flooding | replay | auth_failure
+    node: str                     # who saw it: "ECU_2", "GW", "monitor"
+    vehicle: int | None           # whose frame it is; None for an id of no vehicle
+
+
+class FrameCost(TypedDict):
+    """One kind of formation frame as carried, against the same frame unprotected."""
+    frames: int                   # of this kind on the bus (the attacker's left out)
+    bytes: float | None           # mean data length as carried [bytes]
+    bits: float | None            # mean bits on the wire (stuff bits, IFS; FD: both phases)
+    bits_plain: float | None      # the classic E2E frame of the DBC length, same leading bytes
+    time_us: float | None         # mean bus time per frame [us]
+    time_us_plain: float | None
+
+
+class SecurityCost(TypedDict):
+    bitrate_bps: int
+    data_bitrate_bps: int         # CAN FD data phase (secoc)
+    frames: dict[str, FrameCost]  # "ActuatorCmd", "VehicleState"
+    load_pct: float               # the formation frames' share of the bus over the run [%]
+    load_pct_plain: float         # the same frames unprotected [%]
+
+
+class FaultsSummary(TypedDict):
+    plan: list[str]               # fmu_setm.faults.FaultPlan.describe()
+    lost_by_receiver: dict[str, int]
+    corrupted: int
+    attacker_sent: dict[str, int]     # "faults[i]" -> frames the attacker put on the bus
+    attacker_refused: dict[str, int]  # ... that its full queue refused
+
+
+class SafeStateChange(TypedDict):
+    t_s: float
+    vehicle: str
+    entered: bool         # True: into the safe state; False: commands are back
+
+
+class DegradedNeighbour(TypedDict):
+    t_s: float
+    ecu: str              # the ECU that stopped trusting a neighbour's frames
+    neighbour: str
+    why: str              # "silent" (no state frame for [bus].state_timeout_s) or an alarm
+
+
+class SecuritySummary(TypedDict):
+    """How the frames were protected, what was detected, what was rejected, what it
+    cost. In a run without faults, protection or detector: the mode, no alarms, the E2E
+    rejections, frames per sender."""
+    mode: str                     # [security].mode: none | e2e | secoc
+    alarms: list[Alarm]
+    auth_failures: int            # frames the receivers rejected as not authentic (bad MAC)
+    replays: int                  # frames rejected as replayed (stale freshness)
+    # frames the receivers (gateway, ECUs) rejected, by why: crc, counter, auth_failure,
+    # replay, no_key (only kinds that happened)
+    rejected_by_kind: dict[str, int]
+    # sender node -> {id: frames}: what each node put on the bus (on simbus; {} where the
+    # bus does not say, a real bus)
+    frames_by_sender: dict[str, dict[str, int]]
+    # vehicle -> commands the gateway accepted and applied (forged ones included, if any
+    # got through: compare with that ECU's control_updates)
+    commands_applied: dict[str, int]
+    # every change of an actuator's safe state (nodes.gateway): entered without a valid
+    # command for [bus].command_timeout_s, left with the next accepted one
+    safe_states: list[SafeStateChange]
+    # neighbours the ECUs dropped to their own sensors (silent or distrusted), with when
+    degraded: list[DegradedNeighbour]
+    faults: FaultsSummary
+    cost: SecurityCost
+
+
 class Summary(TypedDict):
     """summary.json. summarize() writes the required keys; fmu_setm.api.run adds
     realtime_speed, trace and figures, fmu_setm.api.rig realtime_speed and split.
@@ -185,6 +274,7 @@ class Summary(TypedDict):
     constraints: ConstraintSummary
     formation: FormationSummary
     comfort_accel_mps2: list[float]
+    security: SecuritySummary
     realtime_speed: NotRequired[float | None]
     trace: NotRequired[TraceInfo]
     figures: NotRequired[list[str]]
@@ -258,6 +348,34 @@ def frame_times(r: RunResult) -> dict[int, np.ndarray]:
     return {k: np.array(v) for k, v in by_id.items()}
 
 
+def _senders(r: RunResult) -> list[str] | None:
+    """The sender of each frame of r.frames, where the bus says (simbus), else None."""
+    sim = r.sim_stats
+    if not sim or len(sim["transmissions"]) != len(r.frames):
+        return None
+    return [tr.sender for tr in sim["transmissions"]]
+
+
+def own_frame_times(r: RunResult, senders: list[str] | None) -> dict[int, np.ndarray]:
+    """id -> the times of the ActuatorCmd_n and VehicleState_n frames vehicle n's own
+    ECU sent. On a bus that names senders a frame with the id from anyone else (an
+    attacker) is not the vehicle's (a runtime that names its ECU nodes otherwise: only
+    the attacker's frames are left out); elsewhere every frame of the id counts (the bus
+    cannot tell)."""
+    if senders is None:
+        return frame_times(r)
+    owner = {}
+    for i in range(len(r.scenario.vehicles)):
+        owner[actuator_frame_id(i + 1)] = owner[state_frame_id(i + 1)] = ecu_node(i + 1)
+    present = set(senders)
+    by_id: dict[int, list[float]] = {}
+    for (t, fid, _), sender in zip(r.frames, senders):
+        own = owner.get(fid)
+        if own is not None and (sender == own or (own not in present and sender != ATTACKER_NODE)):
+            by_id.setdefault(fid, []).append(t)
+    return {k: np.array(v) for k, v in by_id.items()}
+
+
 def _spread(values) -> Spread | None:
     if len(values) == 0:
         return None
@@ -281,9 +399,12 @@ def bus_statistics(r: RunResult) -> BusStatistics:
         tr_by_order = sim["transmissions"]
         if len(tr_by_order) != len(frames):
             raise RuntimeError(f"monitor saw {len(frames)} frames, the bus carried {len(tr_by_order)}")
-        load = busload([(t.start_s, t.frame_id, d) for t, (_, _, d) in zip(tr_by_order, frames)], bitrate)
+        # each transmission knows its own format (29-bit, remote, FD with its data phase)
+        load = busload([t.frame() for t in tr_by_order], bitrate, fd_bitrate_bps=sim.get("data_bitrate_bps"))
     else:
-        load = busload([(t, fid, d) for t, fid, d in frames], bitrate)
+        # a frame longer than 8 bytes is CAN FD (the secured layout), with bit rate switch
+        load = busload([Frame(t, fid, d, fd=len(d) > 8, brs=len(d) > 8) for t, fid, d in frames], bitrate,
+                       fd_bitrate_bps=sc.bus.data_bitrate_bps)
     out = {
         "bitrate_bps": bitrate,
         "load_pct_mean": 100.0 * load["busy_s"] / sc.duration_s,
@@ -295,19 +416,21 @@ def bus_statistics(r: RunResult) -> BusStatistics:
         return out | {"latency_s": None, "latency_by_id": {}, "drops": 0, "drops_by_id": {},
                       "pending_at_end": 0, "max_queue_depth": {}, "offered_load_pct": out["load_pct_mean"]}
     trs = sim["transmissions"]
-    by_id: dict[int, list[float]] = {}
+    by_id: dict[str, list[float]] = {}
     for t in trs:
-        by_id.setdefault(t.frame_id, []).append(t.delivered_s - t.queued_s)
+        # an 11-bit and a 29-bit frame of the same number are different ids
+        by_id.setdefault("0x" + id_key(t.frame_id, t.extended), []).append(t.delivered_s - t.queued_s)
     return out | {
         "latency_s": _spread([t.delivered_s - t.queued_s for t in trs]),
-        "latency_by_id": {f"0x{fid:03X}": _spread(v) for fid, v in sorted(by_id.items())},
+        "latency_by_id": {key: _spread(v) for key, v in sorted(by_id.items())},
         "drops": int(sum(sim["drops"].values())),
-        "drops_by_id": {f"0x{fid:03X}": n for fid, n in sorted(sim["drops_by_id"].items())},
+        "drops_by_id": {(fid if isinstance(fid, str) else f"0x{fid:03X}"): n
+                        for fid, n in sorted(sim["drops_by_id"].items(), key=lambda kv: str(kv[0]))},
         "pending_at_end": int(sim["pending_at_end"]),
         "max_queue_depth": sim["max_queue_depth"],
         # what the ECUs asked of the bus: carried, dropped at a full queue, or still queued
-        "offered_load_pct": 100.0 * (load["total_bits"] + sim["dropped_bits"] + sim["pending_bits"])
-        / bitrate / sc.duration_s,
+        # in bus time, not bits: an FD frame's data phase runs at the data bitrate
+        "offered_load_pct": 100.0 * (load["busy_s"] + sim["dropped_s"] + sim["pending_s"]) / sc.duration_s,
     }
 
 
@@ -345,10 +468,13 @@ def summarize(r: RunResult) -> Summary:
     vx_all, vy_all = r.signal("vx_mps"), r.signal("vy_mps")
     ax_all, ay_all = r.signal("ax_mps2"), r.signal("ay_mps2")
     w_norm = r.signal("w_norm") if "w_norm" in r.variables(r.components()[0]) else None
+    senders = _senders(r)
+    # what each vehicle's own ECU sent: forged frames with its ids are not its updates
+    own_times = own_frame_times(r, senders)
     vehicles: list[VehicleSummary] = []
     for i, v in enumerate(sc.vehicles):
-        act = times.get(actuator_frame_id(i + 1), np.array([]))
-        state = times.get(state_frame_id(i + 1), np.array([]))
+        act = own_times.get(actuator_frame_id(i + 1), np.array([]))
+        state = own_times.get(state_frame_id(i + 1), np.array([]))
         gaps = np.diff(act)
         my_edges = [k for k, (a, b) in enumerate(edges) if i + 1 in (a, b)]
         vx, vy = vx_all[:, i], vy_all[:, i]
@@ -426,4 +552,120 @@ def summarize(r: RunResult) -> Summary:
             "integrated_error_m_s": float(np.trapezoid(formation_err, r.t_s)),
         },
         "comfort_accel_mps2": list(COMFORT_ACCEL_MPS2),
+        "security": security_summary(r, senders),
+    }
+
+
+# ---- security -------------------------------------------------------------------------------
+
+# rejection kinds of summary.json's security.rejected_by_kind: receiver stats key -> kind
+_REJECTIONS = (("drops_crc", "crc"), ("drops_counter", "counter"), ("auth_failures", "auth_failure"),
+               ("replays", "replay"), ("no_key", "no_key"))
+
+
+def _receiver_stats(r: RunResult) -> list[dict]:
+    """Every receiver's stats: the protection receivers where the run names them, else
+    the gateway's and the ECUs' (the same stats, E2E or protection)."""
+    if r.protection_stats:
+        return [st for st in r.protection_stats.values() if isinstance(st, dict)]
+    return [st for st in [r.gateway_stats, *r.receiver_stats] if isinstance(st, dict)]
+
+
+def _sum_stat(stats: list[dict], key: str) -> int:
+    return int(sum(int(st.get(key, 0) or 0) for st in stats))
+
+
+def _rejected_by_kind(stats: list[dict]) -> dict[str, int]:
+    out = {kind: _sum_stat(stats, key) for key, kind in _REJECTIONS}
+    return {kind: n for kind, n in out.items() if n}
+
+
+def frames_by_sender(r: RunResult, senders: list[str] | None) -> dict[str, dict[str, int]]:
+    if r.frames_by_sender is not None:
+        return {str(k): dict(v) for k, v in r.frames_by_sender.items()}
+    if senders is None:
+        return {}
+    out: dict[str, dict[int, int]] = {}
+    for (_, fid, _), s in zip(r.frames, senders):
+        per = out.setdefault(s, {})
+        per[fid] = per.get(fid, 0) + 1
+    return {s: {f"0x{fid:03X}": n for fid, n in sorted(per.items())} for s, per in sorted(out.items())}
+
+
+def security_cost(r: RunResult, senders: list[str] | None) -> SecurityCost:
+    """Bits and bus time of every ActuatorCmd and VehicleState frame as carried, against
+    the classic E2E frame of the DBC length with the same leading bytes (the secured PDU
+    of SecOC begins with the authentic one; where the layout differs it is an estimate).
+    On simbus the bus time is the transmission's own; elsewhere a frame longer than 8
+    bytes, or any frame under secoc, counts as CAN FD with bit rate switch."""
+    sc = r.scenario
+    sim = r.sim_stats
+    bitrate = sim["bitrate_bps"] if sim else sc.bus.bitrate_bps
+    data_bitrate = sc.bus.data_bitrate_bps
+    fd = (r.security_mode or sc.security.mode) == "secoc"
+    n_veh = len(sc.vehicles)
+    kinds = {actuator_frame_id(i + 1): ("ActuatorCmd", ACTUATOR_LENGTH_BYTES) for i in range(n_veh)}
+    kinds |= {state_frame_id(i + 1): ("VehicleState", STATE_LENGTH_BYTES) for i in range(n_veh)}
+    acc = {name: [0, 0, 0, 0, 0.0, 0.0] for name in ("ActuatorCmd", "VehicleState")}   # n, bytes, bits, plain, s, plain s
+    trs = sim["transmissions"] if sim and len(sim["transmissions"]) == len(r.frames) else None
+    for k, (_, fid, data) in enumerate(r.frames):
+        kind = kinds.get(fid)
+        if kind is None or (senders is not None and senders[k] == ATTACKER_NODE):
+            continue
+        name, plain_len = kind
+        if trs is not None:
+            tr = trs[k]
+            bits, time_s = tr.bits, tr.delivered_s - tr.start_s + IFS_BITS / bitrate
+        elif fd or len(data) > 8:
+            arb, phase, time_s = fd_frame_bits(fid, data, nominal_bitrate_bps=bitrate, data_bitrate_bps=data_bitrate)
+            bits = arb + phase
+        else:
+            bits = frame_bits(fid, data)
+            time_s = bits / bitrate
+        plain_bits = frame_bits(fid, bytes(data[:plain_len]))
+        a = acc[name]
+        a[0] += 1
+        a[1] += len(data)
+        a[2] += bits
+        a[3] += plain_bits
+        a[4] += time_s
+        a[5] += plain_bits / bitrate
+    frames: dict[str, FrameCost] = {}
+    for name, (n, nbytes, bits, plain, t, tp) in acc.items():
+        mean = (lambda x: x / n) if n else (lambda x: None)
+        frames[name] = {"frames": n, "bytes": mean(nbytes), "bits": mean(bits), "bits_plain": mean(plain),
+                        "time_us": None if not n else 1e6 * t / n, "time_us_plain": None if not n else 1e6 * tp / n}
+    duration = sc.duration_s
+    return {"bitrate_bps": int(bitrate), "data_bitrate_bps": int(data_bitrate), "frames": frames,
+            "load_pct": 100.0 * sum(a[4] for a in acc.values()) / duration,
+            "load_pct_plain": 100.0 * sum(a[5] for a in acc.values()) / duration}
+
+
+def security_summary(r: RunResult, senders: list[str] | None = None) -> SecuritySummary:
+    sc = r.scenario
+    fs = r.fault_stats or {}
+    plan = fs.get("plan")
+    if plan is None:
+        plan = FaultPlan.from_scenario(sc).describe() if sc.faults else []
+    attacker = fs.get("attacker") or {}
+    applied = r.applied.sum(axis=0) if r.applied is not None else None
+    rx = _receiver_stats(r)
+    return {
+        "mode": r.security_mode or sc.security.mode,
+        "alarms": [{"t_s": float(a["t_s"]), "id": str(a["id"]), "kind": str(a["kind"]), "node": str(a["node"]),
+                    "vehicle": None if a.get("vehicle") is None else int(a["vehicle"])} for a in r.alarms],
+        "auth_failures": _sum_stat(rx, "auth_failures"),
+        "replays": _sum_stat(rx, "replays"),
+        "rejected_by_kind": _rejected_by_kind(rx),
+        "frames_by_sender": frames_by_sender(r, senders),
+        "commands_applied": {v.name: int(applied[i]) for i, v in enumerate(sc.vehicles)} if applied is not None else {},
+        "faults": {"plan": list(plan), "lost_by_receiver": dict(fs.get("lost_by_receiver", {})),
+                   "corrupted": int(fs.get("corrupted", 0)),
+                   "attacker_sent": dict(attacker.get("sent", {})),
+                   "attacker_refused": dict(attacker.get("refused", {}))},
+        "cost": security_cost(r, senders),
+        "safe_states": [{"t_s": float(t), "vehicle": sc.vehicles[i].name, "entered": bool(entered)}
+                        for t, i, entered in r.safe_states],
+        "degraded": sorted(({"t_s": float(t), "ecu": sc.vehicles[v - 1].name, "neighbour": sc.vehicles[j - 1].name,
+                             "why": why} for t, v, j, why in r.degraded), key=lambda d: d["t_s"]),
     }

@@ -19,6 +19,12 @@ BUILTIN = ("paper", "platoon16", "platoon32", "platoon64")
 # them, with the paper under each trigger rule and the big platoons)
 STRESS = ("stress-vx", "stress-vy", "stress-cutin", "stress-catchup", "stress-mass")
 BUILTIN += STRESS
+# the fault campaigns: each row of the faults-and-attacks table as a [[faults]] list on
+# the paper's scenario (fmu-setm compare --security runs one under every mode)
+FAULTS = ("fault-forge-cmd", "fault-forge-cmd-secoc", "fault-spoof-state", "fault-spoof-state-secoc",
+          "fault-replay", "fault-replay-secoc", "fault-wrong-counter", "fault-wrong-counter-secoc",
+          "fault-loss20", "fault-loss50", "fault-babble", "fault-ecu-dead")
+BUILTIN += FAULTS
 
 
 def builtin_path(name: str):

@@ -338,14 +338,113 @@ class BusSection:
     bitrate_bps: int = 500_000     # simbus: the bitrate of the simulated bus
     tx_queue_depth: int = 32       # simbus: frames each node can hold waiting for the bus
     state_timeout_s: float = 1.0   # a neighbour silent this long is reported and dropped
+    # an actuator that hears no valid command and no heartbeat from its ECU this long goes
+    # to its safe state (nodes.gateway), in every runtime; above trigger.max_silence_s
+    command_timeout_s: float = 1.0
+    # simbus: the data-phase bitrate of CAN FD frames (bit rate switch; security.mode secoc)
+    data_bitrate_bps: int = 2_000_000
 
     def validate(self) -> None:
         _positive("bus.state_timeout_s", self.state_timeout_s)
+        _positive("bus.command_timeout_s", self.command_timeout_s)
+        if not self.bitrate_bps <= self.data_bitrate_bps <= 8_000_000:
+            raise InputError("bus.data_bitrate_bps", f"must lie between bus.bitrate_bps ({self.bitrate_bps}) and "
+                                                     f"8000000 bit/s (got {self.data_bitrate_bps})")
         problem = classic_bitrate_problem(self.bitrate_bps)
         if problem:
             raise InputError("bus.bitrate_bps", problem)
         if self.tx_queue_depth < 1:
             raise InputError("bus.tx_queue_depth", "must be >= 1")
+
+
+SECURITY_MODES = ("none", "e2e", "secoc")
+
+
+@dataclass
+class SecuritySection:
+    """How frames on the formation bus are protected (can_bus.protection).
+
+    none: no check at all; e2e: the 4-bit alive counter and CRC-8 (AUTOSAR E2E style,
+    protects against random faults only, the default: the paper's numbers); secoc:
+    AUTOSAR SecOC, an AES-128-CMAC over data id, payload and the full freshness value,
+    the frame carrying a truncated freshness value and MAC (CAN FD frames, can_bus.dbc)."""
+    mode: str = "e2e"
+    # the keys file `fmu-setm keys generate` writes (secoc; relative to the scenario
+    # file's folder); empty: keys derived from the scenario's seed (for tests and
+    # reproducible studies only: anyone with the scenario has them)
+    key_file: str = ""
+    # E2E: the largest counter step accepted as "OK, some lost" (1..14): after a loss the
+    # newest valid frame is taken if its counter moved by at most this
+    max_delta: int = 2
+    # the time after which a receiver stops trusting an id it has not heard: a 4-bit
+    # counter cannot see a loss of 16 frames, a timeout can (seconds; 0 disables)
+    freshness_timeout_s: float = 0.0
+    # SecOC: how many freshness values past the last accepted one a receiver tries after
+    # loss (the resynchronisation window)
+    resync_window: int = 16
+    # intrusion detection: a node's id at more than this rate is flagged as flooding [Hz]
+    max_rate_hz: float = 2000.0
+
+    def validate(self) -> None:
+        if self.mode not in SECURITY_MODES:
+            raise InputError("security.mode", f"unknown mode {self.mode!r}; use one of {', '.join(SECURITY_MODES)}")
+        if not 1 <= self.max_delta <= 14:
+            raise InputError("security.max_delta", f"must be in 1..14 (got {self.max_delta}): the 4-bit counter "
+                                                   "wraps at 16")
+        _non_negative("security.freshness_timeout_s", self.freshness_timeout_s, "0 disables it")
+        if not 1 <= self.resync_window <= 1 << 16:
+            raise InputError("security.resync_window", f"must be in 1..65536 (got {self.resync_window})")
+        _positive("security.max_rate_hz", self.max_rate_hz)
+
+
+FAULT_KINDS = ("loss", "corrupt", "forge", "spoof_state", "replay", "flood", "silent")
+
+
+@dataclass
+class FaultConfig:
+    """One entry of a [[faults]] campaign (fmu_setm.faults): what goes wrong, from when
+    to when (simulation time), on which frame or vehicle.
+
+    loss: frames of `frame` lost at every receiver with `probability`; corrupt: one bit
+    of frames of `frame` flipped with `probability`; forge: an attacker node sends
+    `frame` (an ActuatorCmd or VehicleState) at `rate_hz` with its own counter (and the
+    victim's key if `with_keys`) commanding `force_x_n` or stating a position `offset_m`
+    off the truth; spoof_state: forge of VehicleState frames; replay: an attacker records
+    `frame` and sends it again `delay_s` later; flood: an attacker sends `frame` (any id,
+    e.g. "0x000") back to back or at `rate_hz`; silent: vehicle `vehicle`'s ECU stops."""
+    kind: str = ""
+    frame: str = ""              # a DBC message name (ActuatorCmd_2) or an id ("0x000"); "" for silent
+    vehicle: int = 0             # silent: the vehicle whose ECU stops (1-based)
+    from_s: float = 0.0
+    to_s: float = -1.0           # < 0: to the end of the run
+    probability: float = 1.0     # loss, corrupt
+    rate_hz: float = 100.0       # forge, spoof_state, flood (0: back to back, flood only)
+    with_keys: bool = False      # forge, spoof_state: the attacker holds the victim's key
+    force_x_n: float = 0.0       # forge of ActuatorCmd: the force commanded [N]
+    force_y_n: float = 0.0
+    offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0])   # spoof_state: the lie about the position [m]
+    delay_s: float = 0.5         # replay: how old the replayed frames are [s]
+
+    def validate(self, key: str) -> None:
+        if self.kind not in FAULT_KINDS:
+            raise InputError(f"{key}.kind", f"unknown fault {self.kind!r}; use one of {', '.join(FAULT_KINDS)}")
+        _non_negative(f"{key}.from_s", self.from_s)
+        if 0 <= self.to_s < self.from_s:
+            raise InputError(f"{key}.to_s", f"ends ({self.to_s:g} s) before it starts ({self.from_s:g} s); "
+                                            "a negative to_s means the end of the run")
+        if not 0.0 <= self.probability <= 1.0:
+            raise InputError(f"{key}.probability", f"must be in 0..1 (got {self.probability:g})")
+        _non_negative(f"{key}.rate_hz", self.rate_hz)
+        _positive(f"{key}.delay_s", self.delay_s)
+        _pair(f"{key}.offset_m", self.offset_m)
+        if self.kind == "silent":
+            if self.vehicle < 1:
+                raise InputError(f"{key}.vehicle", "a silent fault names the vehicle whose ECU stops (1-based)")
+        elif not self.frame:
+            raise InputError(f"{key}.frame", f"a {self.kind} fault names its frame: a DBC message name "
+                                             "(ActuatorCmd_2) or an id (0x000)")
+        if self.kind in ("forge", "spoof_state") and self.rate_hz <= 0:
+            raise InputError(f"{key}.rate_hz", "a forging attacker sends at a rate > 0")
 
 
 @dataclass
@@ -458,6 +557,8 @@ class Scenario:
     trigger: TriggerSection = field(default_factory=TriggerSection)
     plant: PlantSection = field(default_factory=PlantSection)
     bus: BusSection = field(default_factory=BusSection)
+    security: SecuritySection = field(default_factory=SecuritySection)
+    faults: list[FaultConfig] = field(default_factory=list)
     vehicles: list[VehicleConfig] = field(default_factory=list)
     layout: LayoutConfig | None = None    # expands into vehicles (validate)
 
@@ -494,10 +595,14 @@ class Scenario:
         self.trigger.validate()
         self.plant.validate()
         self.bus.validate()
+        self.security.validate()
         if 0 < self.trigger.max_silence_s and self.trigger.max_silence_s >= self.bus.state_timeout_s:
             raise InputError("trigger.max_silence_s", f"the heartbeat ({self.trigger.max_silence_s:g} s) must be "
                              f"shorter than bus.state_timeout_s ({self.bus.state_timeout_s:g} s), or a calm "
                              "vehicle is taken for a dead one; 0 disables it")
+        if 0 < self.trigger.max_silence_s and self.trigger.max_silence_s >= self.bus.command_timeout_s:
+            raise InputError("bus.command_timeout_s", f"must be longer than the heartbeat trigger.max_silence_s "
+                             f"({self.trigger.max_silence_s:g} s), or a calm ECU's actuator goes to its safe state")
         if self.layout is not None:
             self.layout.validate()
             expanded = self.layout.expand(self.seed)
@@ -540,5 +645,9 @@ class Scenario:
                 raise InputError(f"vehicles[{b - 1}].initial_deviation_m",
                                  f"initial spacing {d:.2f} m between {va.name} and {vb.name} lies outside "
                                  f"constraints.spacing_m {sp}")
+        for i, f in enumerate(self.faults):
+            f.validate(f"faults[{i}]")
+            if f.kind == "silent" and f.vehicle > n:
+                raise InputError(f"faults[{i}].vehicle", f"scenario has vehicles 1..{n} (got {f.vehicle})")
         check_feasible(self)
 

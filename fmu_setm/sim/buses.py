@@ -51,6 +51,7 @@ def bus_settings(sc, bus_spec: tuple[str, str] | None, key: str = "bus") -> dict
     if cfg["interface"] == "simbus":
         cfg["bitrate"] = sc.bus.bitrate_bps
         cfg["tx_queue_depth"] = sc.bus.tx_queue_depth
+        cfg["data_bitrate"] = sc.bus.data_bitrate_bps   # CAN FD's data phase (secured frames)
     return cfg
 
 
@@ -72,6 +73,19 @@ def open_node(cfg: dict, name: str, key: str = "bus", **kwargs):
     try:
         return open_bus(**cfg, **extra, **kwargs)
     except (OSError, ImportError, ValueError, can.CanError) as exc:   # no such interface or channel
-        where = f"{cfg['interface']}:{cfg.get('channel')}"
-        raise InputError(key, f"cannot open {where} ({exc}); on Linux create it first "
-                                "(ip link add dev vcan0 type vcan), or run on the simulated bus") from None
+        raise InputError(key, open_problem(cfg, exc)) from None
+    except Exception as exc:  # noqa: BLE001 - a python-can backend raises what it likes
+        raise InputError(key, open_problem(cfg, exc)) from None
+
+
+def open_problem(cfg: dict, exc: BaseException) -> str:
+    """Why a bus would not open, and what to do about it, on one line."""
+    interface, channel = cfg["interface"], cfg.get("channel")
+    what = " ".join(str(exc).split()) or type(exc).__name__
+    where = f"{interface}:{channel}"
+    if interface == "socketcan":
+        name = str(channel) if channel else "vcan0"
+        return (f"cannot open {where} ({what}); where the kernel has no such interface, create it as a "
+                f"virtual CAN interface (Linux, as root): sudo modprobe vcan; sudo ip link add dev {name} type vcan; "
+                f"sudo ip link set up {name}; or run on the simulated bus (leave out the bus)")
+    return f"cannot open {where} ({what}); check the interface and channel, or run on the simulated bus"

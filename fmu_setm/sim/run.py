@@ -5,10 +5,14 @@ On the one stepper (sim.stepper), with two stages:
   - the bus: on simbus the medium runs to t_k and what it delivered by then reaches the
     gateway (commands at the plants' inputs for this step) and the monitor; on a bus
     that delivers at once (python-can's virtual, a real bus) the gateway and monitor
-    read after the ECUs have sent, stamped t_k;
+    read after the ECUs have sent, stamped t_k; then the gateway's safe state
+    ([bus].command_timeout_s) for actuators whose ECU fell silent, from the plants'
+    outputs at t_k (each vehicle's own sensors of itself and its neighbours);
   - the ECUs: each drains the state frames already on the bus (sent at t < t_k), then
     evaluates its trigger with its own sensors and, on an event, sends its actuator
-    command and state broadcast stamped t_k (neighbours see them from t_{k+1}).
+    command and state broadcast stamped t_k (neighbours see them from t_{k+1}); a
+    silent or distrusted neighbour it watches through its radar/lidar, the
+    neighbour's plant outputs at t_k.
 """
 
 from __future__ import annotations
@@ -23,30 +27,46 @@ import numpy as np
 from can_bus.codec import FrameCodec
 from can_bus.interfaces.simbus import SimChannel
 from can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
-from can_bus.timing import frame_bits
+from can_bus.dbc import GATEWAY_NODE
 
 from ..errors import InputError, SimulationError
 from ..fmi.build import ensure_plant_fmu
 from ..nodes.ecu import Ecu
 from ..nodes.gateway import Gateway
 from ..nodes.monitor import Monitor, dispatch
-from ..nodes.sensors import VX, VY, X, Y
+from ..faults import ATTACKER_NODE, AttackerStage, FaultPlan, RxFaults, TxFaults
+from ..nodes.ids import DegradationPolicy, detector_from_scenario
+from ..nodes.security import protection_of
+from ..nodes.sensors import VX, VY, X, Y, RowsSensing
 from ..results.record import RunResult
 from .buses import bus_settings, is_simulated, open_node
+from .ecu_process import fd_kwargs
 from .pacing import wall_clock_pacer
 from .stepper import open_plants, outputs_array, run_steps
 
 
 class BusStage:
-    """The gateway and the monitor on the run's bus."""
+    """The gateway, the monitor and the intrusion detector on the run's bus."""
 
-    def __init__(self, cfg: dict, node, gateway: Gateway, monitor: Monitor):
+    def __init__(self, cfg: dict, node, gateway: Gateway, monitor: Monitor, *, plan: FaultPlan | None = None,
+                 detector=None):
+        """plan: the fault campaign (the gateway loses what it makes it lose; the
+        monitor sees the wire); detector: nodes.ids.IntrusionDetector, fed with every
+        frame the monitor sees, and the gateway's own-id check."""
         self.node = node
         self.gateway = gateway
         self.monitor = monitor
         self.exclusive = is_simulated(cfg)
         self.sim = SimChannel.get(str(cfg["channel"])) if cfg["interface"] == "simbus" else None
-        self._handlers = (gateway.on_frame, monitor.on_frame)
+        to_gateway = gateway.on_frame
+        if plan is not None and plan.loses:
+            def to_gateway(msg, t_s, _on=gateway.on_frame, _lost=plan.lost):
+                if not _lost(GATEWAY_NODE, msg, t_s):
+                    _on(msg, t_s)
+        handlers = [to_gateway, monitor.on_frame]
+        if detector is not None:
+            handlers.append(detector.on_frame)
+        self._handlers = tuple(handlers)
         # an in-process bus is ours alone: nothing arrives unless one of our nodes sent
         # it, so receivers poll only when something can be there
         self.pending = True
@@ -61,6 +81,8 @@ class BusStage:
         self.pending = len(sim.stats.delivered) != before
         if self.pending:
             dispatch(self.node, t_s, *self._handlers)
+        # the safe state of actuators whose ECU went silent, for the step from t_k
+        self.gateway.check_timeouts(t_s)
 
     def after(self, k: int, t_s: float, rows) -> None:
         if self.sim is None:
@@ -69,6 +91,7 @@ class BusStage:
                 dispatch(self.node, t_s, *self._handlers)
             self.pending = self.fired_any
             self.fired_any = False
+            self.gateway.check_timeouts(t_s)
 
     def finish(self, t_end_s: float) -> None:
         """The last frames of the last step reach their receivers too."""
@@ -85,9 +108,12 @@ class EcuStage:
     SIGNALS = ("z1_x_m", "z1_y_m", "z2_x", "z2_y", "v_star_x_mps", "v_star_y_mps",
                "e_norm2", "z2_norm2", "w_norm")
 
-    def __init__(self, ecus: list[Ecu], bus: BusStage):
+    def __init__(self, ecus: list[Ecu], bus: BusStage, silent=None):
+        """silent(vehicle, t_s): whether vehicle's (1-based) ECU is dead at t_s (a
+        [[faults]] silent entry: it neither reads nor sends); None: never."""
         self.ecus = ecus
         self.bus = bus
+        self.silent = silent
         # flat floats, SIGNALS per ECU per step (see run_steps on why)
         self.record = array("d")
         self.fired: list[tuple[int, int]] = []
@@ -96,11 +122,21 @@ class EcuStage:
         bus = self.bus
         poll = bus.pending or not bus.exclusive
         keep = self.record.extend
+        # each ECU's radar/lidar of its neighbours: their plant outputs at t_k, read by
+        # an ECU only for a silent or distrusted neighbour
+        sensed = RowsSensing(rows)
         for i, ecu in enumerate(self.ecus):
             o = rows[i]
+            if self.silent is not None and self.silent(ecu.vehicle, t_s):
+                # a dead ECU: its controller's frames pile up unread (drained, as a
+                # controller's full mailbox drops them); what it computed last stays
+                while ecu.bus.recv(0.0) is not None:
+                    pass
+                self._keep(ecu)
+                continue
             if poll:
                 ecu.receive(t_s, o[X])
-            if ecu.step(t_s, o[X], o[Y], o[VX], o[VY]):
+            if ecu.step(t_s, o[X], o[Y], o[VX], o[VY], sensed):
                 self.fired.append((k, i))
                 bus.fired_any = True
             e = ecu.last_errors
@@ -109,6 +145,15 @@ class EcuStage:
             keep(e.v_star)
             keep(ecu.last_trigger)
             keep((ecu.law.net.norm,))
+
+    def _keep(self, ecu: Ecu) -> None:
+        e = ecu.last_errors
+        keep = self.record.extend
+        keep(e.z1)
+        keep(e.z2)
+        keep(e.v_star)
+        keep(ecu.last_trigger)
+        keep((ecu.law.net.norm,))
 
     def signals(self) -> dict[str, np.ndarray]:
         """name -> (n + 1, N) of every recorded signal, and the trigger's e_norm,
@@ -150,21 +195,47 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
             stack.callback(SimChannel.discard, str(cfg["channel"]))
         plants = open_plants(stack, sc, fmu_path)
         codec = FrameCodec()
-        node = open_node(cfg, "monitor")
+        protection = protection_of(sc, codec)
+        plan = FaultPlan.from_scenario(sc, codec)
+        ids = detector_from_scenario(sc, codec=codec, bus_time_is_simulation=simulated)
+        fd = fd_kwargs(cfg, protection)   # SecOC's CAN FD frames on a SocketCAN socket
+        node = open_node(cfg, "monitor", **fd)
         stack.callback(node.shutdown)
-        gateway = Gateway(n_veh, lambda i, fx, fy: plants[i].set_command(fx, fy), codec=codec,
-                          names=[v.name for v in sc.vehicles])
+        # the actuators' own sensors for their safe state: the plants' outputs now (read
+        # only while an actuator is in it)
+        readers = [p.outputs for p in plants]
+        gateway = Gateway.from_scenario(sc, lambda i, fx, fy: plants[i].set_command(fx, fy), codec=codec,
+                                        sense=lambda: [read() for read in readers], protection=protection)
         monitor = Monitor(log_path, bus_time_is_simulation=simulated, log_epoch_s=log_epoch_s or 0.0)
         stack.callback(monitor.stop)
         ecus = []
         for i in range(n_veh):
-            ecu_bus = open_node(cfg, f"ECU_{i + 1}")
+            name = f"ECU_{i + 1}"
+            ecu_bus = open_node(cfg, name, **fd)
             stack.callback(ecu_bus.shutdown)
-            ecus.append(Ecu.from_scenario(sc, i + 1, ecu_bus, codec=codec, bus_time_is_simulation=simulated))
-        bus = BusStage(cfg, node, gateway, monitor)
-        ecu_stage = EcuStage(ecus, bus)
+            # each ECU watches its own ids (a frame of its own it did not send: spoofing)
+            # and loses what the campaign makes it lose; corruption is on the wire
+            ecu_bus = RxFaults(ecu_bus, name, plan, ids)
+            if plan.corrupts:
+                ecu_bus = TxFaults(ecu_bus, plan)
+            ecus.append(Ecu.from_scenario(sc, i + 1, ecu_bus, codec=codec, bus_time_is_simulation=simulated,
+                                          protection=protection))
+            ids.watch(name, ecus[-1].rx)
+        ids.watch(GATEWAY_NODE, gateway.rx)
+        DegradationPolicy(ecus, gateway, authenticated=protection.mode == "secoc", codec=codec).attach(ids)
+        bus = BusStage(cfg, node, gateway, monitor, plan=plan, detector=ids)
+        ecu_stage = EcuStage(ecus, bus, plan.silent if plan.silences else None)
+        stages = [ecu_stage, bus]
+        attacker = None
+        if plan.has_attacker:
+            attacker_node = open_node(cfg, ATTACKER_NODE, **fd)
+            stack.callback(attacker_node.shutdown)
+            attacker = AttackerStage(plan, attacker_node, protection.sender, codec,
+                                     bus_time_is_simulation=simulated, tx_queue_depth=sc.bus.tx_queue_depth)
+            stages.append(attacker)
+        stages.append(_DetectorStage(ids))
         # the ECUs act on the samples before the bus stage reads what they sent
-        rows = run_steps(plants, n, dt, (ecu_stage, bus), pace=pace, progress=progress)
+        rows = run_steps(plants, n, dt, stages, pace=pace, progress=progress)
         bus.finish(n * dt)
         plant = outputs_array(rows, n_veh)
         if not np.isfinite(plant).all():
@@ -188,7 +259,23 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
             log_path=log_path, fmu_path=fmu_path,
             neighbour_silences=[(t_s, e.vehicle, j) for e in ecus for (t_s, j) in e.stats.silences],
             sim_stats=sim_stats,
-            ecu_signals={name: recorded[name] for name in ("e_norm", "threshold", "sigma", "w_norm")})
+            ecu_signals={name: recorded[name] for name in ("e_norm", "threshold", "sigma", "w_norm")},
+            security_mode=protection.mode, alarms=list(ids.alarms), safe_states=list(gateway.transitions),
+            degraded=[(t, e.vehicle, j, "silent") for e in ecus for t, j in e.stats.silences]
+            + [(t, e.vehicle, j, why) for e in ecus for t, j, why in e.stats.distrusts],
+            protection_stats={GATEWAY_NODE: gateway.rx.stats()} | {f"ECU_{e.vehicle}": e.rx.stats() for e in ecus},
+            fault_stats=plan.stats() | {"plan": plan.describe()}
+            | ({"attacker": attacker.stats()} if attacker is not None else {}))
+
+
+class _DetectorStage:
+    """The intrusion detector's per-step work: the receivers' alarms, episodes ending."""
+
+    def __init__(self, detector):
+        self.detector = detector
+
+    def after(self, k: int, t_s: float, rows) -> None:
+        self.detector.poll(t_s)
 
 
 def applied_steps(gateway: Gateway, step_s: float) -> list[tuple[int, int]]:
@@ -213,9 +300,13 @@ def _sim_stats(sim: SimChannel) -> dict:
         "drops_by_id": dict(sim.stats.drops_by_id),
         "dropped_bits": sim.stats.dropped_bits,
 
+        "dropped_s": sim.stats.dropped_s,
+        "data_bitrate_bps": sim.data_bitrate_bps,
+        "sent_by_kind": dict(sim.stats.sent_by_kind),
+        "rejected_by_kind": dict(sim.stats.rejected_by_kind),
         # queued, and the frame on the wire (not delivered by t_end, so not carried)
-        "pending_bits": sum(frame_bits(e[0], bytes(e[3].data)) for nd in sim.nodes for e in nd.tx_heap)
-        + (sim.in_flight[0].bits if sim.in_flight is not None else 0),
+        "pending_bits": sim.pending_bits(),
+        "pending_s": sim.pending_s(),
         "max_queue_depth": dict(sim.stats.max_queue_depth),
         "pending_at_end": sum(len(nd.tx_heap) for nd in sim.nodes) + (sim.in_flight is not None),
     }

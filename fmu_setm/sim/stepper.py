@@ -9,6 +9,11 @@ Order within one step at t_k:
   4. the run is paced to the wall clock, if asked;
   5. every plant FMU steps from t_k to t_{k+1}.
 
+SIGINT and SIGTERM (fmu_setm.signals) are acted on only here, between two steps, never
+inside an FMU call: the loop raises fmu_setm.errors.Interrupted carrying the last step
+whose stages all ran, and the caller's ExitStack then closes the log, frees the FMU
+instances and removes the temp folders.
+
 The in-process run, the split rig and the bench's floor are this loop with different
 stages (sim.run, sim.rig, sim.bench).
 """
@@ -23,6 +28,7 @@ import numpy as np
 
 from models.plant import INPUT_NAMES, OUTPUT_NAMES
 
+from .. import signals
 from ..fmi.host import ExtractedFmu
 from ..scenario import plant_start_values
 
@@ -38,12 +44,13 @@ class Plant:
     force command in, one step."""
 
     def __init__(self, fmu: ExtractedFmu, name: str, start_values: dict):
-        self.instance = inst = fmu.instance(name)
-        try:
-            inst.start(start_values)
-        except BaseException:
-            inst.close()
-            raise
+        with signals.deferred():   # instantiate and initialise: FMU calls
+            self.instance = inst = fmu.instance(name)
+            try:
+                inst.start(start_values)
+            except BaseException:
+                inst.close()
+                raise
         self.outputs = inst.reader(OUTPUT_NAMES)
         self._write = inst.writer(INPUT_NAMES)
         self.step = inst.step
@@ -52,7 +59,8 @@ class Plant:
         self._write((fx_n, fy_n))
 
     def close(self) -> None:
-        self.instance.close()
+        with signals.deferred():   # terminate and free: FMU calls
+            self.instance.close()
 
 
 def open_plants(stack: ExitStack, sc, fmu_path) -> list[Plant]:
@@ -71,7 +79,14 @@ def run_steps(plants: list[Plant], n_steps: int, step_s: float, stages=(), *, pa
               progress=None, record: bool = True) -> array | None:
     """Step the plants n_steps times. Returns the plant outputs at every step as one flat
     array of (n + 1) x plants x len(OUTPUT_NAMES) floats (see outputs_array), or None
-    when record is False."""
+    when record is False. A signal (fmu_setm.signals) is acted on before a step begins:
+    Interrupted(step=k - 1, t_s=(k - 1) * step_s) when steps 0..k - 1 are complete (their
+    stages ran, the plants stepped to t_k)."""
+    with signals.deferred():
+        return _run_steps(plants, n_steps, step_s, stages, pace, progress, record)
+
+
+def _run_steps(plants, n_steps, step_s, stages, pace, progress, record):
     # flat floats, not a list of lists per step: kept containers would make the
     # garbage collector walk every step recorded so far, again and again
     rows = array("d") if record else None
@@ -81,7 +96,11 @@ def run_steps(plants: list[Plant], n_steps: int, step_s: float, stages=(), *, pa
     befores = [s.before for s in stages if getattr(s, "before", None) is not None]
     afters = [s.after for s in stages if getattr(s, "after", None) is not None]
     progress_every = max(n_steps // 200, 1)
+    check = signals.check
+    pending = signals.pending
     for k in range(n_steps + 1):
+        if pending() is not None:
+            check(step=k - 1 if k else None, t_s=(k - 1) * step_s if k else None)
         t = k * step_s
         for before in befores:
             before(k, t)

@@ -1,0 +1,242 @@
+"""Intrusion detection (fmu_setm.nodes.ids) on a simulated bus with real frames: a node's
+own ids, the per-id rate monitor, the receivers' alarms, one alarm per episode."""
+
+import types
+import uuid
+
+import can
+import pytest
+from conftest import drain, simbus_channel
+
+from can_bus.codec import FrameCodec
+from can_bus.dbc import actuator_frame_id, state_frame_id
+from can_bus.interfaces.simbus import SimChannel
+from fmu_setm.faults import ATTACKER_NODE, AttackerStage, FaultPlan
+from fmu_setm.nodes.ids import DegradationPolicy, IntrusionDetector, detector_from_scenario, own_ids
+from fmu_setm.scenario import load_scenario
+from fmu_setm.scenario.model import FaultConfig
+from models.plant import OUTPUT_NAMES
+
+BITRATE = 500_000
+STEP_S = 0.001
+CODEC = FrameCodec()
+
+
+@pytest.fixture
+def channel():
+    yield from simbus_channel("ids", BITRATE)
+
+
+def rows(n=4):
+    r = [0.0] * len(OUTPUT_NAMES)
+    return [list(r) for _ in range(n)]
+
+
+def attacker(node, *faults, seed=1):
+    plan = FaultPlan([FaultConfig(**f) for f in faults], seed, codec=CODEC, n_vehicles=4)
+    return AttackerStage(plan, node(ATTACKER_NODE), codec=CODEC)
+
+
+def run(name, t_end_s, stages, each):
+    sim = SimChannel.get(name)
+    for k in range(int(round(t_end_s / STEP_S)) + 1):
+        t = k * STEP_S
+        sim.advance(t)
+        for s in stages:
+            s.before(k, t)
+        each(k, t)
+        for s in stages:
+            s.after(k, t, rows())
+    return sim
+
+
+class Ecu2:
+    """A node that sends ActuatorCmd_2 and VehicleState_2 every `every` steps and watches
+    its own ids on its receive path, as the ECUs do."""
+
+    def __init__(self, node, ids, every=10, **kw):
+        self.bus = node("ECU_2", **kw)
+        self.ids = ids
+        self.every = every
+        self.counter = 0
+        self.flagged = []
+
+    def __call__(self, k, t):
+        for msg in drain(self.bus):
+            if self.ids.own_frame("ECU_2", msg, t, echoes=self.bus.receive_own_messages):
+                self.flagged.append(msg)
+        if k % self.every == 0:
+            c, self.counter = self.counter, self.counter + 1
+            self.bus.send(can.Message(arbitration_id=actuator_frame_id(2), timestamp=t, is_extended_id=False,
+                                      data=CODEC.encode_actuator(2, 5.0, 0.0, c)))
+            self.bus.send(can.Message(arbitration_id=state_frame_id(2), timestamp=t, is_extended_id=False,
+                                      data=CODEC.encode_state(2, 12.0 + t, 0.0, 12.0, 0.0, c)))
+
+
+def test_own_ids():
+    assert own_ids("ECU_3", 4) == {0x083, 0x103}
+    assert 0x7F0 in own_ids("RIG", 4) and 0x184 in own_ids("RIG", 4)
+    assert own_ids("GW", 4) == frozenset() and own_ids("monitor", 4) == frozenset()
+
+
+@pytest.mark.parametrize("echo", [False, True])
+def test_spoofing_alarm_at_the_first_forged_frame_and_none_for_own_frames(channel, echo):
+    name, node = channel
+    ids = IntrusionDetector(4, step_s=STEP_S)
+    ecu = Ecu2(node, ids, receive_own_messages=echo)
+    att = attacker(node, dict(kind="forge", frame="ActuatorCmd_2", rate_hz=100.0, from_s=0.5, to_s=1.5))
+    sim = run(name, 2.0, (att,), ecu)
+    forged = [tr for tr in sim.stats.delivered if tr.sender == ATTACKER_NODE]
+    assert len(forged) == 101
+    (alarm,) = ids.alarms
+    assert alarm == {"t_s": forged[0].delivered_s, "id": "0x082", "kind": "spoofing", "node": "ECU_2",
+                     "vehicle": 2}
+    # every forged frame was flagged for the caller to drop, and none of ECU_2's own
+    assert len(ecu.flagged) == 101 and ids.events["spoofing"] == 101
+    assert sim.stats.delivered[0].sender == "ECU_2"
+
+
+def test_one_alarm_per_episode_and_a_new_one_after_it_ends(channel):
+    name, node = channel
+    cleared = []
+    ids = IntrusionDetector(4, step_s=STEP_S, clear_after_s=0.5, on_clear=lambda a, t: cleared.append((a, t)))
+    ecu = Ecu2(node, ids)
+    att = attacker(node, dict(kind="spoof_state", frame="VehicleState_2", rate_hz=200.0, from_s=0.2, to_s=1.0),
+                   dict(kind="spoof_state", frame="VehicleState_2", rate_hz=200.0, from_s=2.0, to_s=2.5))
+
+    def each(k, t):
+        ecu(k, t)
+        ids.poll(t)
+
+    sim = run(name, 3.5, (att,), each)
+    forged = [tr for tr in sim.stats.delivered if tr.sender == ATTACKER_NODE]
+    assert len(forged) == 161 + 101
+    assert [(a["kind"], a["id"]) for a in ids.alarms] == [("spoofing", "0x102")] * 2
+    first, second = ids.alarms
+    assert first["t_s"] == forged[0].delivered_s
+    assert second["t_s"] == min(tr.delivered_s for tr in forged if tr.start_s >= 2.0)
+    # the first episode ended once 0.5 s passed without a forged frame; the second at 3.0 s
+    assert [a is first for a, _ in cleared][:1] == [True]
+    last_of_first = max(tr.delivered_s for tr in forged if tr.start_s < 2.0)
+    assert 0.5 < cleared[0][1] - last_of_first <= 0.5 + STEP_S
+    assert len(cleared) == 2 and not ids.open_episodes()
+
+
+def test_flooding_alarm_within_the_window_and_none_for_traffic_at_one_frame_per_step(channel):
+    name, node = channel
+    depth = 32
+    ids = IntrusionDetector(4, step_s=STEP_S, max_rate_hz=2000.0, window_s=0.1, burst_frames=depth)
+    # the same frames through a detector that allows no backlog
+    strict = IntrusionDetector(4, step_s=STEP_S, max_rate_hz=2000.0, window_s=0.1, burst_frames=1)
+    mon = node("monitor")
+    ecu = Ecu2(node, ids, every=1, tx_queue_depth=depth)   # the periodic rule at 1 kHz: one frame per id per step
+    att = attacker(node, dict(kind="flood", frame="0x000", rate_hz=0.0, from_s=1.0, to_s=2.0))
+
+    def each(k, t):
+        ecu(k, t)
+        for m in drain(mon):
+            ids.on_frame(m, t)
+            strict.on_frame(m, t)
+
+    sim = run(name, 3.0, (att,), each)
+    # after the flood, ECU_2's queued backlog goes out back to back: a burst of its
+    # transmit queue, not a flood
+    assert {a["id"] for a in strict.alarms} > {"0x000"}
+    (alarm,) = ids.alarms
+    assert alarm["kind"] == "flooding" and alarm["id"] == "0x000" and alarm["vehicle"] is None
+    assert alarm["node"] == "monitor"
+    # flagged within the window of the first flood frame: 0x000 beyond max_rate_hz
+    first = min(tr.start_s for tr in sim.stats.delivered if tr.sender == ATTACKER_NODE)
+    assert 0.0 < alarm["t_s"] - first <= 0.1
+    assert ids.events["flooding"] > 1000 and ids.rate_hz(0x000) > 2000.0
+
+
+def test_an_event_triggered_id_may_go_once_per_step_and_no_faster(channel):
+    name, node_500k = channel
+    node = lambda who, **kw: node_500k(who, bitrate=1_000_000, **kw)   # room for 2 frames per step and more
+    ids = IntrusionDetector(4, step_s=STEP_S, max_rate_hz=5000.0, window_s=0.05)
+    mon = node("monitor")
+    ecu = Ecu2(node, ids, every=1)
+    # a babbler at VehicleState_3 twice per step: under max_rate_hz, over its expected rate
+    att = attacker(node, dict(kind="flood", frame="VehicleState_3", rate_hz=2000.0, from_s=0.5))
+    unknown = attacker(node, dict(kind="flood", frame="0x555", rate_hz=1500.0, from_s=0.5))
+
+    def each(k, t):
+        ecu(k, t)
+        for m in drain(mon):
+            ids.on_frame(m, t)
+
+    run(name, 1.0, (att, unknown), each)
+    assert [(a["id"], a["kind"], a["vehicle"]) for a in ids.alarms] == [("0x103", "flooding", 3)]
+    assert 0.5 < ids.alarms[0]["t_s"] <= 0.55
+    # the id outside the DBC ran at 1.5 kHz, below max_rate_hz: no alarm
+    assert ids.rate_hz(0x555) == pytest.approx(1500.0, rel=0.05)
+
+
+def test_receivers_alarms_become_one_alarm_per_id_and_kind():
+    gw = types.SimpleNamespace(alarms=[])
+    ecu3 = types.SimpleNamespace(alarms=[])
+    seen = []
+    ids = IntrusionDetector(4, step_s=STEP_S, on_alarm=seen.append)
+    ids.watch("GW", gw)
+    ids.watch("ECU_3", ecu3)
+    for k in range(100):
+        t = 1.0 + k * 0.01
+        gw.alarms.append((t, 0x082, "auth_failure"))
+        if k % 2:
+            gw.alarms.append((t, 0x082, "replay"))
+        if k == 50:
+            ecu3.alarms.append((t, 0x104, "replay"))
+        ids.poll(t)
+    assert [(a["node"], a["id"], a["kind"], a["vehicle"]) for a in ids.alarms] == [
+        ("GW", "0x082", "auth_failure", 2), ("GW", "0x082", "replay", 2), ("ECU_3", "0x104", "replay", 4)]
+    assert seen == ids.alarms
+    assert ids.events["auth_failure"] == 100 and ids.events["replay"] == 51
+    assert ids.alarms[0]["t_s"] == 1.0 and ids.alarms[2]["t_s"] == pytest.approx(1.5)
+
+
+class FakeEcu:
+    def __init__(self, vehicle, neighbours):
+        self.vehicle = vehicle
+        self.neighbour_ids = neighbours
+        self.log = []
+
+    def distrust(self, j, t_s, reason):
+        self.log.append(("distrust", j, t_s, reason))
+
+    def trust(self, j, t_s):
+        self.log.append(("trust", j, t_s))
+
+
+@pytest.mark.parametrize("authenticated", [False, True])
+def test_the_policy_distrusts_the_vehicle_concerned_until_every_episode_ends(authenticated):
+    # the paper's ring: 1-2, 2-3, 3-4, 4-1
+    ecus = [FakeEcu(1, [2, 4]), FakeEcu(2, [1, 3]), FakeEcu(3, [2, 4]), FakeEcu(4, [3, 1])]
+    gw = FakeEcu(0, [])
+    policy = DegradationPolicy(ecus, gw, authenticated=authenticated)
+    ids = policy.attach(IntrusionDetector(4, step_s=STEP_S, clear_after_s=0.5))
+    spoofed_cmd = can.Message(arbitration_id=0x082, data=CODEC.encode_actuator(2, 0, 0, 0), timestamp=1.0,
+                              is_extended_id=False)
+    spoofed_state = can.Message(arbitration_id=0x102, data=bytes(8), timestamp=1.2, is_extended_id=False)
+    assert ids.own_frame("ECU_2", spoofed_cmd, 1.0) and ids.own_frame("ECU_2", spoofed_state, 1.2)
+    ids.poll(1.6)          # the first episode has ended, the second not yet
+    ids.poll(1.8)
+    assert [e.log for e in ecus] == [
+        [("distrust", 2, 1.0, "spoofing of 0x082"), ("trust", 2, 1.8)], [],
+        [("distrust", 2, 1.0, "spoofing of 0x082"), ("trust", 2, 1.8)], []]
+    if authenticated:
+        assert gw.log == []
+    else:
+        assert gw.log == [("distrust", 2, 1.0, "spoofing of 0x082"), ("trust", 2, 1.6)]
+    # replays and bad MACs were rejected by their receiver: reported, nobody distrusted
+    receiver = types.SimpleNamespace(alarms=[(2.0, 0x104, "replay"), (2.0, 0x084, "auth_failure")])
+    ids.watch("GW", receiver)
+    ids.poll(2.0)
+    assert len(ids.alarms) == 4 and all(len(e.log) == 2 for e in ecus if e.log)
+
+
+def test_detector_from_scenario_uses_the_security_section():
+    sc = load_scenario("paper")
+    ids = detector_from_scenario(sc)
+    assert ids.max_rate_hz == sc.security.max_rate_hz
+    assert ids.expected_rate_hz[actuator_frame_id(4)] == pytest.approx(1.0 / sc.step_s)

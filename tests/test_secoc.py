@@ -1,0 +1,543 @@
+"""AUTOSAR SecOC on the platoon's frames (can_bus.secoc, can_bus.keys, can_bus.protection,
+fmu_setm_secoc.dbc): forgeries and replays are refused and alarmed, loss is survived,
+rejected frames never move the freshness, the MAC is the standard one, the keys never
+show."""
+
+import copy
+import json
+import logging
+import random
+import stat
+import subprocess
+import sys
+
+import can
+import cantools
+import pytest
+from cantools.autosar.secoc import apply_authenticator
+from cryptography.hazmat.primitives import cmac
+from cryptography.hazmat.primitives.ciphers import algorithms
+
+from can_bus.codec import FrameCodec
+from can_bus.dbc import (DBC_VEHICLES, SECOC_DBC_PATH, actuator_frame_id, build_database, secoc_dbc_text,
+                         state_frame_id)
+from can_bus.keys import (KeyRing, derive_keys, generate_keys, load_keys, scenario_keys, sending_nodes,
+                          write_keys)
+from can_bus.protection import frame_bits_per_kind, make_protection
+from can_bus.secoc import AUTH_FAILURE, REPLAY, SecuredFrames, cmac_aes128, secure_frame, secured_message
+from can_bus.timing import fd_frame_bits, frame_bits
+
+CODEC = FrameCodec()
+NODES = sending_nodes(4)
+KEYS = derive_keys(7, NODES)
+FID = actuator_frame_id(2)
+SID = state_frame_id(3)
+DT_S = 0.001
+
+
+def protection(**kw):
+    return make_protection("secoc", codec=CODEC, keys=KEYS, **kw)
+
+
+def cmd(k: int) -> bytes:
+    return CODEC.encode_actuator(2, float(k % 30000), 0.0, k % 16)
+
+
+def genuine_stream(n, prot=None):
+    tx = (prot or protection()).sender("ECU_2")
+    return [tx.message(FID, cmd(k), k * DT_S) for k in range(n)]
+
+
+# ---- the MAC is the standard one --------------------------------------------------------
+
+RFC4493_KEY = bytes.fromhex("2b7e151628aed2a6abf7158809cf4f3c")
+RFC4493_M = bytes.fromhex("6bc1bee22e409f96e93d7e117393172aae2d8a571e03ac9c9eb76fac45af8e51"
+                          "30c81c46a35ce411e5fbc1191a0a52eff69f2445df4f9b17ad2b417be66c3710")
+
+
+@pytest.mark.parametrize("length, mac", [
+    (0, "bb1d6929e95937287fa37d129b756746"),
+    (16, "070a16b46b4d4144f79bdd9dd04a287c"),
+    (40, "dfa66747de9ae63030ca32611497c827"),
+    (64, "51f0bebf7e3b9d92fc49741779363cfe"),
+])
+def test_cmac_is_aes128_cmac_of_rfc4493(length, mac):
+    assert cmac_aes128(RFC4493_KEY, RFC4493_M[:length]).hex() == mac
+
+
+def test_frame_layout_against_an_independent_computation_and_cantools():
+    """bytes 0..7 the PDU zero-padded, 8..9 the low 16 bits of the freshness value
+    big-endian, 10..15 the first 48 bits of CMAC(key, id16 || PDU8 || FV64) — computed
+    here with cryptography directly, and through cantools' apply_authenticator with an
+    authenticator function of the test's own."""
+    tx = protection().sender("ECU_2")
+    tx.skip(FID, 0x1_2345_6788)                 # a freshness value with high bits set
+    pdu = cmd(42)
+    fv = tx.freshness(FID)
+    msg = tx.message(FID, pdu, 1.5)
+    data = bytes(msg.data)
+    assert msg.is_fd and msg.bitrate_switch and not msg.is_extended_id and len(data) == 16
+    assert msg.timestamp == 1.5
+    assert data[:6] == pdu and data[6:8] == b"\0\0"
+    assert int.from_bytes(data[8:10], "big") == fv & 0xFFFF
+    c = cmac.CMAC(algorithms.AES(KEYS["ECU_2"]))
+    c.update(FID.to_bytes(2, "big") + pdu + b"\0\0" + fv.to_bytes(8, "big"))
+    assert data[10:] == c.finalize()[:6]
+    db = cantools.database.load_file(str(SECOC_DBC_PATH))
+    dbmsg = secured_message(copy.copy(db.get_message_by_frame_id(FID)))
+    seen = []
+
+    def fn(m, auth_data, freshness_value):
+        seen.append(bytes(auth_data))
+        k = cmac.CMAC(algorithms.AES(KEYS["ECU_2"]))
+        k.update(bytes(auth_data))
+        return k.finalize()
+
+    assert bytes(apply_authenticator(pdu + bytes(10), dbmsg, fn, fv)) == data
+    assert seen == [FID.to_bytes(2, "big") + pdu + b"\0\0" + fv.to_bytes(8, "big")]
+    # and the DBC's signals are where the frame has them
+    sig = db.decode_message(FID, data, decode_choices=False)
+    assert sig["FreshnessValue"] == fv & 0xFFFF
+    assert sig["Authenticator"] == int.from_bytes(data[10:], "big")
+    assert sig["ForceX"] == 42 and sig["Counter"] == 42 % 16
+
+
+def test_receiver_verifies_what_cantools_builds_for_every_freshness_region():
+    rng = random.Random(1)
+    rx = protection().receiver()
+    frames = SecuredFrames(CODEC)
+    spec = frames.get(SID)
+    fv = 0
+    for _ in range(300):
+        fv += rng.choice([1, 2, 7, 1000, 65535, 65536, 65537])
+        pdu = CODEC.encode_state(3, rng.uniform(0, 2000), rng.uniform(-5, 5), rng.uniform(0, 30), 0.0, fv % 16)
+        data = secure_frame(spec, KEYS["ECU_3"], pdu, fv)
+        got = rx.accept(SID, data, 0.0)
+        assert got is not None and rx.last_freshness(SID) == fv
+
+
+# ---- forgeries --------------------------------------------------------------------------
+
+def _forge(rng, counter, mac_kind):
+    """A secured ActuatorCmd_2 an attacker without the key makes: a valid inner frame
+    (CRC and alive counter right), its own freshness counter, a random or zero MAC."""
+    pdu = CODEC.encode_actuator(2, -31000.0, 0.0, counter % 16).ljust(8, b"\0")
+    mac = bytes(6) if mac_kind == "zero" else rng.randbytes(6)
+    return pdu + (counter & 0xFFFF).to_bytes(2, "big") + mac
+
+
+@pytest.mark.slow
+def test_ten_thousand_forgeries_without_the_key_none_accepted():
+    rng = random.Random(2024)
+    prot = protection()
+    rx = prot.receiver()
+    tx = prot.sender("ECU_2")
+    applied, forged = [], 0
+    for k in range(10_000):
+        msg = tx.message(FID, cmd(k), k * DT_S)
+        got = rx.receive(msg, k * DT_S)
+        applied.append(None if got is None else got.values["force_x_n"])
+        for mac_kind in ("random", "zero"):
+            f = can.Message(arbitration_id=FID, data=_forge(rng, k + 1, mac_kind), is_fd=True,
+                            bitrate_switch=True, is_extended_id=False)
+            assert rx.receive(f, k * DT_S + DT_S / 2) is None
+            forged += 1
+    s = rx.stats()
+    assert s["auth_failures"] == forged == 20_000 and s["replays"] == 0
+    assert applied == [float(k % 30000) for k in range(10_000)]     # the genuine stream intact
+    assert s["accepted"] == 10_000 and s["lost"] == 0
+    assert len(rx.alarms) == forged and {a.kind for a in rx.alarms} == {AUTH_FAILURE}
+    assert {a.frame_id for a in rx.alarms} == {FID}
+    assert rx.alarms[0].t_s == pytest.approx(DT_S / 2)
+
+
+@pytest.mark.slow
+def test_ten_thousand_forgeries_with_a_wrong_key_none_accepted_with_the_right_key_all():
+    wrong = make_protection("secoc", codec=CODEC, keys=derive_keys(8, NODES)).sender("ECU_2")
+    right = protection().sender("ECU_2")
+    rx = protection().receiver()
+    for k in range(10_000):
+        assert rx.receive(wrong.message(FID, cmd(k), 0.0), 0.0) is None
+    assert rx.stats()["auth_failures"] == 10_000 and rx.stats()["accepted"] == 0
+    assert rx.last_freshness(FID) == 0
+    # the same frames with the key: every one accepted (the check is not a stub)
+    for k in range(1000):
+        assert rx.receive(right.message(FID, cmd(k), 0.0), 0.0) is not None
+    assert rx.stats()["accepted"] == 1000
+
+
+def test_a_frame_of_another_id_or_node_does_not_verify():
+    """The data id is in the MAC: ECU_2's genuine frame moved to ECU_3's id fails, and
+    ECU_3's key does not sign ECU_2's frames."""
+    rx = protection().receiver()
+    msg = genuine_stream(1)[0]
+    moved = can.Message(arbitration_id=actuator_frame_id(3), data=msg.data, is_fd=True, bitrate_switch=True,
+                        is_extended_id=False)
+    assert rx.receive(moved, 0.0) is None and rx.stats()["auth_failures"] == 1
+    with pytest.raises(ValueError, match="sent by ECU_2"):
+        protection().sender("ECU_3").message(FID, cmd(0), 0.0)
+
+
+def test_freshness_not_moved_by_1000_forgeries():
+    rng = random.Random(5)
+    prot = protection()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    for k in range(10):
+        assert rx.receive(tx.message(FID, cmd(k), 0.0), 0.0) is not None
+    before = rx.last_freshness(FID)
+    for _ in range(1000):
+        # every truncated value, far ahead and just ahead; random MACs
+        f = _forge(rng, rng.choice([before + 1, before + 2, rng.randrange(1 << 16)]), "random")
+        assert rx.accept(FID, f, 1.0) is None
+        assert rx.last_freshness(FID) == before
+    got = rx.receive(tx.message(FID, cmd(10), 1.0), 1.0)
+    assert got is not None and got.values["force_x_n"] == 10.0
+    assert rx.last_freshness(FID) == before + 1 and rx.stats()["lost"] == 0
+
+
+def test_an_unauthenticated_frame_on_a_secured_id_is_an_auth_failure():
+    """A downgrade: the classic E2E frame (valid CRC and counter) on ActuatorCmd_2's id."""
+    rx = protection().receiver()
+    classic = can.Message(arbitration_id=FID, data=cmd(0), is_extended_id=False)
+    assert rx.receive(classic, 0.0) is None
+    short_fd = can.Message(arbitration_id=FID, data=bytes(12), is_fd=True, is_extended_id=False)
+    assert rx.receive(short_fd, 0.0) is None
+    assert rx.stats()["auth_failures"] == 2 and len(rx.alarms) == 2
+
+
+# ---- replays -----------------------------------------------------------------------------
+
+def test_replays_of_recorded_genuine_frames_refused_counted_and_alarmed():
+    prot = protection()
+    rx = prot.receiver()
+    recorded = genuine_stream(3000, prot)
+    for k, msg in enumerate(recorded):
+        assert rx.receive(msg, k * DT_S) is not None
+    rng = random.Random(9)
+    replayed = [rng.choice(recorded) for _ in range(2000)] + recorded[-5:]
+    t0 = 10.0
+    for j, msg in enumerate(replayed):
+        assert rx.receive(msg, t0 + j * DT_S) is None
+    s = rx.stats()
+    assert s["replays"] == len(replayed) and s["auth_failures"] == 0
+    assert s["accepted"] == len(recorded)
+    assert [a.kind for a in rx.alarms] == [REPLAY] * len(replayed)
+    assert rx.alarms[0].t_s == t0 and rx.alarms[0].frame_id == FID
+    # the stream goes on after them
+    tx = prot.sender("ECU_2")
+    tx.skip(FID, len(recorded))
+    assert rx.receive(tx.message(FID, cmd(1), 20.0), 20.0) is not None
+
+
+def test_a_frame_repeated_at_once_is_a_replay():
+    rx = protection().receiver()
+    msg = genuine_stream(1)[0]
+    assert rx.receive(msg, 0.0) is not None
+    assert rx.receive(msg, 0.001) is None
+    assert rx.stats()["replays"] == 1
+
+
+def test_a_replay_from_before_a_truncation_epoch_is_still_a_replay():
+    prot = protection()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    old = tx.message(FID, cmd(0), 0.0)               # freshness 1
+    assert rx.receive(old, 0.0) is not None
+    tx.skip(FID, 65536 * 3)
+    assert rx.receive(tx.message(FID, cmd(1), 1.0), 1.0) is not None
+    assert rx.receive(old, 2.0) is None              # its 16 bits now point 3 epochs back
+    assert rx.stats()["replays"] == 1
+
+
+# ---- loss and resynchronisation ---------------------------------------------------------
+
+@pytest.mark.slow
+def test_random_loss_resynchronises_and_counts_what_was_lost():
+    rng = random.Random(13)
+    prot = protection()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    delivered = []
+    for k in range(20_000):
+        msg = tx.message(FID, cmd(k), k * DT_S)
+        if rng.random() < 0.5:
+            continue                                  # lost on the wire
+        assert rx.receive(msg, k * DT_S) is not None, k
+        delivered.append(k + 1)                       # its freshness value
+    s = rx.stats()
+    assert s["accepted"] == len(delivered) and s["auth_failures"] == 0
+    assert rx.last_freshness(FID) == delivered[-1]
+    # every gap between the first frame received and the last
+    assert s["lost"] == delivered[-1] - delivered[0] + 1 - len(delivered)
+    assert s["resyncs"] == 0                         # all within one truncation epoch
+
+
+@pytest.mark.parametrize("window", [1, 2, 16])
+def test_loss_of_whole_truncation_epochs_up_to_the_resync_window(window):
+    """The frame carries 16 bits of the freshness value: after losing n frames the
+    receiver tries the candidates v, v + 2**16, ..., resync_window of them."""
+    prot = protection(resync_window=window)
+    for epochs in range(window + 1):
+        tx, rx = prot.sender("ECU_2"), prot.receiver()
+        assert rx.receive(tx.message(FID, cmd(0), 0.0), 0.0) is not None
+        lost = epochs * 65536 + 1000
+        tx.skip(FID, lost)
+        got = rx.receive(tx.message(FID, cmd(1), 1.0), 1.0)
+        if epochs < window:
+            assert got is not None and rx.stats()["lost"] == lost
+            assert rx.stats()["resyncs"] == (1 if epochs else 0)
+        else:
+            # beyond the window: refused, freshness kept (the freshness timeout reports it)
+            assert got is None and rx.stats()["auth_failures"] == 1 and rx.last_freshness(FID) == 1
+
+
+def test_stale_after_the_freshness_timeout():
+    prot = protection(freshness_timeout_s=0.05)
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    assert rx.receive(tx.message(FID, cmd(0), 0.0), 0.0) is not None
+    assert not rx.stale(FID, 0.05) and rx.stale(FID, 0.051)
+    assert rx.receive(tx.message(FID, cmd(1), 0.2), 0.2) is not None
+    assert not rx.stale(FID, 0.2) and rx.stats()["timeouts"] == 1
+
+
+def test_a_key_holder_with_a_bad_inner_crc_is_dropped():
+    prot = protection()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    bad = bytearray(cmd(0))
+    bad[-1] ^= 0x01
+    assert rx.receive(tx.message(FID, bytes(bad), 0.0), 0.0) is None
+    assert rx.stats()["drops_crc"] == 1 and rx.stats()["auth_failures"] == 0
+    assert rx.receive(tx.message(FID, cmd(1), 0.0), 0.0) is not None
+
+
+def test_rig_frames_stay_e2e_checked_and_other_kinds_are_counted():
+    from can_bus.dbc import position_frame_id
+    rx = protection().receiver()
+    pid = position_frame_id(1)
+    for c in range(3):
+        m = can.Message(arbitration_id=pid, data=CODEC.encode_position(1, 10.0, 0.0, c), is_extended_id=False)
+        assert rx.receive(m, 0.0) is not None
+    assert rx.receive(can.Message(arbitration_id=pid, data=CODEC.encode_position(1, 10.0, 0.0, 2),
+                                  is_extended_id=False), 0.0) is None        # repeated counter
+    assert rx.receive(can.Message(arbitration_id=0x1FFFFFF, data=bytes(16), is_fd=True), 0.0) is None
+    assert rx.receive(can.Message(arbitration_id=pid, data=bytes(16), is_fd=True, is_extended_id=False), 0.0) is None
+    s = rx.stats()
+    assert s["accepted"] == 3 and s["repeated"] == 1 and s["by_kind"] == {"fd": 2}
+
+
+# ---- the modes side by side --------------------------------------------------------------
+
+def test_modes_none_and_e2e_send_classic_frames_as_make_message():
+    from can_bus.bus import make_message
+    for mode in ("none", "e2e"):
+        m = make_protection(mode, codec=CODEC).sender("ECU_2").message(FID, cmd(3), 0.25)
+        ref = make_message(FID, cmd(3), 0.25)
+        assert (m.arbitration_id, bytes(m.data), m.timestamp, m.is_fd, m.is_extended_id) == \
+               (ref.arbitration_id, bytes(ref.data), ref.timestamp, False, False)
+
+
+def test_mode_none_decodes_whatever_crc_and_counter():
+    rx = make_protection("none", codec=CODEC).receiver()
+    bad = bytearray(cmd(5))
+    bad[-1] ^= 0xFF
+    for data in (cmd(5), cmd(5), bytes(bad)):
+        assert rx.accept(FID, data) is not None
+    assert rx.accept(FID, cmd(5)[:-1]) is None
+    s = rx.stats()
+    assert s["accepted"] == 3 and s["drops_crc"] == 1 and rx.alarms == []
+
+
+def test_bits_per_frame_with_and_without_security():
+    plain = frame_bits_per_kind("e2e", vehicle=2)
+    sec = frame_bits_per_kind("secoc", vehicle=2, keys=KEYS, nominal_bitrate_bps=500_000,
+                              data_bitrate_bps=2_000_000)
+    assert frame_bits_per_kind("none", vehicle=2) == plain
+    for kind, n_bytes in (("actuator", 6), ("state", 8)):
+        p, s = plain[kind], sec[kind]
+        assert not p["fd"] and p["data_bytes"] == n_bytes and p["data_phase_bits"] == 0
+        # classic: 47 + 8n bits before stuffing, at most a quarter of the stuffed region more
+        assert 47 + 8 * n_bytes <= p["nominal_bits"] <= 47 + 8 * n_bytes + (34 + 8 * n_bytes - 1) // 4
+        assert p["duration_s"] == pytest.approx(p["nominal_bits"] / 500_000)
+        assert s["fd"] and s["data_bytes"] == 16
+        # the data phase carries the 128 data bits, the CRC-17 field and the control bits
+        assert s["data_phase_bits"] > 128 + 17
+        assert s["duration_s"] == pytest.approx(s["nominal_bits"] / 500_000 + s["data_phase_bits"] / 2_000_000)
+    # the same frame through the timing model
+    tx = protection().sender("ECU_2")
+    data = tx.secure(FID, CODEC.encode_actuator(2, 850.0, -12.0, 5))
+    b = fd_frame_bits(FID, data, brs=True, nominal_bitrate_bps=500_000, data_bitrate_bps=2_000_000)
+    assert (sec["actuator"]["nominal_bits"], sec["actuator"]["data_phase_bits"]) == \
+           (b.arbitration_bits, b.data_phase_bits)
+    assert plain["actuator"]["nominal_bits"] == frame_bits(FID, CODEC.encode_actuator(2, 850.0, -12.0, 5))
+
+
+def test_secoc_needs_keys():
+    with pytest.raises(ValueError, match="needs keys"):
+        make_protection("secoc", codec=CODEC)
+    with pytest.raises(ValueError, match="unknown security mode"):
+        make_protection("aes", codec=CODEC)
+    with pytest.raises(ValueError, match="no SecOC key for node ECU_9"):
+        protection().sender("ECU_9")
+
+
+# ---- keys --------------------------------------------------------------------------------
+
+def _key_texts(ring):
+    for node in ring:
+        key = ring[node]
+        yield key.hex()
+        yield key.hex().upper()
+        yield repr(key)[2:-1]
+
+
+def test_nothing_shows_a_key(caplog, tmp_path):
+    ring = generate_keys(NODES)
+    prot = make_protection("secoc", codec=CODEC, keys=ring)
+    objects = [ring, prot, prot.sender("ECU_1"), prot.receiver()]
+    shown = [repr(o) for o in objects] + [str(o) for o in objects]
+    with caplog.at_level(logging.DEBUG):
+        logging.getLogger("test").info("ring %r %s", ring, ring)
+    shown.append(caplog.text)
+    for exc_call in (lambda: ring["ECU_9"], lambda: KeyRing({"ECU_1": ring["ECU_1"][:15]}),
+                     lambda: __import__("pickle").dumps(ring)):
+        with pytest.raises(Exception) as info:
+            exc_call()
+        shown.append(str(info.value) + repr(info.value))
+    # a key file with one bad key: the error names the node, not the keys around it
+    path = write_keys(ring, tmp_path / "k.json")
+    data = json.loads(path.read_text())
+    data["keys"]["ECU_2"] = data["keys"]["ECU_2"][:-1] + "g"
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError) as info:
+        load_keys(path)
+    shown.append(str(info.value))
+    assert "ECU_2" in shown[-1]
+    for text in shown:
+        for secret in _key_texts(ring):
+            assert secret not in text
+    assert "ECU_1" in repr(ring)
+
+
+def test_key_file_round_trip_mode_0600_and_errors(tmp_path):
+    ring = generate_keys(NODES)
+    path = write_keys(ring, tmp_path / "keys.json")
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    back = load_keys(path, NODES)
+    assert dict(back) == dict(ring) and len({bytes(k) for k in back.values()}) == 4
+    with pytest.raises(ValueError, match="exists"):
+        write_keys(ring, path)
+    with pytest.raises(ValueError, match="not found"):
+        load_keys(tmp_path / "none.json")
+    (tmp_path / "bad.json").write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        load_keys(tmp_path / "bad.json")
+    (tmp_path / "other.json").write_text('{"keys": {}}')
+    with pytest.raises(ValueError, match="not an fmu-setm key file"):
+        load_keys(tmp_path / "other.json")
+    short = json.loads(path.read_text())
+    short["keys"]["ECU_3"] = "00" * 15
+    (tmp_path / "short.json").write_text(json.dumps(short))
+    with pytest.raises(ValueError, match="ECU_3 must be 32 hex digits"):
+        load_keys(tmp_path / "short.json")
+    with pytest.raises(ValueError, match="no key for ECU_5"):
+        load_keys(path, sending_nodes(5))
+
+
+def test_derived_keys_are_for_tests_reproducible_and_distinct():
+    a, b = derive_keys(7, NODES), derive_keys(7, NODES)
+    assert dict(a) == dict(b) and dict(a) != dict(derive_keys(8, NODES))
+    assert len({a[n] for n in NODES}) == 4
+    assert "tests only" in repr(a)
+    assert dict(scenario_keys(4, "", 7)) == dict(a)
+
+
+def test_scenario_key_file_relative_to_the_scenario_folder(tmp_path):
+    ring = generate_keys(sending_nodes(3))
+    write_keys(ring, tmp_path / "k.json")
+    assert dict(scenario_keys(3, "k.json", 1, base_dir=tmp_path)) == dict(ring)
+    with pytest.raises(ValueError, match="no key for ECU_4"):
+        scenario_keys(4, "k.json", 1, base_dir=tmp_path)
+
+
+def test_cli_keys_generate(tmp_path):
+    from fmu_setm.cli import main
+    out = tmp_path / "keys.json"
+    assert main(["keys", "generate", "paper", "--out", str(out)]) == 0
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600
+    ring = load_keys(out, sending_nodes(4))
+    assert main(["keys", "generate", "paper", "--out", str(out)]) == 2      # never overwritten silently
+    assert dict(load_keys(out)) == dict(ring)
+    assert main(["keys", "generate", "paper", "--out", str(out), "--force"]) == 0
+    assert dict(load_keys(out)) != dict(ring)                                 # fresh random keys
+    assert stat.S_IMODE(out.stat().st_mode) == 0o600
+
+
+# ---- the secured DBC ---------------------------------------------------------------------
+
+def test_secoc_dbc_is_the_generator_output_and_loads():
+    with open(SECOC_DBC_PATH, encoding="utf-8", newline="") as f:
+        assert f.read() == secoc_dbc_text()
+    db = cantools.database.load_file(str(SECOC_DBC_PATH))
+    plain = build_database()
+    assert [m.frame_id for m in db.messages] == [m.frame_id for m in plain.messages]
+    for v in (1, DBC_VEHICLES):
+        for fid in (actuator_frame_id(v), state_frame_id(v)):
+            m, p = db.get_message_by_frame_id(fid), plain.get_message_by_frame_id(fid)
+            assert m.is_fd and m.length == 16 and m.senders == p.senders
+            assert {s.name for s in m.signals} == {s.name for s in p.signals} | {"FreshnessValue", "Authenticator"}
+            for s in p.signals:
+                t = m.get_signal_by_name(s.name)
+                assert (t.start, t.length, t.byte_order, t.scale, t.offset) == \
+                       (s.start, s.length, s.byte_order, s.scale, s.offset)
+    assert not db.get_message_by_name("RigClock").is_fd
+
+
+def test_cantools_decode_cli_decodes_a_secured_fd_candump_line():
+    tx = protection().sender("ECU_2")
+    tx.skip(FID, 0x10000 + 0x1233)
+    msg = tx.message(FID, CODEC.encode_actuator(2, 1234.0, -56.0, 7), 1.0)
+    # candump -l: "##" marks CAN FD, the flags nibble 1 the bit-rate switch
+    line = f"(1000000001.000000) can0 {FID:03X}##1{bytes(msg.data).hex().upper()}\n"
+    out = subprocess.run([sys.executable, "-m", "cantools", "decode", str(SECOC_DBC_PATH)], input=line,
+                         capture_output=True, text=True, check=True, timeout=120).stdout
+    assert "ActuatorCmd_2(" in out
+    assert "ForceX: 1234 N" in out and "ForceY: -56 N" in out and "Counter: 7" in out
+    assert f"FreshnessValue: {0x1234}" in out
+    assert f"Authenticator: {int.from_bytes(bytes(msg.data)[10:], 'big')}" in out
+
+
+# ---- what the nodes and FMUs need ---------------------------------------------------------
+
+def test_superseded_frames_are_not_counted_lost_again():
+    prot = protection()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    assert rx.receive(tx.message(FID, cmd(0), 0.0), 0.0) is not None
+    for k in range(1, 4):
+        tx.message(FID, cmd(k), 0.0)                 # overwritten in a one-frame mailbox
+    rx.superseded(FID, 3)
+    assert rx.receive(tx.message(FID, cmd(4), 0.0), 0.0) is not None
+    tx.skip(FID, 2)                                  # and 2 really lost
+    assert rx.receive(tx.message(FID, cmd(7), 0.0), 0.0) is not None
+    s = rx.stats()
+    assert (s["superseded"], s["lost"], s["accepted"]) == (3, 2, 3)
+
+
+def test_senders_and_receivers_deep_copy_with_their_freshness():
+    """An FMU's getFMUstate deep-copies its ECU: the copy goes on from the same
+    freshness values, and the original is not touched by the copy's frames."""
+    prot = protection()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    assert rx.receive(tx.message(FID, cmd(0), 0.0), 0.0) is not None
+    tx2, rx2 = copy.deepcopy(tx), copy.deepcopy(rx)
+    m = tx2.message(FID, cmd(1), 0.0)
+    assert rx2.receive(m, 0.0) is not None and rx2.receive(m, 0.0) is None
+    assert rx.last_freshness(FID) == 1 and tx.freshness(FID) == 2
+    assert rx.receive(m, 0.0) is not None            # the original had not seen it
+
+
+def test_the_rig_and_gateway_send_classic_frames_under_secoc():
+    from can_bus.dbc import position_frame_id
+    prot = protection()
+    m = prot.sender("RIG").message(position_frame_id(1), CODEC.encode_position(1, 1.0, 0.0, 0), 0.0)
+    assert not m.is_fd and len(m.data) == 8
+    assert prot.receiver().receive(m, 0.0) is not None
+    with pytest.raises(ValueError, match="no SecOC key"):
+        prot.sender("ATTACKER")

@@ -1,0 +1,227 @@
+"""Fault campaigns and [security] in the HIL-style split (sim.rig, sim.ecu_process), on
+the host: rig and ECUs as threads on python-can's virtual bus (wall-clock timestamps,
+like a real bus; no kernel CAN needed), as tests/test_split.py runs them.
+
+The threads share the wall clock, so which simulation step reads a frame is not
+reproducible; the tests assert what holds for every schedule: counts taken on the bus
+itself (a tap opened before any node), the rig's reads checked against an independent
+SecOC receiver, and times bounded by the fault's own start, the heartbeat and the
+timeouts. The ECUs' reports come back to the rig (run_rig's ecu_reports), so the
+summary's security section holds their alarms and degraded neighbours too."""
+
+import collections
+import dataclasses
+import io
+import math
+import threading
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+
+from can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm import api
+from fmu_setm.nodes.security import protection_of
+from fmu_setm.scenario import load_scenario, neighbours_of
+from fmu_setm.scenario.model import FaultConfig
+
+HIL = str(Path(__file__).parent / "data" / "hil.toml")
+VEHICLES = range(1, 5)
+
+
+@dataclasses.dataclass
+class Split:
+    sc: object
+    summary: dict
+    result: object                 # the rig's RunResult
+    ecus: dict                     # vehicle -> what api.ecu returned
+    logs: dict                     # vehicle -> the ECU's log
+    rig_log: str
+    on_bus: dict                   # frame id -> [can.Message, ...] every frame sent, in order
+
+
+def scenario(duration_s: float, faults, mode: str = "e2e"):
+    sc = load_scenario(HIL)
+    return dataclasses.replace(sc, name=f"hil-{mode}", duration_s=duration_s, faults=list(faults),
+                               security=dataclasses.replace(sc.security, mode=mode))
+
+
+def split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api: bool = True) -> Split:
+    """The split on virtual buses, the ECUs as threads. via_api: through api.rig (its
+    summary); else run_rig itself, the summary's security section from its RunResult
+    (results.summary.security_summary) and the violations from violation_mask: the
+    whole summary of a SecOC run on a bus other than simbus cannot be made yet
+    (bus_statistics counts its 16-byte FD frames as classic ones and refuses them)."""
+    from fmu_setm.results.summary import security_summary, violation_mask
+    from fmu_setm.sim import rig as rig_module
+    from fmu_setm.sim.buses import bus_settings
+    tag = uuid.uuid4().hex[:6]
+    bus, sensors = f"virtual:fm-{tag}", f"virtual:sens-{tag}"
+    # the bus's own record: a virtual bus hands every frame to every other node on the
+    # channel, this one read only after every node has stopped
+    tap = can.Bus(interface="virtual", channel=f"fm-{tag}")
+    logs = {v: io.StringIO() for v in VEHICLES}
+    results = {}
+
+    def ecu(v):
+        results[v] = api.ecu(sc, v, bus=bus, sensor_bus=sensors, log=logs[v])
+
+    threads = [threading.Thread(target=ecu, args=(v,), daemon=True) for v in VEHICLES]
+
+    def reports():
+        # called by the rig once its clock has stopped: the ECUs end on its stop frame
+        for t in threads:
+            t.join(60)
+        return dict(results)
+
+    run_rig, kept = rig_module.run_rig, {}
+
+    def with_reports(*args, **kwargs):
+        kwargs.setdefault("ecu_reports", reports)
+        kept["result"] = run_rig(*args, **kwargs)
+        return kept["result"]
+
+    monkeypatch.setattr(rig_module, "run_rig", with_reports)
+    try:
+        for t in threads:
+            t.start()
+        rig_log = io.StringIO()
+        if via_api:
+            s = api.rig(sc, tmp_path, bus=bus, sensor_bus=sensors, speed=0.5, fmu_dir=fmu_dir, log=rig_log,
+                        command_timeout_s=sc.bus.command_timeout_s)
+        else:
+            r = rig_module.run_rig(sc, tmp_path, bus=bus_settings(sc, ("virtual", f"fm-{tag}")),
+                                   sensor_bus=bus_settings(sc, ("virtual", f"sens-{tag}")), speed=0.5,
+                                   fmu_dir=fmu_dir, log=rig_log, command_timeout_s=sc.bus.command_timeout_s)
+            s = {"security": security_summary(r), "bus": {"gateway": r.gateway_stats},
+                 "constraints": {"violations": int(violation_mask(r).sum())}}
+        for t in threads:
+            t.join(60)
+        assert not any(t.is_alive() for t in threads), "an ECU thread did not end"
+        on_bus = collections.defaultdict(list)
+        while (msg := tap.recv(0.0)) is not None:
+            on_bus[msg.arbitration_id].append(msg)
+    finally:
+        tap.shutdown()
+    return Split(sc, s, kept["result"], results, {k: v.getvalue() for k, v in logs.items()},
+                 rig_log.getvalue(), dict(on_bus))
+
+
+def test_a_silent_ecu_sends_its_vehicle_to_the_safe_state_at_the_rig(tmp_path, fmu_dir, monkeypatch):
+    """The campaign's silent fault (no process killed): ECU 3 stops reading and sending
+    at 2.0 s of the rig's clock and follows it to the end; its last frame is at most one
+    heartbeat older, so the rig's gateway puts AV3 in its safe state one command timeout
+    after that, and AV2 and AV4 (its ring neighbours) drop it one state timeout after."""
+    from_s = 2.0
+    sc = scenario(4.0, [FaultConfig(kind="silent", vehicle=3, from_s=from_s)])
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc)
+    s, r3 = run.summary, run.ecus[3]
+    heartbeat_s, timeout_s = sc.trigger.max_silence_s, sc.bus.command_timeout_s
+    for v in VEHICLES:
+        assert run.ecus[v]["ended"] == "rig clock said the run is over", run.logs[v]
+    # silent from the first step at or after from_s (every step's sensors reach it)
+    assert from_s <= r3["silent_from_s"] <= from_s + 2 * sc.step_s, run.logs[3]
+    # and nothing sent after: what it counted is exactly what the bus carried
+    on_bus_3 = len(run.on_bus.get(actuator_frame_id(3), [])) + len(run.on_bus.get(state_frame_id(3), []))
+    assert r3["frames_sent"] == on_bus_3
+    assert r3["events"] == len(run.on_bus.get(actuator_frame_id(3), []))
+    sec = s["security"]
+    assert [(c["vehicle"], c["entered"]) for c in sec["safe_states"]] == [("AV3", True)], run.rig_log
+    [entered] = sec["safe_states"]
+    assert from_s - heartbeat_s + timeout_s <= entered["t_s"] <= sc.duration_s
+    assert "no command from ECU_3" in run.rig_log and "are back" not in run.rig_log
+    state_timeout_s = sc.bus.state_timeout_s
+    for v in (2, 4):
+        [silence] = run.ecus[v]["silences"]
+        assert silence["neighbour"] == 3 and silence["t_s"] >= from_s - heartbeat_s + state_timeout_s, run.logs[v]
+    assert run.ecus[1]["silences"] == [] and run.ecus[3]["silences"] == []
+    # the ECUs' reports reached the rig's summary
+    assert {(d["ecu"], d["neighbour"], d["why"]) for d in sec["degraded"]} == \
+        {("AV2", "AV3", "silent"), ("AV4", "AV3", "silent")}
+    assert sec["alarms"] == []
+    assert s["constraints"]["violations"] == 0
+
+
+def test_forged_commands_under_secoc_never_reach_the_actuator(tmp_path, fmu_dir, monkeypatch):
+    """The rig's attacker forges ActuatorCmd_2 at 1 kHz from 1.5 s (full braking, its own
+    counter, no key): every forgery is a CAN FD frame on the wire, every one the rig's
+    gateway read is an authentication failure (checked against an independent SecOC
+    receiver on the bus's own record), only ECU_2's commands are applied, ECU_2's own
+    process raises the spoofing alarm, the gateway an auth_failure alarm, no safe state
+    and no violated bound."""
+    from_s = 1.5
+    sc = scenario(3.0, [FaultConfig(kind="forge", frame="ActuatorCmd_2", from_s=from_s, rate_hz=1000.0,
+                                    force_x_n=-9000.0, force_y_n=0.0, with_keys=False)], mode="secoc")
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api=False)
+    s, r, sec = run.summary, run.result, run.summary["security"]
+    fid = actuator_frame_id(2)
+    assert sec["mode"] == "secoc"
+    wire = run.on_bus[fid]
+    assert all(m.is_fd and len(m.data) == 16 for m in wire)
+    # an independent receiver of the scenario's keys: what on the wire is ECU_2's
+    check = protection_of(sc).receiver()
+    forged = collections.Counter(bytes(m.data) for m in wire if check.receive(m, 0.0) is None)
+    genuine = len(wire) - sum(forged.values())
+    assert genuine == run.ecus[2]["events"]
+    sent = sec["faults"]["attacker_sent"]["faults[0]"]
+    assert sum(forged.values()) == sent == sec["frames_by_sender"]["ATTACKER"]["0x082"]
+    assert sent >= (sc.duration_s - from_s) / sc.step_s
+    # the gateway refused every forgery it read (the last read, at t_end, is the log's)
+    t_end = r.t_s[-1]
+    read = [(t, bytes(d)) for t, i, d in r.frames if i == fid]
+    n_forged_before_end = sum(1 for t, d in read if d in forged and t < t_end - sc.step_s / 2)
+    n_forged = sum(1 for t, d in read if d in forged)
+    gw = s["bus"]["gateway"]
+    assert n_forged_before_end <= gw["auth_failures"] <= n_forged
+    # nothing but ECU_2's own commands reached AV2's actuator
+    assert sec["commands_applied"]["AV2"] <= gw["accepted"]
+    n_genuine = sum(1 for t, d in read if d not in forged)
+    assert sec["commands_applied"]["AV2"] <= n_genuine <= run.ecus[2]["events"]
+    # the alarms: ECU_2 sees its own id from someone else, the gateway bad MACs
+    spoofs = [a for a in run.ecus[2]["alarms"] if a["kind"] == "spoofing"]
+    assert [(a["id"], a["node"], a["vehicle"]) for a in spoofs] == [("0x082", "ECU_2", 2)], run.logs[2]
+    # at the simulation time ECU_2 read it: its own clock, a few steps either side of
+    # the rig's when the threads run late
+    assert abs(spoofs[0]["t_s"] - from_s) < 0.25
+    assert spoofs[0] in sec["alarms"]
+    auth = [a for a in sec["alarms"] if a["kind"] == "auth_failure" and a["node"] == "GW"]
+    assert [a["id"] for a in auth] == ["0x082"] and auth[0]["t_s"] >= from_s
+    # ECU_1 and ECU_3 never read ActuatorCmd_2 (their kernel filters), nor does ECU_4
+    assert all(run.ecus[v]["alarms"] == [] for v in (1, 3, 4))
+    assert sec["safe_states"] == []
+    assert s["constraints"]["violations"] == 0
+
+
+def binomial_band(n: int, p: float, sigmas: float = 5.0) -> tuple[float, float]:
+    half = sigmas * math.sqrt(n * p * (1.0 - p))
+    return n * p - half, n * p + half
+
+
+def test_twenty_percent_loss_at_every_receiver_keeps_the_bounds(tmp_path, fmu_dir, monkeypatch):
+    """Every frame lost with p = 0.2 at the gateway and at every ECU process (each its
+    own seeded draw): each receiver loses about a fifth of what it reads, the gateway
+    takes the newest valid command after a loss, no bound is violated."""
+    p = 0.2
+    sc = scenario(3.0, [FaultConfig(kind="loss", frame="*", probability=p)])
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc)
+    s, r = run.summary, run.result
+    lost = s["security"]["faults"]["lost_by_receiver"]
+    # the gateway reads every formation frame once per step until the last, log-only read
+    t_end = r.t_s[-1]
+    n_gw_lo = sum(1 for t, _, _ in r.frames if 0.0 < t < t_end - sc.step_s / 2)
+    n_gw_hi = len(r.frames)
+    lo, _ = binomial_band(n_gw_lo, p)
+    _, hi = binomial_band(n_gw_hi, p)
+    assert lo <= lost["GW"] <= hi, (lost, n_gw_lo, n_gw_hi)
+    for v in VEHICLES:
+        # an ECU reads every state frame of its neighbours (the start-up ones with its
+        # first step) but the last few, sent after it stopped at the rig's stop frame
+        sent = sum(len(run.on_bus[state_frame_id(j + 1)]) for j in neighbours_of(sc, v - 1))
+        lo, _ = binomial_band(sent - 10, p)
+        _, hi = binomial_band(sent, p)
+        assert lo <= lost[f"ECU_{v}"] <= hi, (v, lost, sent)
+        assert run.ecus[v]["fault_stats"]["lost_by_receiver"] == {f"ECU_{v}": lost[f"ECU_{v}"]}
+    gw = s["bus"]["gateway"]
+    assert gw["ok_some_lost"] > 0 and gw["lost"] >= gw["ok_some_lost"]
+    assert s["constraints"]["violations"] == 0
