@@ -197,3 +197,27 @@ def test_compare_security_puts_the_three_modes_side_by_side(tmp_path):
     assert rows["secoc"]["load_pct"] < rows["secoc"]["load_pct_plain"]
     text = security_report(res)
     assert widest(text) <= 100 and text.count("\n secoc") + text.count("\nsecoc") == 1
+
+
+def test_29_bit_frames_on_the_bus_are_carried_logged_and_ignored(tmp_path):
+    """The table's row "one 29-bit frame on the bus ends the run": a [[faults]] flood at
+    the 29-bit id 0x1ABCDEF0 (100 Hz from 1 s). The run completes, the frames are on the
+    wire with the extended format and in bus.log with 8 hex digits, no receiver took
+    them for one of its own, and no bound is violated (the frames do take bus time: the
+    ECUs' frames wait behind them, so their events are not those of a run without)."""
+    import tomllib
+    from fmu_setm.scenario import parse_scenario, scenario_text
+    text, _ = scenario_text("paper")
+    data = tomllib.loads(text)
+    sc = parse_scenario(text.replace("duration_s = 50.0", "duration_s = 3.0")
+                        + '\n[[faults]]\nkind = "flood"\nframe = "0x1ABCDEF0"\nfrom_s = 1.0\nrate_hz = 100.0\n')
+    assert data["duration_s"] == 50.0 and sc.duration_s == 3.0
+    s = api.run(sc, tmp_path / "x29", figures=False)
+    ext = [m for m in logged(tmp_path, "x29") if m.is_extended_id]
+    assert len(ext) >= 190 and {m.arbitration_id for m in ext} == {0x1ABCDEF0}
+    assert "1ABCDEF0#" in (tmp_path / "x29" / "bus.log").read_text()
+    # counted and timed as 29-bit frames (67 + 8n bits before stuffing, not 47 + 8n)
+    assert s["bus"]["frames_by_id"]["0x1ABCDEF0"] == len(ext) and "0x1ABCDEF0" in s["bus"]["latency_by_id"]
+    # no receiver took them for one of its own: the ECUs and the gateway refused nothing
+    assert s["bus"]["gateway"]["drops_crc"] == s["bus"]["gateway"]["drops_counter"] == 0
+    assert s["constraints"]["violations"] == 0

@@ -158,3 +158,26 @@ def test_long_run_keeps_memory_and_sys_path_flat(exported, tmp_path):
     # and the one recorded column (8 B + a float object per step)
     assert growth_b_per_step < 200
     assert frames > 2000
+
+
+def test_a_child_that_inherits_an_fmu_resources_folder_still_builds_whole_fmus(tmp_path):
+    """Every pythonfmu FMU bundles a copy of pythonfmu (without its FMI binaries) in its
+    resources folder, which an in-process instance puts on sys.path; a process spawned
+    from there (a sweep's Dask worker) inherits the path. Its plant FMU must still carry
+    the Linux binary (the bundled copy used to build FMUs without one)."""
+    import subprocess
+    import zipfile
+    from fmu_setm.fmi.build import build_ecu_fmu
+    from fmu_setm.scenario import scenario_text
+    ecu = build_ecu_fmu(tmp_path / "ecu", scenario_text("paper")[0])
+    zipfile.ZipFile(ecu).extractall(tmp_path / "x")
+    resources = tmp_path / "x" / "resources"
+    assert (resources / "pythonfmu" / "builder.py").is_file()
+    assert not (resources / "pythonfmu" / "resources" / "binaries").exists()
+    code = (f"import sys; sys.path.insert(0, {str(resources)!r}); import zipfile\n"
+            "from fmu_setm.fmi.build import build_plant_fmu\n"
+            f"p = build_plant_fmu({str(tmp_path / 'plant')!r})\n"
+            "print(sorted(n for n in zipfile.ZipFile(p).namelist() if n.startswith('binaries/linux64/')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "binaries/linux64/FmuSetmVehiclePlant.so" in out.stdout, out.stdout + out.stderr

@@ -8,6 +8,7 @@ The rules tested are models/fmi_slave.py's; the frame rules are the ECU and bus 
 scripts' (fmu_setm/fmi/fmus)."""
 
 import contextlib
+import re
 import ctypes
 import gc
 import math
@@ -393,7 +394,11 @@ def test_no_frame_words_stop_the_ecu_and_bad_frames_are_counted_and_logged(ecu_f
         # rejects others (a random CRC matches one frame in 256)
         assert rejected - f.rejected >= backwards
         f.rejected = rejected
-    assert len(f.r.logged(fmi2Warning, "frames rejected so far")) >= min(f.rejected, 10)
+    # the first 10 rejections are logged: one line may report several (the end-to-end
+    # check refusing two frames of one step), so it is the running total that must reach them
+    totals = [int(re.search(r"(\d+) frames rejected so far", m).group(1))
+              for m in f.r.logged(fmi2Warning, "frames rejected so far")]
+    assert max(totals, default=0) >= min(f.rejected, 10)
 
 
 def test_ecu_rejects_frames_delivered_after_the_step_or_out_of_order(unzipped):

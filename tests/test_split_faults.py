@@ -225,3 +225,21 @@ def test_twenty_percent_loss_at_every_receiver_keeps_the_bounds(tmp_path, fmu_di
     gw = s["bus"]["gateway"]
     assert gw["ok_some_lost"] > 0 and gw["lost"] >= gw["ok_some_lost"]
     assert s["constraints"]["violations"] == 0
+
+
+def test_a_flooding_node_is_flagged_by_the_rig_and_the_bounds_hold(tmp_path, fmu_dir, monkeypatch):
+    """The rig's attacker floods id 0x000 at 6 kHz from 1.0 s (three times [security].max_rate_hz): the rig's rate monitor
+    raises one flooding alarm within its window of the first flood frame, every flood
+    frame is on the bus, and no bound is violated. (A virtual bus has no arbitration:
+    here the flood cannot starve the ECUs; the starving babbler is the in-process and
+    exported-FMU test, tests/test_fault_campaigns.py and tests/test_fmu_faults.py.)"""
+    from_s = 1.0
+    sc = scenario(2.5, [FaultConfig(kind="flood", frame="0x000", from_s=from_s, rate_hz=6000.0)])
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc)
+    s = run.summary
+    flood = run.on_bus.get(0x000, [])
+    assert len(flood) >= 3000                     # 6 kHz for 1.5 s, less what the wall clock skipped
+    alarms = [a for a in s["security"]["alarms"] if a["kind"] == "flooding"]
+    assert [a["id"] for a in alarms] == ["0x000"], run.rig_log
+    assert from_s <= alarms[0]["t_s"] <= from_s + 0.2
+    assert s["constraints"]["violations"] == 0

@@ -63,11 +63,28 @@ def build_plant_fmu(out_dir) -> Path:
 
 
 def ensure_plant_fmu(fmu_dir) -> Path:
-    """The plant FMU in fmu_dir, built there first if it is missing."""
+    """The plant FMU in fmu_dir, built there first if it is missing or incomplete.
+
+    Built beside and moved into place in one rename: processes sharing fmu_dir (the
+    workers of a sweep, an interrupted build) see no FMU or a whole one, never a zip
+    still being written."""
     path = Path(fmu_dir) / PLANT_FMU_NAME
-    if not path.is_file():
-        path = build_plant_fmu(fmu_dir)
+    if _complete(path):
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=".fmu_setm_build_", dir=path.parent) as tmp:
+        os.replace(build_plant_fmu(tmp), path)
     return path
+
+
+def _complete(fmu_path: Path) -> bool:
+    """Whether fmu_path is a whole FMU: a zip with its model description and binaries."""
+    try:
+        with zipfile.ZipFile(fmu_path) as z:
+            names = z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return False
+    return "modelDescription.xml" in names and any(n.startswith("binaries/") and not n.endswith("/") for n in names)
 
 
 def build_ecu_fmu(out_dir, scenario_toml: str) -> Path:
@@ -85,7 +102,7 @@ def build_bus_fmu(out_dir, scenario_toml: str) -> Path:
 def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, str]) -> Path:
     """Build the pythonfmu script at script_path into out_dir/<fmu_name>, with the given
     files (name -> text) in its resources."""
-    from pythonfmu.builder import FmuBuilder
+    FmuBuilder = _installed_builder()
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -113,6 +130,25 @@ def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, s
             _forget_modules(script_stem)
         _wrap_in_status_shim(Path(built), project)
     return Path(built)
+
+
+def _installed_builder():
+    """pythonfmu's FmuBuilder from the installed package. A process that ran a pythonfmu
+    FMU in-process has that FMU's resources folder on sys.path, with the copy of
+    pythonfmu every FMU bundles (no FMI binaries in it); a child it spawns (a Dask
+    worker) inherits that path and would import the copy first, building FMUs without
+    a binary. Such folders are left out of sys.path before the import."""
+    for _ in range(len(sys.path) + 1):
+        import pythonfmu.builder
+        home = Path(pythonfmu.builder.__file__).resolve().parent
+        if (home / "resources" / "binaries").is_dir():
+            return pythonfmu.builder.FmuBuilder
+        bundled = str(home.parent)
+        sys.path[:] = [p for p in sys.path if str(Path(p or ".").resolve()) != bundled]
+        for name in [m for m in sys.modules if m == "pythonfmu" or m.startswith("pythonfmu.")]:
+            del sys.modules[name]
+    raise RuntimeError("pythonfmu is installed without its FMI binaries (pythonfmu/resources/binaries): "
+                       "reinstall it (pip install --force-reinstall pythonfmu)")
 
 
 def has_status_shim(fmu_path) -> bool:
