@@ -69,16 +69,17 @@ def pytest_addoption(parser):
                      help="let the interpreter finalise normally at the end (to hunt the exit-time crash)")
 
 
-def simbus_channel(prefix: str, bitrate_bps: int = 500_000):
-    """A fixture body: a fresh simbus channel, (name, node(node_name, bitrate=..., **kw));
-    every node shut down and the channel discarded after the test."""
+def simbus_channel(prefix: str, bitrate_bps: int = 500_000, **defaults):
+    """A fixture body: a fresh simbus channel, (name, node(node_name=None, bitrate=...,
+    **kw)), defaults (e.g. clock="wall") given to every node; every node shut down and
+    the channel discarded after the test."""
     import can
     from can_bus.interfaces.simbus import SimChannel
     name = f"{prefix}-{uuid.uuid4().hex[:8]}"
     nodes = []
 
-    def node(node_name, bitrate=bitrate_bps, **kw):
-        b = can.Bus(interface="simbus", channel=name, bitrate=bitrate, node_name=node_name, **kw)
+    def node(node_name=None, bitrate=bitrate_bps, **kw):
+        b = can.Bus(interface="simbus", channel=name, bitrate=bitrate, node_name=node_name, **(defaults | kw))
         nodes.append(b)
         return b
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import drain, simbus_channel
 
 from can_bus.busload import busload
 from can_bus.interfaces.simbus import IFS_BITS, SimChannel
@@ -20,29 +21,11 @@ BIT_S = 1.0 / BITRATE
 
 @pytest.fixture
 def channel():
-    name = f"sim-{uuid.uuid4().hex[:8]}"
-    nodes = []
-
-    def node(**kw):
-        b = can.Bus(interface="simbus", channel=name, bitrate=BITRATE, **kw)
-        nodes.append(b)
-        return b
-
-    yield name, node
-    for b in nodes:
-        b.shutdown()
-    SimChannel.discard(name)
+    yield from simbus_channel("sim", BITRATE)
 
 
 def msg(fid, data, t):
     return can.Message(arbitration_id=fid, data=data, timestamp=t, is_extended_id=False)
-
-
-def drain(bus):
-    out = []
-    while (m := bus.recv(0)) is not None:
-        out.append(m)
-    return out
 
 
 def test_lowest_identifier_wins_and_frames_take_their_exact_time(channel):
@@ -323,18 +306,7 @@ def test_the_readme_simbus_snippet_runs_as_written():
 
 @pytest.fixture
 def wall_channel():
-    name = f"wall-{uuid.uuid4().hex[:8]}"
-    nodes = []
-
-    def node(**kw):
-        b = can.Bus(interface="simbus", channel=name, bitrate=BITRATE, clock="wall", **kw)
-        nodes.append(b)
-        return b
-
-    yield name, node
-    for b in nodes:
-        b.shutdown()
-    SimChannel.discard(name)
+    yield from simbus_channel("wall", BITRATE, clock="wall")
 
 
 def test_a_wall_clock_channel_delivers_by_itself_after_the_frame_time(wall_channel):

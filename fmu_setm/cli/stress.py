@@ -3,12 +3,12 @@ to each bound, settling, final error, updates, weight norm. Exit 1 if any violat
 
 from __future__ import annotations
 
-import argparse
 import math
 import textwrap
 from pathlib import Path
 
 from fmu_setm import stress
+from fmu_setm.cli.argtypes import duration_s
 from fmu_setm.cli.progress import ProgressBar
 from fmu_setm.cli.table import fmt, render
 
@@ -21,22 +21,12 @@ LEGEND = ("viol: samples with a bound broken; vx/vy lo/hi: smallest speed margin
           "weight norm (- where the run does not report it); wall s: time the run took")
 
 
-def _duration(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0 s (got {text})")
-    return v
-
-
 def add_parser(sub):
     p = sub.add_parser("stress", help="run the stress scenarios (one bound made to bind in each), one row each")
     p.add_argument("--only", nargs="+", action="extend", metavar="NAME", choices=stress.names(),
                    help=f"run only these: {', '.join(stress.names())}")
     p.add_argument("--out", type=Path, help=f"output folder (default: {stress.DEFAULT_OUT})")
-    p.add_argument("--duration", type=_duration, metavar="S", help="run every scenario for S seconds "
+    p.add_argument("--duration", type=duration_s, metavar="S", help="run every scenario for S seconds "
                    "(default: each its own)")
     p.set_defaults(func=main)
 

@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 
 from fmu_setm import signals
+from fmu_setm.cli.argtypes import duration_s
 from fmu_setm.cli.progress import WIDTH, _is_terminal
 from fmu_setm.cli.table import render, wrap
 from fmu_setm.errors import InputError
@@ -26,16 +27,6 @@ from fmu_setm.errors import InputError
 FLAGS = {"seeds": "--seeds", "zip": "--zip", "workers": "--workers", "scheduler": "--scheduler",
          "keep": "--keep", "out_dir": "--out", "set": "--set", "sweep": "sweep"}
 SHOWN_FAILURES = 5
-
-
-def _duration(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0 s (got {text})")
-    return v
 
 
 def _workers(text: str) -> int:
@@ -65,7 +56,7 @@ def add_parser(sub):
     p.add_argument("--zip", dest="zips", action="append", nargs="?", const="*", metavar="KEY,KEY",
                    help="pair these --set keys value by value instead of crossing them "
                         "(without KEYs: all of them)")
-    p.add_argument("--duration", type=_duration, metavar="S", help="simulate S seconds each (default: the "
+    p.add_argument("--duration", type=duration_s, metavar="S", help="simulate S seconds each (default: the "
                                                                    "scenario's duration_s)")
     p.add_argument("--out", type=Path, metavar="DIR", help="sweep folder (default: sweeps/<scenario>); rerunning the same "
                                             "command into it resumes")

@@ -1,0 +1,17 @@
+"""argparse types the subcommands share: a bad value is argparse's one-line usage error."""
+
+from __future__ import annotations
+
+import argparse
+import math
+
+
+def duration_s(text: str) -> float:
+    """A finite number of seconds > 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"must be > 0 s (got {text})")
+    return v
