@@ -22,16 +22,20 @@ STATE = "state"
 POSITION = "position"
 VELOCITY = "velocity"
 CLOCK = "clock"
+ALARM = "alarm"
 COUNTER_MODULO = 16   # the 4-bit alive counter of every frame
 
-_NAME_RE = re.compile(r"^(ActuatorCmd|VehicleState|PlantPosition|PlantVelocity)_(\d+)$|^(RigClock)$")
+_NAME_RE = re.compile(r"^(ActuatorCmd|VehicleState|PlantPosition|PlantVelocity|IdsAlarm)_(\d+)$"
+                      r"|^(RigClock|RigAlarm)$")
 _KIND_BY_PREFIX = {"ActuatorCmd": ACTUATOR, "VehicleState": STATE, "PlantPosition": POSITION,
-                   "PlantVelocity": VELOCITY, "RigClock": CLOCK}
+                   "PlantVelocity": VELOCITY, "RigClock": CLOCK, "IdsAlarm": ALARM, "RigAlarm": ALARM}
 # Decoded value keys by signal name: SI units in the key, as everywhere else in the project.
 _ACTUATOR_KEYS = (("ForceX", "force_x_n"), ("ForceY", "force_y_n"))
 _STATE_KEYS = (("PosX", "x_wrapped_m"), ("PosY", "y_m"), ("VelX", "vx_mps"), ("VelY", "vy_mps"))
 _CLOCK_KEYS = (("Step", "step"), ("Running", "running"))
-_KEYS = {ACTUATOR: _ACTUATOR_KEYS, STATE: _STATE_KEYS, CLOCK: _CLOCK_KEYS,
+# an alarm's Kind is the code of can_bus.dbc.ALARM_KIND_CODES
+_ALARM_KEYS = (("Kind", "kind_code"), ("Cleared", "cleared"), ("Extended", "extended"), ("AlarmId", "alarm_id"))
+_KEYS = {ACTUATOR: _ACTUATOR_KEYS, STATE: _STATE_KEYS, CLOCK: _CLOCK_KEYS, ALARM: _ALARM_KEYS,
          POSITION: (("PosX", "x_wrapped_m"), ("PosY", "y_m")), VELOCITY: (("VelX", "vx_mps"), ("VelY", "vy_mps"))}
 
 
@@ -168,6 +172,20 @@ class FrameCodec:
     def encode_clock(self, step: int, running: bool, counter: int) -> bytes:
         spec = self._spec(CLOCK, 0)
         return self._encode(spec, {"Step": int(step) & 0xFFFFFFFF, "Running": int(bool(running)),
+                                   "Counter": counter % COUNTER_MODULO, "CRC": 0})
+
+    def encode_alarm(self, vehicle: int, kind_code: int, alarm_id: int, extended: bool, cleared: bool,
+                     counter: int) -> bytes:
+        """The alarm frame of ECU_vehicle (vehicle 0: the rig's) about frame alarm_id."""
+        spec = self._spec(ALARM, vehicle)
+        lo, hi = spec.limits["Kind"]
+        if not lo <= kind_code <= hi:
+            raise ValueError(f"alarm kind code {kind_code} outside {lo}..{hi}")
+        limit = (1 << 29) if extended else (1 << 11)
+        if not 0 <= alarm_id < limit:
+            raise ValueError(f"alarm id 0x{alarm_id:X} is not a {'29' if extended else '11'}-bit id")
+        return self._encode(spec, {"Kind": int(kind_code), "Cleared": int(bool(cleared)),
+                                   "Extended": int(bool(extended)), "AlarmId": int(alarm_id),
                                    "Counter": counter % COUNTER_MODULO, "CRC": 0})
 
     def encode_position(self, vehicle: int, x_m: float, y_m: float, counter: int) -> bytes:

@@ -48,6 +48,12 @@ SENSOR_POSX_RANGE_M = (1 << 32) * SENSOR_POS_SCALE_M
 SENSOR_VEL_SCALE_MPS = 0.00001
 CLOCK_FRAME_ID = 0x7F0
 CLOCK_NAME = "RigClock"
+# Intrusion alarms of a split run (nodes.alarms): the rig's at 0x001, ECU_n's at 0x001 + n,
+# below every other id so that an alarm wins arbitration over the traffic it is about.
+ALARM_BASE_ID = 0x001
+RIG_ALARM_NAME = "RigAlarm"
+# the kinds an alarm frame carries, by their code in its Kind signal (nodes.ids.ALARM_KINDS)
+ALARM_KIND_CODES = ("spoofing", "flooding", "replay", "auth_failure")
 RIG_NODE = "RIG"
 ACTUATOR_LENGTH_BYTES = 6
 STATE_LENGTH_BYTES = 8
@@ -105,6 +111,16 @@ def velocity_frame_id(vehicle: int) -> int:
 
 def state_frame_id(vehicle: int) -> int:
     return STATE_BASE_ID + vehicle
+
+
+def alarm_name(vehicle: int) -> str:
+    """The alarm frame of ECU_vehicle; vehicle 0: the rig's."""
+    return RIG_ALARM_NAME if vehicle == 0 else f"IdsAlarm_{vehicle}"
+
+
+def alarm_frame_id(vehicle: int) -> int:
+    """The id of ECU_vehicle's alarm frame; vehicle 0: the rig's."""
+    return ALARM_BASE_ID + vehicle
 
 
 def _signal(name, start, length, *, scale=1, offset=0, signed=False, minimum, maximum,
@@ -235,9 +251,39 @@ def _clock_message(max_vehicles: int) -> Message:
                    comment="Simulation clock of the HIL rig, once per step before the sensor frames.")
 
 
+def _alarm_message(vehicle: int, max_vehicles: int) -> Message:
+    sender = RIG_NODE if vehicle == 0 else ecu_node(vehicle)
+    receivers = [GATEWAY_NODE, RIG_NODE] + [ecu_node(m) for m in range(1, max_vehicles + 1) if m != vehicle]
+    receivers = [r for r in receivers if r != sender]
+    kinds = ", ".join(f"{code} {kind}" for code, kind in enumerate(ALARM_KIND_CODES))
+    signals = [
+        _signal("Kind", 0, 3, minimum=0, maximum=len(ALARM_KIND_CODES) - 1, receivers=receivers,
+                comment=f"What the sender detected: {kinds}."),
+        _signal("Cleared", 3, 1, minimum=0, maximum=1, receivers=receivers,
+                comment="0 when the episode starts (the first evidence), 1 when it has ended "
+                        "(no evidence for the detector's clear-after time)."),
+        _signal("Extended", 4, 1, minimum=0, maximum=1, receivers=receivers,
+                comment="1 when AlarmId is a 29-bit id."),
+        _signal("AlarmId", 8, 29, minimum=0, maximum=(1 << 29) - 1, receivers=receivers,
+                comment="The frame id the alarm is about (spoofed, flooding, replayed or failing "
+                        "authentication)."),
+        # bits 5..7, 37..39 and 44..55 are spare and sent as zero; the CRC covers them
+        *_counter_and_crc(40, 56, receivers, alarm_name(vehicle)),
+    ]
+    who = "the HIL rig (flooding it saw on the formation bus)" if vehicle == 0 else \
+        f"the controller ECU of vehicle {vehicle} (spoofing of its own ids, replays and " \
+        "authentication failures its receiver saw)"
+    return Message(frame_id=alarm_frame_id(vehicle), name=alarm_name(vehicle), length=8, signals=signals,
+                   senders=[sender],
+                   comment=f"Intrusion alarm of {who}, sent at the start and at the end of an episode "
+                           "in a split run, where no other node can see it: the gateway and the "
+                           "neighbours act on it.")
+
+
 def build_database(max_vehicles: int = DBC_VEHICLES) -> cantools.database.Database:
     """The platoon's CAN database: one ActuatorCmd_n and one VehicleState_n per vehicle,
-    and for a split (HIL) run the rig's PlantPosition_n, PlantVelocity_n and RigClock."""
+    for a split (HIL) run the rig's PlantPosition_n, PlantVelocity_n and RigClock, and the
+    alarm frames of the rig (RigAlarm) and of every ECU (IdsAlarm_n)."""
     if not 1 <= max_vehicles <= MAX_VEHICLES_LIMIT:
         raise ValueError(f"max_vehicles must be in 1..{MAX_VEHICLES_LIMIT}, got {max_vehicles}")
     nodes = [Node(GATEWAY_NODE, comment="Actuator gateway: applies the force commands "
@@ -246,8 +292,9 @@ def build_database(max_vehicles: int = DBC_VEHICLES) -> cantools.database.Databa
               for n in range(1, max_vehicles + 1)]
     nodes.append(Node(RIG_NODE, comment="HIL rig: steps the plant FMUs, sends their sensors "
                                         "and the simulation clock."))
-    messages = [_clock_message(max_vehicles)]
+    messages = [_clock_message(max_vehicles), _alarm_message(0, max_vehicles)]
     for n in range(1, max_vehicles + 1):
+        messages.append(_alarm_message(n, max_vehicles))
         messages.append(_actuator_message(n))
         messages.append(_state_message(n, max_vehicles))
         messages.append(_position_message(n))
@@ -261,8 +308,9 @@ def dbc_text(max_vehicles: int = DBC_VEHICLES) -> str:
 
 
 def is_secured_name(name: str) -> bool:
-    """True for the messages mode secoc carries as secured CAN FD frames."""
-    return name.startswith(("ActuatorCmd_", "VehicleState_"))
+    """True for the messages mode secoc carries as secured CAN FD frames: what an ECU
+    sends (the rig has no key: its frames stay classic)."""
+    return name.startswith(("ActuatorCmd_", "VehicleState_", "IdsAlarm_"))
 
 
 def _secured(message: Message) -> Message:

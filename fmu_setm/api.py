@@ -312,16 +312,27 @@ def _split_buses(sc: Scenario, bus: str, sensor_bus: str | None) -> tuple[dict, 
 
 def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = None, speed: float = 1.0,
         fmu_dir=None, command_timeout_s: float | None = None, start_delay_s: float = 0.2,
-        start_timeout_s: float = 300.0, drop=(), log=None) -> dict:
+        start_timeout_s: float = 300.0, drop=(), log=None, ecu_reports=None, report_wait_s: float = 30.0) -> dict:
     """The plant side of a split run (see fmu_setm.sim.rig); writes summary.json and bus.log
-    like run() and returns the summary."""
-    from .sim.rig import run_rig
+    like run() and returns the summary. ecu_reports: a folder the ECUs write their
+    reports to (ecu(..., report=FOLDER/ecu_N.json)): after the run the rig waits up to
+    report_wait_s for them and their alarms, degraded neighbours and counts join the
+    summary; without it the summary has the ECUs' alarms as their alarm frames said."""
+    from .sim.rig import reports_from_folder, run_rig
     sc = scenario_with(scenario)
     check_realtime(speed)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "rig"
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
+    if ecu_reports is not None and not Path(ecu_reports).is_dir():
+        raise InputError("--ecu-reports", f"no folder {ecu_reports}; create it and give the ECUs "
+                                          f"--report {Path(ecu_reports) / 'ecu_N.json'}")
+    if not (math.isfinite(report_wait_s) and report_wait_s >= 0):
+        raise InputError("--report-wait", f"must be a finite number of seconds >= 0 (got {report_wait_s})")
     _prepare(out)
     kw = {"log": log} if log is not None else {}
+    if ecu_reports is not None:
+        kw["ecu_reports"] = reports_from_folder(Path(ecu_reports), len(sc.vehicles), wait_s=report_wait_s,
+                                                **({"log": log} if log is not None else {}))
     result = run_rig(sc, out, bus=bus_cfg, sensor_bus=sensor_cfg, speed=speed,
                      fmu_dir=_plant_fmu_dir(fmu_dir, out),
                      command_timeout_s=command_timeout_s, start_delay_s=start_delay_s,

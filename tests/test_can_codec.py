@@ -55,8 +55,9 @@ def test_dbc_main_writes_the_committed_file(tmp_path):
 
 def test_dbc_loads_and_is_consistent():
     db = cantools.database.load_file(str(DBC_PATH))
-    # per vehicle a command, a state broadcast and the rig's two sensor frames; one clock
-    assert len(db.messages) == 4 * MAX_VEHICLES + 1
+    # per vehicle a command, a state broadcast, the rig's two sensor frames and its ECU's
+    # alarm frame; the rig's clock and alarm frame
+    assert len(db.messages) == 5 * MAX_VEHICLES + 2
     ids = [m.frame_id for m in db.messages]
     assert len(set(ids)) == len(ids)
     assert {n.name for n in db.nodes} == {"GW", "RIG"} | {f"ECU_{n}" for n in range(1, MAX_VEHICLES + 1)}
@@ -93,13 +94,45 @@ def test_message_layouts():
     assert sum(s.length for s in st.signals) == 64
     assert sorted(st.get_signal_by_name("PosX").receivers) == ["ECU_1", "ECU_2", "ECU_4"]
 
+    alarm = db.get_message_by_name("IdsAlarm_3")
+    assert (alarm.frame_id, alarm.length, alarm.senders) == (0x004, 8, ["ECU_3"])
+    layout = {s.name: (s.start, s.length) for s in alarm.signals}
+    assert layout == {"Kind": (0, 3), "Cleared": (3, 1), "Extended": (4, 1), "AlarmId": (8, 29),
+                      "Counter": (40, 4), "CRC": (56, 8)}
+    assert sorted(alarm.get_signal_by_name("Kind").receivers) == ["ECU_1", "ECU_2", "ECU_4", "GW", "RIG"]
+    rig = db.get_message_by_name("RigAlarm")
+    assert (rig.frame_id, rig.senders) == (0x001, ["RIG"])
+    # an alarm wins arbitration over every frame it can be about
+    others = [m.frame_id for m in db.messages if not m.name.endswith("Alarm") and "Alarm_" not in m.name]
+    assert max(m.frame_id for m in db.messages if "Alarm" in m.name) < min(others)
+
+
+def test_alarm_frames_round_trip_and_cantools_reads_them(codec):
+    from can_bus.dbc import ALARM_KIND_CODES
+    db = cantools.database.load_file(str(DBC_PATH))
+    for vehicle, code, fid, ext, cleared in ((2, 0, 0x082, False, False), (0, 1, 0x000, False, True),
+                                             (MAX_VEHICLES, 3, 0x18DAF110, True, False)):
+        data = codec.encode_alarm(vehicle, code, fid, ext, cleared, 17)
+        frame_id = 0x001 + vehicle
+        dec = codec.decode(frame_id, data)
+        assert dec.kind == "alarm" and dec.vehicle == vehicle and dec.crc_ok and dec.counter == 1
+        assert dec.values == {"kind_code": code, "cleared": cleared, "extended": ext, "alarm_id": fid}
+        # the committed DBC, read by cantools alone, says the same
+        sig = db.get_message_by_frame_id(frame_id).decode(data)
+        assert (sig["Kind"], sig["AlarmId"], sig["Cleared"], sig["Extended"]) == (code, fid, cleared, ext)
+        assert ALARM_KIND_CODES[code] in ("spoofing", "flooding", "replay", "auth_failure")
+    with pytest.raises(ValueError):
+        codec.encode_alarm(1, 4, 0x082, False, False, 0)          # no such kind
+    with pytest.raises(ValueError):
+        codec.encode_alarm(1, 0, 0x800, False, False, 0)          # not an 11-bit id
+
 
 def test_build_database_bounds():
     with pytest.raises(ValueError):
         build_database(0)
     with pytest.raises(ValueError):
         build_database(128)
-    assert len(build_database(127).messages) == 4 * 127 + 1
+    assert len(build_database(127).messages) == 5 * 127 + 2
 
 
 # --- encode / decode -------------------------------------------------------------------

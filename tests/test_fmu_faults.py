@@ -6,6 +6,12 @@ plant FMUs' outputs."""
 
 import dataclasses
 import json
+import os
+import re
+import stat
+import subprocess
+import sys
+import zipfile
 
 import can
 import numpy as np
@@ -14,8 +20,12 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from can_bus import fmi_frames
+from can_bus.keys import load_keys, sending_nodes
 from fmu_setm import api
-from fmu_setm.fmi.export import export
+from fmu_setm.errors import SimulationError
+from fmu_setm.fmi.build import KEY_RESOURCE, carries_keys
+from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU, export
+from fmu_setm.fmi.host import ExtractedFmu
 from fmu_setm.fmi.master import simulate_system
 from fmu_setm.fmi.system import BUS_COMPONENT
 from fmu_setm.scenario import load_scenario, scenario_text
@@ -198,3 +208,267 @@ def test_attacks_in_the_exported_system_are_the_in_process_runs(name, tmp_path):
         spoofed = {a["vehicle"] for a in report["alarms"] if a["kind"] == "spoofing"}
         assert {j for _, j in told} == spoofed
         assert all((result[f"ECU_{i}.degraded"].astype(int) >> (j - 1) & 1).any() for i, j in told)
+
+
+# ---- every other campaign through the exported system -----------------------------------
+
+def _scenario_file(folder, name, duration_s, edits=()):
+    """The built-in campaign `name` as a TOML file in folder, cut to duration_s (the
+    attack and what it leads to, no more), with the (old, new) text edits."""
+    text, _ = scenario_text(name)
+    for old, new in edits:
+        assert old in text, old
+        text = text.replace(old, new, 1)
+    text, n = re.subn(r"^duration_s = .*$", f"duration_s = {duration_s!r}  # shortened", text, count=1,
+                      flags=re.M)
+    assert n == 1
+    path = folder / f"{name}.toml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+# campaign -> (the built-in it is, its duration [s], text edits, the (kind, node) of its
+# alarms, the vehicles whose actuators enter their safe state); each duration is the
+# shortest that covers the attack's first alarms and the safe states it leads to
+_REPLAY_STATE = [('name = "fault-replay-secoc"', 'name = "replay-state-secoc"'),
+                 ('frame = "ActuatorCmd_2"', 'frame = "VehicleState_2"')]
+CAMPAIGNS = {
+    # ActuatorCmd_2 replayed from 5.4 s: ECU_2's own-id check; under E2E alone the
+    # gateway distrusts the id and AV2 brakes in its safe state from 6.0 s
+    "fault-replay": ("fault-replay", 7.0, (), {("spoofing", "ECU_2")}, {"AV2"}),
+    # a forged ActuatorCmd_3 from 0 s: AV3's safe state at 1.0 s
+    "fault-wrong-counter": ("fault-wrong-counter", 2.0, (), {("spoofing", "ECU_3")}, {"AV3"}),
+    # half of the frames lost at every receiver: no alarm, the first safe states at 6.4 s
+    # and 6.9 s (AV3, AV1) and their ends
+    "fault-loss50": ("fault-loss50", 7.5, (), set(), {"AV1", "AV3"}),
+    # forged VehicleState_1 and _2 from 10 s: the ECUs' own-id checks, and the receivers
+    # of ECU_1 and ECU_2 refuse each other's forged state (auth_failure: raised inside
+    # the ECU FMUs, listed by the bus's detector)
+    "fault-spoof-state-secoc": ("fault-spoof-state-secoc", 10.5, (),
+                                {("spoofing", "ECU_1"), ("spoofing", "ECU_2"),
+                                 ("auth_failure", "ECU_1"), ("auth_failure", "ECU_2")}, set()),
+    # the gateway refuses the replayed commands (its receiver's replay alarm)
+    "fault-replay-secoc": ("fault-replay-secoc", 6.0, (), {("spoofing", "ECU_2"), ("replay", "GW")}, set()),
+    # the gateway refuses the forged commands (auth_failure)
+    "fault-wrong-counter-secoc": ("fault-wrong-counter-secoc", 2.0, (),
+                                  {("spoofing", "ECU_3"), ("auth_failure", "GW")}, set()),
+    # fault-replay-secoc at VehicleState_2: the replay alarm is raised by an ECU's
+    # receiver (ECU_1's, the first to hear one), not the gateway's
+    "replay-state-secoc": ("fault-replay-secoc", 6.0, _REPLAY_STATE,
+                           {("spoofing", "ECU_2"), ("replay", "ECU_1")}, set()),
+}
+_SHORT = {"fault-wrong-counter", "fault-wrong-counter-secoc"}
+
+
+@dataclasses.dataclass
+class Campaign:
+    name: str
+    sc: object
+    result: object          # the exported system's SystemResult
+    fmu_log: list           # its bus.log lines
+    report: dict            # the bus FMU's JSON report
+    summary: dict           # the in-process run's summary.json
+    log: list               # the in-process bus.log lines
+    safe: list              # the report's safe states with vehicle names, as summary.json has them
+
+    @property
+    def secured(self) -> bool:
+        return self.sc.security.mode == "secoc"
+
+
+def _campaign_params():
+    out = []
+    for name in CAMPAIGNS:
+        # one group per campaign: with --dist loadgroup its system is run by one worker
+        marks = [pytest.mark.xdist_group(name=f"fmu-{name}")]
+        if name not in _SHORT:
+            marks.append(pytest.mark.slow)
+        out.append(pytest.param(name, marks=marks, id=name))
+    return out
+
+
+@pytest.fixture(scope="module", params=_campaign_params())
+def campaign(request, tmp_path_factory):
+    """One campaign, exported and run through the FMUs and run in process, shared by
+    the assertions below."""
+    name = request.param
+    base, duration_s, edits, _, _ = CAMPAIGNS[name]
+    folder = tmp_path_factory.mktemp(name)
+    path = _scenario_file(folder, base, duration_s, edits)
+    sc = load_scenario(str(path))
+    result, fmu_log, report = _exported_run(path, folder)
+    s, log = _in_process(sc, folder)
+    names = [v.name for v in sc.vehicles]
+    safe = [{"t_s": e["t_s"], "vehicle": names[e["vehicle"] - 1], "entered": e["entered"]}
+            for e in report["safe_states"]]
+    return Campaign(name, sc, result, fmu_log, report, s, log, safe)
+
+
+def test_a_campaign_in_the_exported_system_puts_the_in_process_frames_on_the_bus(campaign):
+    assert len(campaign.fmu_log) > 1000 * campaign.sc.duration_s / 10
+    assert campaign.fmu_log == campaign.log
+    if campaign.secured:
+        # every ActuatorCmd and VehicleState a 16-byte CAN FD frame with bit rate switch
+        assert any("##1" in line for line in campaign.fmu_log)
+
+
+def test_a_campaign_in_the_exported_system_raises_the_in_process_alarms(campaign):
+    """The bus FMU's report lists the alarms of the in-process run, in its order, with
+    the nodes that raised them: the rate monitor, the own-id checks and the gateway's
+    receiver inside the bus, and the receivers inside the ECU FMUs."""
+    report, s = campaign.report, campaign.summary
+    assert report["alarms"] == s["security"]["alarms"]
+    assert {(a["kind"], a["node"]) for a in report["alarms"]} == CAMPAIGNS[campaign.name][3]
+    assert campaign.result[f"{BUS_COMPONENT}.alarms"][-1] == len(report["alarms"])
+
+
+def test_every_frame_a_receiver_refused_with_an_alarm_is_counted_as_in_process(campaign):
+    """The ECUs' receivers inside their FMUs and the gateway's inside the bus refused
+    as many frames as replayed or not authentic as the in-process run's receivers; an
+    ECU whose receiver raised an alarm counts it in its own `alarms` output too."""
+    r, sec = campaign.result, campaign.summary["security"]
+    n = len(campaign.sc.vehicles)
+    by_ecu = {f"ECU_{i}": int(r[f"ECU_{i}.rx_alarm_events"][-1]) for i in range(1, n + 1)}
+    gw = campaign.report["protection_stats"]["GW"]
+    refused = sum(by_ecu.values()) + int(gw.get("auth_failures", 0) or 0) + int(gw.get("replays", 0) or 0)
+    assert refused == sec["auth_failures"] + sec["replays"]
+    for a in campaign.report["alarms"]:
+        if a["kind"] in ("replay", "auth_failure") and a["node"] != "GW":
+            assert by_ecu[a["node"]] > 0 and r[f"{a['node']}.alarms"][-1] > 0
+    if not campaign.secured:
+        assert refused == 0   # E2E raises no receiver alarm
+
+
+def test_a_campaign_in_the_exported_system_enters_the_in_process_safe_states(campaign):
+    assert campaign.safe == campaign.summary["security"]["safe_states"]
+    assert {e["vehicle"] for e in campaign.safe if e["entered"]} == CAMPAIGNS[campaign.name][4]
+
+
+def test_a_campaign_in_the_exported_system_keeps_the_in_process_bounds(campaign):
+    """As many samples with a bound broken (from the plant FMUs' outputs) as in process;
+    none under SecOC, none with half the frames lost."""
+    violations, _ = _violations(campaign.result, campaign.sc)
+    assert violations == campaign.summary["constraints"]["violations"]
+    if campaign.secured or campaign.name == "fault-loss50":
+        assert violations == 0
+
+
+# ---- a key file carried in the FMUs' resources ------------------------------------------
+
+def _cli(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "fmu_setm", *map(str, args)], capture_output=True, text=True,
+                          timeout=600, cwd=cwd)
+
+
+# the tests that share `keyed`: one worker runs them all (pytest-xdist --dist loadgroup)
+_KEYED = pytest.mark.xdist_group(name="fmu-keyed")
+
+
+@pytest.fixture(scope="module")
+def keyed(tmp_path_factory):
+    """A SecOC campaign with a generated key file (relative to the working directory,
+    as the in-process run reads it), exported and run in process; then the key file is
+    deleted and the exported system run from another working directory."""
+    d = tmp_path_factory.mktemp("keyed")
+    (d / "secret").mkdir()
+    out = {"gen": _cli("keys", "generate", "fault-wrong-counter-secoc", "--out", "secret/keys.json", cwd=d)}
+    assert out["gen"].returncode == 0, out["gen"].stderr
+    ring = load_keys(d / "secret" / "keys.json", sending_nodes(4))
+    _scenario_file(d, "fault-wrong-counter-secoc", 1.0,
+                   [("[security]\n", '[security]\nkey_file = "secret/keys.json"\n')])
+    out["export"] = _cli("export", "fault-wrong-counter-secoc.toml", "--out", "out", "--no-cross-check", cwd=d)
+    assert out["export"].returncode == 0, out["export"].stderr
+    out["run"] = _cli("run", "fault-wrong-counter-secoc.toml", "--out", "inproc", "--no-figures", cwd=d)
+    assert out["run"].returncode == 0, out["run"].stderr
+    (d / "secret" / "keys.json").unlink()
+    (d / "elsewhere").mkdir()
+    out["cosim"] = _cli("cosim", d / "out" / "fault-wrong-counter-secoc.ssp", "--log", "bus.log", cwd=d / "elsewhere")
+    return d, ring, out
+
+
+@_KEYED
+def test_the_exported_system_runs_without_its_key_file_from_any_folder(keyed):
+    """The ECU and bus FMUs verify and sign with the copy of the key file in their
+    resources: with the original deleted and another working directory the system puts
+    the in-process run's frames on the bus and raises its alarms."""
+    d, _, out = keyed
+    assert out["cosim"].returncode == 0, out["cosim"].stderr
+    fmu_log = (d / "elsewhere" / "bus.log").read_text()
+    assert fmu_log == (d / "inproc" / "bus.log").read_text()
+    assert "##1" in fmu_log
+    report = json.loads((d / "elsewhere" / "bus.security.json").read_text())
+    summary = json.loads((d / "inproc" / "summary.json").read_text())
+    assert report["alarms"] == summary["security"]["alarms"]
+    assert {(a["kind"], a["node"]) for a in report["alarms"]} == {("spoofing", "ECU_3"), ("auth_failure", "GW")}
+    assert report["protection_stats"]["GW"]["auth_failures"] > 100
+
+
+@_KEYED
+def test_only_the_fmus_that_need_keys_carry_them_readable_by_their_owner_only(keyed):
+    d, ring, _ = keyed
+    out = d / "out"
+    assert carries_keys(out / ECU_FMU) and carries_keys(out / BUS_FMU) and not carries_keys(out / PLANT_FMU)
+    for name in (ECU_FMU, BUS_FMU, "fault-wrong-counter-secoc.ssp"):
+        assert stat.S_IMODE((out / name).stat().st_mode) == 0o600, name
+    for name in (ECU_FMU, BUS_FMU):
+        with zipfile.ZipFile(out / name) as z:
+            info = z.getinfo(f"resources/{KEY_RESOURCE}")
+            assert stat.S_IMODE(info.external_attr >> 16) == 0o600
+            assert json.loads(z.read(info))["keys"] == {node: key.hex() for node, key in ring.items()}
+        with ExtractedFmu(out / name) as fmu:
+            # unzipped as the zip records it
+            key = os.path.join(fmu.unzipdir, "resources", KEY_RESOURCE)
+            assert stat.S_IMODE(os.stat(key).st_mode) == 0o600
+
+
+def _key_texts(ring):
+    for key in ring.values():
+        yield key.hex()
+        yield key.hex().upper()
+
+
+@_KEYED
+def test_no_key_appears_in_what_the_runs_print_log_or_write(keyed):
+    d, ring, out = keyed
+    texts = [p.stdout + p.stderr for p in out.values()]
+    blobs = [p.read_bytes() for folder in (d / "inproc", d / "elsewhere") for p in folder.iterdir() if p.is_file()]
+    blobs.append((d / "out" / "OspSystemStructure.xml").read_bytes())
+    with zipfile.ZipFile(d / "out" / "fault-wrong-counter-secoc.ssp") as z:
+        blobs.append(z.read("SystemStructure.ssd"))
+    for name in (ECU_FMU, BUS_FMU):
+        with zipfile.ZipFile(d / "out" / name) as z:
+            # everything in the FMU but the key file itself: model description, scenario, scripts
+            blobs += [z.read(n) for n in z.namelist() if n != f"resources/{KEY_RESOURCE}"]
+    assert len(blobs) > 10 and any(b"auth_failure" in b for b in blobs)
+    for secret in _key_texts(ring):
+        assert all(secret not in text for text in texts)
+        assert all(secret.encode() not in blob for blob in blobs)
+    for key in ring.values():
+        assert all(key not in blob for blob in blobs)
+
+
+@_KEYED
+def test_an_fmu_without_its_key_file_refuses_to_initialise_in_one_line(keyed):
+    """An FMU whose resources lost the key file does not fall back on the working
+    directory: it refuses initialisation, saying what is missing and no key."""
+    d, ring, _ = keyed
+    for name, start in ((ECU_FMU, {"vehicle": 1}), (BUS_FMU, {"log_path": ""})):
+        with ExtractedFmu(d / "out" / name) as fmu:
+            os.remove(os.path.join(fmu.unzipdir, "resources", KEY_RESOURCE))
+            inst = fmu.instance("probe")
+            try:
+                with pytest.raises(SimulationError, match="carries no key file") as info:
+                    inst.start(start, 0.0, 1.0)
+            finally:
+                inst.close()
+        assert len(str(info.value).splitlines()) == 1
+        assert all(secret not in str(info.value) for secret in _key_texts(ring))
+
+
+def test_export_refuses_a_missing_key_file_in_one_line(tmp_path):
+    _scenario_file(tmp_path, "fault-replay-secoc", 1.0, [("[security]\n", '[security]\nkey_file = "nokeys.json"\n')])
+    proc = _cli("export", "fault-replay-secoc.toml", "--out", "out", cwd=tmp_path)
+    assert proc.returncode == 2
+    assert "security.key_file" in proc.stderr and "nokeys.json" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    assert not (tmp_path / "out" / ECU_FMU).exists()

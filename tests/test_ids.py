@@ -74,8 +74,8 @@ class Ecu2:
 
 
 def test_own_ids():
-    assert own_ids("ECU_3", 4) == {0x083, 0x103}
-    assert 0x7F0 in own_ids("RIG", 4) and 0x184 in own_ids("RIG", 4)
+    assert own_ids("ECU_3", 4) == {0x083, 0x103, 0x004}          # command, state, alarm frame
+    assert {0x7F0, 0x184, 0x001} <= own_ids("RIG", 4)
     assert own_ids("GW", 4) == frozenset() and own_ids("monitor", 4) == frozenset()
 
 
@@ -240,3 +240,71 @@ def test_detector_from_scenario_uses_the_security_section():
     ids = detector_from_scenario(sc)
     assert ids.max_rate_hz == sc.security.max_rate_hz
     assert ids.expected_rate_hz[actuator_frame_id(4)] == pytest.approx(1.0 / sc.step_s)
+
+
+def test_alarm_frames_carry_an_episode_to_a_listener_that_acts_on_it():
+    """nodes.alarms: a detector's episode goes out as two frames (start, end) and a
+    listener on another node raises and clears the same alarm, which its policy acts
+    on; a frame with a bad CRC, an undecodable kind and the listener's own alarm id are
+    not taken; a repeated start is one episode."""
+    import can
+    from can_bus.codec import FrameCodec
+    from can_bus.protection import make_protection
+    from fmu_setm.nodes.alarms import AlarmListener, AlarmSender
+
+    class Wire:
+        def __init__(self):
+            self.sent = []
+
+        def send(self, msg, timeout=None):
+            self.sent.append(msg)
+
+    class Neighbour:
+        vehicle, neighbour_ids = 3, [2, 4]
+
+        def __init__(self):
+            self.calls = []
+
+        def distrust(self, j, t_s, reason):
+            self.calls.append(("distrust", j, t_s, reason))
+
+        def trust(self, j, t_s):
+            self.calls.append(("trust", j, t_s))
+
+    codec, prot = FrameCodec(), make_protection("e2e")
+    wire = Wire()
+    tx = AlarmSender(wire, prot.sender("ECU_2"), codec, 2)
+    alarm = {"t_s": 1.5, "id": "0x102", "kind": "spoofing", "node": "ECU_2", "vehicle": 2}
+    tx.raised(alarm)
+    tx.raised(alarm)                                        # the same episode, sent again
+    tx.cleared(alarm, 2.75)
+    assert [m.arbitration_id for m in wire.sent] == [0x003] * 3 and tx.sent == 3
+    ecu3 = Neighbour()
+    policy = DegradationPolicy([ecu3], None, codec=codec)
+    det = IntrusionDetector(4, step_s=STEP_S)
+    rx = AlarmListener(prot.receiver(), codec, "ECU_3", vehicle_of=det.vehicle_of, own_vehicle=3,
+                       on_alarm=policy.on_alarm, on_clear=policy.on_clear)
+    bad = can.Message(arbitration_id=0x003, data=bytes(wire.sent[0].data[:-1]) + b"\x00", is_extended_id=False)
+    own = can.Message(arbitration_id=0x004, data=codec.encode_alarm(3, 0, 0x103, False, False, 0),
+                      is_extended_id=False)
+    for t, msg in ((1.6, bad), (1.6, own), (1.7, wire.sent[0]), (1.8, wire.sent[1]), (2.8, wire.sent[2])):
+        rx.on_frame(msg, t)
+    assert [(a["node"], a["id"], a["kind"], a["vehicle"], a["t_s"]) for a in rx.alarms] == \
+        [("ECU_2", "0x102", "spoofing", 2, 1.7)]
+    assert ecu3.calls == [("distrust", 2, 1.7, "spoofing of 0x102"), ("trust", 2, 2.8)]
+    assert rx.stats() == {"heard": 1, "cleared": 1, "ignored": 1}
+
+
+def test_an_alarm_the_bus_refuses_is_counted_not_raised():
+    import can
+    from can_bus.codec import FrameCodec
+    from can_bus.protection import make_protection
+    from fmu_setm.nodes.alarms import AlarmSender
+
+    class Full:
+        def send(self, msg, timeout=None):
+            raise can.CanOperationError("transmit buffer full")
+
+    tx = AlarmSender(Full(), make_protection("e2e").sender("RIG"), FrameCodec(), 0)
+    tx.raised({"t_s": 1.0, "id": "0x000", "kind": "flooding", "node": "rig", "vehicle": None})
+    assert (tx.sent, tx.refused) == (0, 1)

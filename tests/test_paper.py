@@ -47,6 +47,17 @@ def test_log_holds_every_counted_frame(paper):
     assert n == s["bus"]["frames"] == sum(v["frames_sent"] for v in s["vehicles"])
 
 
+def test_the_bus_log_is_the_recorded_one(paper):
+    """Speed-ups change no result: the paper scenario's bus.log (every frame, its time and
+    bytes) hashes to the value recorded in tests/data/paper_bus_log.sha256. Update that
+    file only in a commit that says which behaviour changed and why."""
+    import hashlib
+    from pathlib import Path
+    out, _ = paper
+    recorded = (Path(__file__).parent / "data" / "paper_bus_log.sha256").read_text().split()[0]
+    assert hashlib.sha256((out / "bus.log").read_bytes()).hexdigest() == recorded
+
+
 def test_no_neighbour_is_taken_for_dead_and_the_weights_stay_in_their_ball(paper):
     _, s = paper
     assert s["bus"]["neighbour_silences"] == []

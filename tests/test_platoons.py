@@ -237,7 +237,7 @@ def test_the_cap_is_what_the_dbc_defines():
     assert MAX_VEHICLES == DBC_VEHICLES == 64
     db = build_database(MAX_VEHICLES_LIMIT)
     ids = [m.frame_id for m in db.messages]
-    assert len(ids) == len(set(ids)) == 4 * MAX_VEHICLES_LIMIT + 1   # disjoint up to n = 127
+    assert len(ids) == len(set(ids)) == 5 * MAX_VEHICLES_LIMIT + 2   # disjoint up to n = 127
 
 
 def test_platoon32_and_platoon64_load_and_are_listed():

@@ -10,6 +10,7 @@ import random
 import stat
 import subprocess
 import sys
+from pathlib import Path
 
 import can
 import cantools
@@ -455,6 +456,30 @@ def test_scenario_key_file_relative_to_the_scenario_folder(tmp_path):
     assert dict(scenario_keys(3, "k.json", 1, base_dir=tmp_path)) == dict(ring)
     with pytest.raises(ValueError, match="no key for ECU_4"):
         scenario_keys(4, "k.json", 1, base_dir=tmp_path)
+
+
+def test_a_scenario_files_relative_key_file_is_found_from_any_working_directory(tmp_path, monkeypatch):
+    """What `fmu-setm keys generate` promises: a relative key_file is read from the
+    scenario file's folder, not from wherever the command runs."""
+    from fmu_setm.nodes.security import protection_of
+    from fmu_setm.scenario import load_scenario, scenario_text
+    folder, elsewhere = tmp_path / "study", tmp_path / "elsewhere"
+    folder.mkdir(), elsewhere.mkdir()
+    ring = generate_keys(sending_nodes(4))
+    write_keys(ring, folder / "keys.json")
+    text, _ = scenario_text("paper")
+    (folder / "sc.toml").write_text(text + '\n[security]\nmode = "secoc"\nkey_file = "keys.json"\n')
+    monkeypatch.chdir(elsewhere)
+    sc = load_scenario(Path("..") / "study" / "sc.toml")
+    assert Path(sc.security.key_file) == (folder / "keys.json").resolve()
+    tx = protection_of(sc).sender("ECU_1")
+    msg = tx.message(0x081, CODEC.encode_actuator(1, 10.0, 0.0, 0), 0.0)
+    # signed with the file's key: a receiver of that ring verifies it, one of other keys not
+    assert make_protection("secoc", keys=ring).receiver().receive(msg, 0.0) is not None
+    other = generate_keys(sending_nodes(4))
+    assert make_protection("secoc", keys=other).receiver().receive(msg, 0.0) is None
+    # a built-in scenario's key_file stays as written (none of them names one)
+    assert load_scenario("fault-forge-cmd-secoc").security.key_file == ""
 
 
 def test_cli_keys_generate(tmp_path):

@@ -47,12 +47,14 @@ def scenario(duration_s: float, faults, mode: str = "e2e"):
                                security=dataclasses.replace(sc.security, mode=mode))
 
 
-def split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api: bool = True) -> Split:
+def split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api: bool = True, reports: bool = True) -> Split:
     """The split on virtual buses, the ECUs as threads. via_api: through api.rig (its
     summary); else run_rig itself, the summary's security section from its RunResult
     (results.summary.security_summary) and the violations from violation_mask: the
     whole summary of a SecOC run on a bus other than simbus cannot be made yet
-    (bus_statistics counts its 16-byte FD frames as classic ones and refuses them)."""
+    (bus_statistics counts its 16-byte FD frames as classic ones and refuses them).
+    reports: hand the ECUs' reports to the rig (else it knows only what it heard);
+    "folder": as `fmu-setm rig --ecu-reports DIR` does, the ECUs writing DIR/ecu_N.json."""
     from fmu_setm.results.summary import security_summary, violation_mask
     from fmu_setm.sim import rig as rig_module
     from fmu_setm.sim.buses import bus_settings
@@ -64,12 +66,18 @@ def split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api: bool = True) -> Split
     logs = {v: io.StringIO() for v in VEHICLES}
     results = {}
 
+    folder = tmp_path / "reports"
+    folder.mkdir()
+
     def ecu(v):
-        results[v] = api.ecu(sc, v, bus=bus, sensor_bus=sensors, log=logs[v])
+        report = folder / f"ecu_{v}.json" if reports == "folder" else None
+        results[v] = api.ecu(sc, v, bus=bus, sensor_bus=sensors, log=logs[v], report=report)
 
     threads = [threading.Thread(target=ecu, args=(v,), daemon=True) for v in VEHICLES]
 
-    def reports():
+    with_ecu_reports = reports is True
+
+    def reports_of_ecus():
         # called by the rig once its clock has stopped: the ECUs end on its stop frame
         for t in threads:
             t.join(60)
@@ -78,7 +86,8 @@ def split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api: bool = True) -> Split
     run_rig, kept = rig_module.run_rig, {}
 
     def with_reports(*args, **kwargs):
-        kwargs.setdefault("ecu_reports", reports)
+        if with_ecu_reports:
+            kwargs.setdefault("ecu_reports", reports_of_ecus)
         kept["result"] = run_rig(*args, **kwargs)
         return kept["result"]
 
@@ -89,7 +98,8 @@ def split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api: bool = True) -> Split
         rig_log = io.StringIO()
         if via_api:
             s = api.rig(sc, tmp_path, bus=bus, sensor_bus=sensors, speed=0.5, fmu_dir=fmu_dir, log=rig_log,
-                        command_timeout_s=sc.bus.command_timeout_s)
+                        command_timeout_s=sc.bus.command_timeout_s,
+                        ecu_reports=folder if reports == "folder" else None)
         else:
             r = rig_module.run_rig(sc, tmp_path, bus=bus_settings(sc, ("virtual", f"fm-{tag}")),
                                    sensor_bus=bus_settings(sc, ("virtual", f"sens-{tag}")), speed=0.5,
@@ -115,7 +125,8 @@ def test_a_silent_ecu_sends_its_vehicle_to_the_safe_state_at_the_rig(tmp_path, f
     after that, and AV2 and AV4 (its ring neighbours) drop it one state timeout after."""
     from_s = 2.0
     sc = scenario(4.0, [FaultConfig(kind="silent", vehicle=3, from_s=from_s)])
-    run = split_run(tmp_path, fmu_dir, monkeypatch, sc)
+    # the ECUs' reports through a folder, as fmu-setm ecu --report / rig --ecu-reports
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc, reports="folder")
     s, r3 = run.summary, run.ecus[3]
     heartbeat_s, timeout_s = sc.trigger.max_silence_s, sc.bus.command_timeout_s
     for v in VEHICLES:
@@ -242,4 +253,93 @@ def test_a_flooding_node_is_flagged_by_the_rig_and_the_bounds_hold(tmp_path, fmu
     alarms = [a for a in s["security"]["alarms"] if a["kind"] == "flooding"]
     assert [a["id"] for a in alarms] == ["0x000"], run.rig_log
     assert from_s <= alarms[0]["t_s"] <= from_s + 0.2
+    assert s["constraints"]["violations"] == 0
+
+
+def alarm_frames(run, vehicle: int):
+    """The alarm frames (nodes.alarms) vehicle's node put on the bus (0: the rig's), decoded:
+    [(kind, about id, cleared), ...] in order."""
+    from can_bus.codec import FrameCodec
+    from can_bus.dbc import ALARM_KIND_CODES, alarm_frame_id
+    codec, rx = FrameCodec(), protection_of(run.sc).receiver()
+    out = []
+    for m in run.on_bus.get(alarm_frame_id(vehicle), []):
+        dec = rx.receive(m, 0.0)
+        assert dec is not None and dec.kind == "alarm", m
+        v = dec.values
+        out.append((ALARM_KIND_CODES[int(v["kind_code"])], int(v["alarm_id"]), bool(v["cleared"])))
+    return out
+
+
+def test_forged_commands_under_e2e_reach_the_rig_as_the_victims_alarm_frame(tmp_path, fmu_dir, monkeypatch):
+    """Without authentication only ECU_2 can tell a forged ActuatorCmd_2 (public CRC, the
+    attacker's own counter) from its own: it sends its spoofing alarm as an IdsAlarm_2
+    frame, on which the rig's gateway ignores every ActuatorCmd_2 (AV2 goes to its safe
+    state one command timeout after its last accepted command) and ECU_1 and ECU_3, its
+    neighbours, distrust vehicle 2 and keep the spacing from their own sensors. The
+    in-process run's reaction, over the bus; here without ECU reports: the rig's summary
+    lists ECU_2's alarm as it heard it."""
+    from_s = 1.5
+    sc = scenario(3.5, [FaultConfig(kind="forge", frame="ActuatorCmd_2", from_s=from_s, rate_hz=1000.0,
+                                    force_x_n=-2000.0, force_y_n=0.0, with_keys=False)])
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc, reports=False)
+    s, sec = run.summary, run.summary["security"]
+    fid = actuator_frame_id(2)
+    # ECU_2 raised it, and said so on the bus: one episode, about its own command id
+    [spoof] = [a for a in run.ecus[2]["alarms"] if a["kind"] == "spoofing"]
+    assert (spoof["id"], spoof["node"]) == ("0x082", "ECU_2") and abs(spoof["t_s"] - from_s) < 0.25
+    assert alarm_frames(run, 2)[0] == ("spoofing", fid, False), run.logs[2]
+    assert run.ecus[2]["alarm_frames"]["sent"] == len(alarm_frames(run, 2))
+    # the rig heard it (no report was handed over) and its gateway distrusts vehicle 2
+    [heard] = [a for a in sec["alarms"] if a["node"] == "ECU_2" and a["kind"] == "spoofing"]
+    assert heard["id"] == "0x082" and heard["vehicle"] == 2 and heard["t_s"] >= from_s
+    assert "ECU_2 reports a spoofing alarm on 0x082" in run.rig_log
+    gw = s["bus"]["gateway"]
+    assert gw["ignored_distrusted"] > 500, gw        # the forger's 1 kHz for the rest of the run
+    entered = [c for c in sec["safe_states"] if c["vehicle"] == "AV2" and c["entered"]]
+    assert entered and heard["t_s"] < entered[0]["t_s"] <= heard["t_s"] + sc.bus.command_timeout_s + 0.05
+    # ECU_2's neighbours heard the frame and distrust it; the others have no reason to
+    for v in (1, 3):
+        assert [(a["node"], a["id"], a["kind"]) for a in run.ecus[v]["alarms_heard"]] == \
+            [("ECU_2", "0x082", "spoofing")], run.logs[v]
+        assert [d["neighbour"] for d in run.ecus[v]["distrusts"]] == [2], run.logs[v]
+    assert run.ecus[4]["distrusts"] == []
+    assert s["constraints"]["violations"] == 0
+
+
+def test_spoofed_states_under_e2e_are_distrusted_by_the_neighbours_over_the_bus(tmp_path, fmu_dir, monkeypatch):
+    """The attacker spoofs VehicleState_3 (its true state moved 3 m ahead) from 1.5 s: ECU_3
+    drops the frames with its own id and sends an IdsAlarm_3; ECU_2 and ECU_4 hear it and
+    stop using vehicle 3's frames; the gateway keeps obeying ECU_3 (only a command stream
+    is the gateway's); no bound is violated."""
+    from_s = 1.5
+    sc = scenario(3.0, [FaultConfig(kind="spoof_state", frame="VehicleState_3", from_s=from_s, rate_hz=1000.0,
+                                    offset_m=[3.0, 0.0])])
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc)
+    s, sec = run.summary, run.summary["security"]
+    assert ("spoofing", state_frame_id(3), False) in alarm_frames(run, 3), run.logs[3]
+    for v in (2, 4):
+        assert ("ECU_3", "0x103", "spoofing") in [(a["node"], a["id"], a["kind"]) for a in run.ecus[v]["alarms_heard"]]
+        [d] = [d for d in run.ecus[v]["distrusts"] if d["neighbour"] == 3]
+        assert d["t_s"] >= from_s and "spoofing of 0x103" in d["why"], run.logs[v]
+    assert {(d["ecu"], d["neighbour"]) for d in sec["degraded"]} >= {("AV2", "AV3"), ("AV4", "AV3")}
+    assert sec["safe_states"] == [] and "distrusted" not in run.rig_log
+    assert s["constraints"]["violations"] == 0
+
+
+def test_a_flooded_state_id_is_distrusted_on_the_rigs_alarm_frame(tmp_path, fmu_dir, monkeypatch):
+    """The attacker floods VehicleState_3's id with junk at 6 kHz from 1.0 s: only the rig
+    reads every id, so the flooding alarm is its own, sent as a RigAlarm frame; ECU_2 and
+    ECU_4 hear it and distrust vehicle 3, ECU_3 sees its own id from someone else."""
+    from_s = 1.0
+    sc = scenario(2.5, [FaultConfig(kind="flood", frame="VehicleState_3", from_s=from_s, rate_hz=6000.0)])
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc)
+    s, sec = run.summary, run.summary["security"]
+    assert ("flooding", state_frame_id(3), False) in alarm_frames(run, 0), run.rig_log
+    [flood] = [a for a in sec["alarms"] if a["kind"] == "flooding"]
+    assert (flood["id"], flood["node"], flood["vehicle"]) == ("0x103", "rig", 3)
+    for v in (2, 4):
+        assert ("RIG", "0x103", "flooding") in [(a["node"], a["id"], a["kind"]) for a in run.ecus[v]["alarms_heard"]]
+        assert 3 in [d["neighbour"] for d in run.ecus[v]["distrusts"]], run.logs[v]
+    assert any(a["kind"] == "spoofing" and a["id"] == "0x103" for a in run.ecus[3]["alarms"])
     assert s["constraints"]["violations"] == 0

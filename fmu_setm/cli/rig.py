@@ -23,6 +23,11 @@ def add_parser(sub):
                    help="wait this long for every ECU to announce itself (default 300 s)")
     p.add_argument("--drop", action="append", default=[], metavar="ID:FROM:TO",
                    help="the gateway loses frame ID (hex) between FROM and TO s of simulation time; repeatable")
+    p.add_argument("--ecu-reports", type=Path, metavar="DIR",
+                   help="folder the ECUs write their reports to (fmu-setm ecu --report DIR/ecu_N.json): "
+                        "their alarms, degraded neighbours and counts join summary.json")
+    p.add_argument("--report-wait", type=float, default=30.0, metavar="S",
+                   help="after the run, wait this long for the ECUs' reports (default 30 s)")
     p.add_argument("--out", type=Path, help="output folder (default: results/<scenario>/rig)")
     p.set_defaults(func=main)
 
@@ -53,8 +58,10 @@ def main(args) -> int:
     if args.command_timeout is not None:
         _seconds("--command-timeout", args.command_timeout)
     _seconds("--start-timeout", args.start_timeout, zero=True)
+    _seconds("--report-wait", args.report_wait, zero=True)
     s = api.rig(args.scenario, args.out, bus=args.bus, sensor_bus=args.sensor_bus, speed=args.realtime,
                 command_timeout_s=args.command_timeout, start_timeout_s=args.start_timeout,
-                drop=[parse_drop(d) for d in args.drop])
+                drop=[parse_drop(d) for d in args.drop], ecu_reports=args.ecu_reports,
+                report_wait_s=args.report_wait)
     print(report(s))
     return 0

@@ -37,6 +37,11 @@ BUS_FMU_NAME = "FmuSetmCanBus.fmu"
 BUS_SCRIPT_NAME = "fmu_setm_can_bus.py"
 # the file both read their scenario from, in their resources
 SCENARIO_RESOURCE = "fmu_setm_scenario.toml"
+# the copy of the scenario's [security].key_file both carry in their resources (SecOC
+# with a key file): the exported system runs from any working directory
+KEY_RESOURCE = "fmu_setm_keys.json"
+# the mode of that copy in the build folder, and so in the FMU's zip (can_bus.keys)
+KEY_RESOURCE_MODE = 0o600
 
 _MODELS_DIR = Path(models.__file__).resolve().parent
 _SCRIPTS_DIR = Path(__file__).resolve().parent / "fmus"
@@ -87,21 +92,39 @@ def _complete(fmu_path: Path) -> bool:
     return "modelDescription.xml" in names and any(n.startswith("binaries/") and not n.endswith("/") for n in names)
 
 
-def build_ecu_fmu(out_dir, scenario_toml: str) -> Path:
+def build_ecu_fmu(out_dir, scenario_toml: str, key_file: bytes | None = None) -> Path:
     """The ECU FMU for the scenario whose TOML text is given (parameter `vehicle`
-    picks the vehicle); it imports this package at run time."""
-    return _build_fmu(out_dir, _SCRIPTS_DIR / ECU_SCRIPT_NAME, ECU_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
+    picks the vehicle); it imports this package at run time. key_file: the bytes of
+    the scenario's SecOC key file, carried in its resources as KEY_RESOURCE (every
+    vehicle's ECU signs with its own key and verifies its neighbours')."""
+    return _build_fmu(out_dir, _SCRIPTS_DIR / ECU_SCRIPT_NAME, ECU_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml},
+                      _key_resource(key_file))
 
 
-def build_bus_fmu(out_dir, scenario_toml: str) -> Path:
+def build_bus_fmu(out_dir, scenario_toml: str, key_file: bytes | None = None) -> Path:
     """The CAN bus FMU for the scenario whose TOML text is given (its vehicles, bitrate
-    and queue depth); it imports this package at run time."""
-    return _build_fmu(out_dir, _SCRIPTS_DIR / BUS_SCRIPT_NAME, BUS_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml})
+    and queue depth); it imports this package at run time. key_file: as for the ECU
+    (the gateway verifies every ActuatorCmd; a campaign's attacker with_keys signs)."""
+    return _build_fmu(out_dir, _SCRIPTS_DIR / BUS_SCRIPT_NAME, BUS_FMU_NAME, {SCENARIO_RESOURCE: scenario_toml},
+                      _key_resource(key_file))
 
 
-def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, str]) -> Path:
+def _key_resource(key_file: bytes | None) -> dict[str, bytes]:
+    return {} if key_file is None else {KEY_RESOURCE: bytes(key_file)}
+
+
+def carries_keys(fmu_path) -> bool:
+    """Whether the FMU carries a key file in its resources (KEY_RESOURCE)."""
+    with zipfile.ZipFile(fmu_path) as z:
+        return f"resources/{KEY_RESOURCE}" in z.namelist()
+
+
+def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, str],
+               secrets: dict[str, bytes] | None = None) -> Path:
     """Build the pythonfmu script at script_path into out_dir/<fmu_name>, with the given
-    files (name -> text) in its resources."""
+    files (name -> text) in its resources, and the secrets (name -> bytes) readable by
+    their owner only: created with KEY_RESOURCE_MODE, so the zip records that mode, and
+    the FMU file itself gets it too (it holds them)."""
     FmuBuilder = _installed_builder()
 
     out_dir = Path(out_dir)
@@ -116,6 +139,9 @@ def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, s
         for name, text in resources.items():
             files.append(project / name)
             files[-1].write_text(text, encoding="utf-8")
+        for name, data in (secrets or {}).items():
+            files.append(project / name)
+            _write_private(files[-1], data)
         saved_path = list(sys.path)
         # The builder imports the script (and through it the physics) into this
         # interpreter and leaves its folder on sys.path: a stale copy from an earlier
@@ -129,7 +155,16 @@ def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, s
             sys.path[:] = saved_path
             _forget_modules(script_stem)
         _wrap_in_status_shim(Path(built), project)
+    if secrets:
+        os.chmod(built, KEY_RESOURCE_MODE)
     return Path(built)
+
+
+def _write_private(path: Path, data: bytes) -> None:
+    """data to a new file that is never readable by others, not even for a moment."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, KEY_RESOURCE_MODE)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
 
 
 def _installed_builder():

@@ -9,9 +9,11 @@ end, an error, Ctrl-C.
 from __future__ import annotations
 
 import itertools
+import os
 import shutil
 import tempfile
 import weakref
+import zipfile
 from ctypes import byref
 from pathlib import Path
 
@@ -68,6 +70,21 @@ def logging_callbacks(on_message) -> fmi2CallbackFunctions:
     return callbacks
 
 
+def keep_private_modes(zip_path, unzipdir) -> None:
+    """Unzipping drops the modes a zip (an FMU, an .ssp) records: a file it records as
+    readable by its owner only (a key file in an FMU's resources, fmi.build; an FMU
+    that holds one) gets that mode back in unzipdir."""
+    root = Path(unzipdir).resolve()
+    with zipfile.ZipFile(zip_path) as z:
+        for info in z.infolist():
+            mode = (info.external_attr >> 16) & 0o777
+            if mode and not mode & 0o077 and not info.is_dir():
+                target = (root / info.filename).resolve()
+                # (a name that points outside the folder was not extracted there either)
+                if target.is_relative_to(root) and target.is_file():
+                    os.chmod(target, mode)
+
+
 class ExtractedFmu:
     """An FMU file unpacked into a folder of its own, with its model description."""
 
@@ -78,6 +95,7 @@ class ExtractedFmu:
         self.unzipdir = unzipdir or tempfile.mkdtemp(prefix="fmu_setm_fmu_")
         try:
             extract(str(self.path), unzipdir=self.unzipdir)
+            keep_private_modes(self.path, self.unzipdir)
         except BaseException:
             self.close()
             raise

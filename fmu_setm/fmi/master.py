@@ -27,7 +27,8 @@ import numpy as np
 
 from ..errors import InputError
 from ..results.record import SignalRecord
-from .host import ExtractedFmu, FmuInstance, logging_callbacks  # noqa: F401  (logging_callbacks: API)
+from .host import ExtractedFmu, FmuInstance, keep_private_modes
+from .host import logging_callbacks  # noqa: F401  (API)
 from .ssp import SystemStructure, read_ssp
 
 ORDERS = ("gauss-seidel", "jacobi")
@@ -128,6 +129,7 @@ def simulate_system(ssp_path, *, stop_time_s: float | None = None, step_s: float
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="fmu_setm_cosim_")))
         with zipfile.ZipFile(ssp_path) as z:
             z.extractall(tmp)
+        keep_private_modes(ssp_path, tmp)   # FMUs that carry keys stay 0600
         fmus: dict[str, ExtractedFmu] = {}
         components: list[_Component] = []
         for c in system.components:

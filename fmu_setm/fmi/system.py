@@ -8,13 +8,16 @@ carries what the in-process run's pieces read of each other: every plant's outpu
 the bus (AVi_x_m ...: the actuator's own sensors for its safe state) and its
 neighbours' ECUs (radar{k}_x_m ...: degraded mode), the bus's ECU_i_distrusted (its
 intrusion alarms) and ECU_i_rx{k}_unheard (the campaign's losses at ECU i's receiver)
-into ECU i.
+into ECU i, and ECU i's receiver alarms (replay, auth_failure: the frames it refused as
+replayed or not authentic) into the bus, whose detector lists them as the in-process
+run's does (rx_alarm_names).
 """
 
 from __future__ import annotations
 
 from can_bus import fmi_frames
 from can_bus.dbc import actuator_name, state_name
+from can_bus.secoc import AUTH_FAILURE, REPLAY
 from can_bus.log import DEFAULT_LOG_EPOCH_S
 
 from models.plant import OUTPUT_NAMES
@@ -49,6 +52,41 @@ def slot_variables(slot: fmi_frames.Slot, what: str) -> list[tuple[str, str, str
     if slot.time is not None:
         out.append((slot.time, "Real", f"delivery time [s] of {what}"))
     return out
+
+
+# an ECU receiver's alarm kinds (can_bus.secoc's, the only receiver that raises any) as
+# the Integer rx_alarm{m}_kind carries them: 1, 2; 0 is any other kind (the detector
+# takes it as auth_failure, as it does in process)
+RX_ALARM_KINDS = (REPLAY, AUTH_FAILURE)
+RX_ALARM_COUNT = "rx_alarm_events"
+
+
+def rx_alarm_slots(sc: Scenario) -> int:
+    """The receiver alarms an ECU FMU can hand the bus per step: its receiver takes at
+    most one frame per neighbour slot in a step, and raises at most one alarm per frame."""
+    return slot_count(sc)
+
+
+def rx_alarm_names(m: int) -> tuple[str, str, str]:
+    """The ECU FMU's outputs of the m-th (1-based) receiver alarm of its step: frame id,
+    kind (RX_ALARM_KINDS), time [s]."""
+    return f"rx_alarm{m}_id", f"rx_alarm{m}_kind", f"rx_alarm{m}_time_s"
+
+
+def rx_alarm_code(kind) -> int:
+    """A receiver alarm's kind as rx_alarm{m}_kind carries it."""
+    kind = str(kind)
+    return RX_ALARM_KINDS.index(kind) + 1 if kind in RX_ALARM_KINDS else 0
+
+
+def rx_alarm_kind(code: int) -> str:
+    """The kind rx_alarm_code gave `code` ("other" for 0 and anything else)."""
+    return RX_ALARM_KINDS[code - 1] if 1 <= code <= len(RX_ALARM_KINDS) else "other"
+
+
+def bus_rx_alarm_input(i: int, name: str) -> str:
+    """The bus FMU's input of ECU i's (1-based) receiver alarm output `name`."""
+    return f"ECU_{i}_{name}"
 
 
 def bus_sense_input(i: int, output: str) -> str:
@@ -120,6 +158,14 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
         e.connectors += [(f"rx{k}_unheard", "input", "Integer") for k in range(1, n_slots + 1)]
         e.connectors += [("distrusted", "input", "Integer"), ("alarms", "output", "Integer"),
                          ("silent", "output", "Integer"), ("degraded", "output", "Integer")]
+        # its receiver's alarms, listed by the bus's detector with the bus's own
+        relayed = [(RX_ALARM_COUNT, "Integer")]
+        for m in range(1, rx_alarm_slots(sc) + 1):
+            fid, kind, time = rx_alarm_names(m)
+            relayed += [(fid, "Integer"), (kind, "Integer"), (time, "Real")]
+        e.connectors += [(name, "output", kind) for name, kind in relayed]
+        bus.connectors += [(bus_rx_alarm_input(i, name), "input", kind) for name, kind in relayed]
+        connections += [Connection(ecu, name, BUS_COMPONENT, bus_rx_alarm_input(i, name)) for name, _ in relayed]
         connections += [Connection(BUS_COMPONENT, f"ECU_{i}_distrusted", ecu, "distrusted")]
         connections += [Connection(BUS_COMPONENT, force[0], plant, "force_x_cmd_n"),
                         Connection(BUS_COMPONENT, force[1], plant, "force_y_cmd_n")]

@@ -50,10 +50,10 @@ from collections import Counter, deque
 from collections.abc import Callable
 
 from can_bus.codec import ACTUATOR, STATE, FrameCodec
-from can_bus.dbc import (CLOCK_FRAME_ID, RIG_NODE, actuator_frame_id, position_frame_id, state_frame_id,
-                         velocity_frame_id)
+from can_bus.dbc import (ALARM_KIND_CODES, CLOCK_FRAME_ID, RIG_NODE, actuator_frame_id, alarm_frame_id,
+                         position_frame_id, state_frame_id, velocity_frame_id)
 
-ALARM_KINDS = ("spoofing", "flooding", "replay", "auth_failure")
+ALARM_KINDS = ALARM_KIND_CODES
 DEFAULT_WINDOW_S = 0.1
 DEFAULT_CLEAR_AFTER_S = 1.0
 DEFAULT_MAX_RATE_HZ = 2000.0
@@ -71,16 +71,16 @@ def id_text(frame_id: int, extended: bool = False) -> str:
 
 
 def own_ids(node: str, n_vehicles: int) -> frozenset:
-    """The 11-bit ids `node` sends: ECU_n its ActuatorCmd_n and VehicleState_n, the rig
-    the sensor frames and RigClock; the gateway and the monitor none."""
+    """The 11-bit ids `node` sends: ECU_n its ActuatorCmd_n, VehicleState_n and IdsAlarm_n,
+    the rig the sensor frames, RigClock and RigAlarm; the gateway and the monitor none."""
     if node.startswith("ECU_"):
         try:
             n = int(node[4:])
         except ValueError:
             return frozenset()
-        return frozenset((actuator_frame_id(n), state_frame_id(n)))
+        return frozenset((actuator_frame_id(n), state_frame_id(n), alarm_frame_id(n)))
     if node == RIG_NODE or node.lower() == "rig":
-        ids = {CLOCK_FRAME_ID}
+        ids = {CLOCK_FRAME_ID, alarm_frame_id(0)}
         for n in range(1, n_vehicles + 1):
             ids.update((position_frame_id(n), velocity_frame_id(n)))
         return frozenset(ids)
@@ -90,13 +90,15 @@ def own_ids(node: str, n_vehicles: int) -> frozenset:
 def expected_rates(n_vehicles: int, step_s: float) -> dict[int, float]:
     """id -> the largest rate the run's own nodes send it at [Hz]: one frame per step for
     every id of the platoon (event-triggered frames fire at most once per step; the
-    rig's sensors and clock go once per step)."""
+    rig's sensors and clock go once per step; an alarm frame goes once per episode end,
+    at most once per step)."""
     per_step_hz = 1.0 / step_s
     out = {}
     for n in range(1, n_vehicles + 1):
-        for fid in (actuator_frame_id(n), state_frame_id(n), position_frame_id(n), velocity_frame_id(n)):
+        for fid in (actuator_frame_id(n), state_frame_id(n), position_frame_id(n), velocity_frame_id(n),
+                    alarm_frame_id(n)):
             out[fid] = per_step_hz
-    out[CLOCK_FRAME_ID] = per_step_hz
+    out[CLOCK_FRAME_ID] = out[alarm_frame_id(0)] = per_step_hz
     return out
 
 

@@ -32,8 +32,15 @@ def builtin_path(name: str):
 
 
 def load_scenario(spec: str | Path) -> Scenario:
-    """A built-in name ('paper') or a path to a TOML file."""
-    return parse_scenario(*scenario_text(spec))
+    """A built-in name ('paper') or a path to a TOML file. A relative [security].key_file
+    of a file is made absolute against the file's folder, so the keys are found whatever
+    the working directory (a built-in's stays relative to the working directory)."""
+    sc = parse_scenario(*scenario_text(spec))
+    key_file = sc.security.key_file
+    if key_file and str(spec) not in BUILTIN and not Path(key_file).is_absolute():
+        folder = Path(spec).resolve().parent
+        sc = dataclasses.replace(sc, security=dataclasses.replace(sc.security, key_file=str(folder / key_file)))
+    return sc
 
 
 def scenario_text(spec: str | Path) -> tuple[str, str]:

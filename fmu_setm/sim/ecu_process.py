@@ -15,15 +15,16 @@ Fault campaigns and [security] (fmu_setm.faults, nodes.ids), as far as one ECU c
 - plan.silent(vehicle, t): it neither reads nor sends (its formation node is drained,
   as a dead controller's full mailbox drops frames) but keeps following the rig's clock;
 - its own intrusion detector: own-id spoofing and its receiver's alarms (replay,
-  auth_failure of its neighbours' states). Its DegradationPolicy holds only itself, so
-  it acts on an alarm about a neighbour: it can raise none. Spoofing of a neighbour's
-  id is seen only by that neighbour (only the owner tells a forged frame from its own)
-  and flooding only by a node that reads every id (the rig's monitor); neither reaches
-  this process, so where the in-process run distrusts a spoofed neighbour this ECU
-  keeps using its frames (secoc refuses the forged ones anyway). The rig cannot call
-  its distrust either (sim.rig);
+  auth_failure of its neighbours' states), each sent on the formation bus as its
+  IdsAlarm_n frame when the episode starts and when it ends (nodes.alarms). Spoofing of
+  a neighbour's id is seen only by that neighbour (only the owner tells a forged frame
+  from its own) and flooding only by a node that reads every id (the rig): it hears
+  their alarm frames (its neighbours' IdsAlarm_j and the rig's RigAlarm) and its
+  DegradationPolicy, which holds only itself, distrusts a spoofed or flooding
+  neighbour as the in-process run's does;
 - SecOC frames are CAN FD: on SocketCAN the node opens with fd=True (fd_kwargs).
-Its report (run_ecu's dict) carries its alarms, protection stats, losses and distrusts.
+Its report (run_ecu's dict) carries its alarms, the alarms it heard, protection stats,
+losses and distrusts.
 """
 
 from __future__ import annotations
@@ -32,10 +33,11 @@ import sys
 import time
 
 from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
+from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 
 from ..errors import InputError
 from ..faults import FaultPlan, RxFaults, TxFaults
+from ..nodes.alarms import AlarmListener, AlarmSender
 from ..nodes.ecu import Ecu
 from ..nodes.ids import DegradationPolicy, detector_from_scenario
 from ..nodes.security import protection_of
@@ -56,6 +58,25 @@ def fd_kwargs(cfg: dict, protection) -> dict:
     if protection.mode == "secoc" and cfg.get("interface") == "socketcan":
         return {"fd": True}
     return {}
+
+
+class _Tap:
+    """The formation node with a listener on every frame that passes (the alarm frames
+    the Ecu's own receive path ignores), at the simulation time of clock()."""
+
+    def __init__(self, bus, on_frame, clock):
+        self._bus = bus
+        self._on_frame = on_frame
+        self._clock = clock
+
+    def recv(self, timeout=None):
+        msg = self._bus.recv(timeout)
+        if msg is not None:
+            self._on_frame(msg, self._clock())
+        return msg
+
+    def __getattr__(self, name):
+        return getattr(self._bus, name)
 
 
 class _NotOwnEcho:
@@ -91,11 +112,11 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
     name = f"ECU_{vehicle}"
     protection = protection_of(sc, codec)
     plan = FaultPlan.from_scenario(sc, codec)
-    # kernel-side filters: an ECU reads only its neighbours' states, its own sensors and
-    # the clock, so a busy bus cannot overflow its socket with frames it would discard;
+    # kernel-side filters: an ECU reads only its neighbours' states and alarms and the
+    # rig's alarm, so a busy bus cannot overflow its socket with frames it would discard;
     # and its own ids, which only someone else can have sent (spoofing)
-    admitted = [state_frame_id(j + 1) for j in neighbours_of(sc, i)] + [actuator_frame_id(vehicle),
-                                                                          state_frame_id(vehicle)]
+    admitted = [fid for j in neighbours_of(sc, i) for fid in (state_frame_id(j + 1), alarm_frame_id(j + 1))]
+    admitted += [alarm_frame_id(0), actuator_frame_id(vehicle), state_frame_id(vehicle), alarm_frame_id(vehicle)]
     filters = [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in admitted]
     raw = open_node(bus, name, can_filters=filters, **fd_kwargs(bus, protection))
     try:
@@ -113,19 +134,35 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
         clock = lambda: now[0]
         ids = detector_from_scenario(sc, codec=codec, name=name, bus_time_is_simulation=False)
         formation = RxFaults(_NotOwnEcho(raw), name, plan, ids, clock=clock)
+        # the other nodes' alarm frames (nodes.alarms), checked as every frame it reads
+        policy = DegradationPolicy([], None, authenticated=protection.mode == "secoc", codec=codec)
+        heard = AlarmListener(protection.receiver(), codec, name, vehicle_of=ids.vehicle_of,
+                              own_vehicle=vehicle)
+        formation = _Tap(formation, heard.on_frame, clock)
         if plan.corrupts:
             formation = TxFaults(formation, plan, clock=clock)
         ecu = Ecu.from_scenario(sc, vehicle, formation, codec=codec, bus_time_is_simulation=False,
                                 protection=protection)
+        policy.ecus.append(ecu)
         ids.watch(name, ecu.rx)
-        DegradationPolicy([ecu], None, authenticated=protection.mode == "secoc", codec=codec).attach(ids)
-        on_alarm = ids.on_alarm
+        alarm_tx = AlarmSender(formation, protection.sender(name), codec, vehicle)
 
         def say_alarm(alarm):
             _say(log, f"{name}: t={alarm['t_s']:.3f} s: {alarm['kind']} alarm on {alarm['id']}")
-            on_alarm(alarm)
+            alarm_tx.raised(alarm)
+            policy.on_alarm(alarm)
 
-        ids.on_alarm = say_alarm
+        def say_clear(alarm, t_s):
+            alarm_tx.cleared(alarm, t_s)
+            policy.on_clear(alarm, t_s)
+
+        def heard_alarm(alarm):
+            _say(log, f"{name}: t={alarm['t_s']:.3f} s: heard {alarm['node']}'s {alarm['kind']} alarm "
+                      f"on {alarm['id']}")
+            policy.on_alarm(alarm)
+
+        ids.on_alarm, ids.on_clear = say_alarm, say_clear
+        heard.on_alarm, heard.on_clear = heard_alarm, policy.on_clear
         silent = plan.silent if plan.silences else None
         went_silent = None
         x0, y0 = initial_position(sc, i)
@@ -191,6 +228,9 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
                   "security_mode": protection.mode,
                   # the intrusion detector's alarms (nodes.ids: {t_s, id, kind, node, vehicle})
                   "alarms": [dict(a) for a in ids.alarms],
+                  # the other nodes' alarm frames it heard (nodes.alarms), and its own sent
+                  "alarms_heard": [dict(a) for a in heard.alarms],
+                  "alarm_frames": {"sent": alarm_tx.sent, "refused": alarm_tx.refused} | heard.stats(),
                   "protection_stats": ecu.rx.stats(),
                   # what the campaign's hooks did here: this ECU's losses, bits it flipped
                   "fault_stats": plan.stats(),

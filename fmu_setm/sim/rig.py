@@ -17,14 +17,17 @@ in the in-process run (sim.run), split by who can do what:
   rig's simulation time (forged states from the plants' true outputs);
 - the rig's intrusion detector (nodes.ids) sees every formation frame the monitor reads
   (flooding, at the simulation time read) and the gateway's receiver alarms (replay,
-  auth_failure); its DegradationPolicy acts on the gateway only. Spoofing is seen only
-  by the owner of the id (an ECU process, sim.ecu_process), and nothing carries an
-  ECU's alarm to the rig: under e2e a forged ActuatorCmd reaches the actuator here (the
-  in-process run's gateway distrusts it on ECU_n's alarm), under secoc the gateway's
-  own check refuses it. The ECUs' distrust of a neighbour is theirs to decide;
+  auth_failure), and sends each episode's start and end as a RigAlarm frame
+  (nodes.alarms), on which the ECUs distrust a flooding neighbour. Spoofing is seen only
+  by the owner of the id (an ECU process, sim.ecu_process), which sends it as its
+  IdsAlarm_n frame: the rig hears it and its DegradationPolicy acts on the gateway as
+  the in-process run's does (under e2e ActuatorCmd_n is ignored, so the actuator goes
+  to its safe state rather than obey a forger; under secoc the gateway's own check
+  refuses forgeries). The heard alarms join the rig's own in the result;
 - silent ECUs and receiver losses at the ECUs are the ECU processes' own.
 After the run, ecu_reports() (when given) returns what the ECU processes reported
-(sim.ecu_process.run_ecu's dicts): their alarms, protection stats, losses and degraded
+(sim.ecu_process.run_ecu's dicts): their alarms (which then stand for the alarm frames
+heard from them: the ECU's own clock stamps them), protection stats, losses and degraded
 neighbours join the result.
 """
 
@@ -39,10 +42,11 @@ from pathlib import Path
 import numpy as np
 
 from can_bus.codec import FrameCodec
-from can_bus.dbc import GATEWAY_NODE, actuator_frame_id, ecu_node, state_frame_id
+from can_bus.dbc import GATEWAY_NODE, RIG_NODE, actuator_frame_id, ecu_node, state_frame_id
 
 from ..faults import ATTACKER_NODE, AttackerStage, FaultPlan
 from ..fmi.build import ensure_plant_fmu
+from ..nodes.alarms import AlarmListener, AlarmSender
 from ..nodes.gateway import Gateway
 from ..nodes.ids import DegradationPolicy, detector_from_scenario
 from ..nodes.monitor import Monitor, dispatch
@@ -79,16 +83,22 @@ class _SendLog:
 
 class RigStage:
     def __init__(self, formation, gateway: Gateway, monitor: Monitor, publisher: SensorPublisher, *,
-                 plan: FaultPlan | None = None, detector=None):
+                 plan: FaultPlan | None = None, detector=None, alarms: AlarmListener | None = None):
         """plan: the fault campaign (the gateway loses what it says); detector:
-        nodes.ids.IntrusionDetector, fed with every frame the monitor reads."""
+        nodes.ids.IntrusionDetector, fed with every frame the monitor reads; alarms: the
+        listener of the ECUs' alarm frames (it loses what the gateway loses: one node)."""
         self.formation = formation
         self.gateway = gateway
         self.monitor = monitor
         self.publisher = publisher
-        to_gateway = gateway.on_frame
+        if alarms is None:
+            to_gateway = gateway.on_frame
+        else:
+            def to_gateway(msg, t_s, _on=gateway.on_frame, _alarm=alarms.on_frame):
+                _on(msg, t_s)
+                _alarm(msg, t_s)
         if plan is not None and plan.loses:
-            def to_gateway(msg, t_s, _on=gateway.on_frame, _lost=plan.lost):
+            def to_gateway(msg, t_s, _on=to_gateway, _lost=plan.lost):
                 if not _lost(GATEWAY_NODE, msg, t_s):
                     _on(msg, t_s)
         handlers = [monitor.on_frame, to_gateway]
@@ -174,6 +184,48 @@ def merge_ecu_reports(reports, n_vehicles: int) -> dict:
     return out
 
 
+def report_file(folder: Path, vehicle: int) -> Path:
+    """Where ECU `vehicle` writes its report for a rig that reads a folder of them
+    (fmu-setm ecu --report FOLDER/ecu_N.json)."""
+    return Path(folder) / f"ecu_{vehicle}.json"
+
+
+def reports_from_folder(folder: Path, n_vehicles: int, *, wait_s: float, log=sys.stderr):
+    """An ecu_reports callable for run_rig: waits up to wait_s (wall clock) for every
+    vehicle's report_file written since this call (an older file is a previous run's),
+    then returns {vehicle: its dict, or None when absent or unreadable}."""
+    import json
+    since = time.time()
+
+    def fresh(v: int) -> bool:
+        path = report_file(folder, v)
+        try:
+            return path.stat().st_mtime >= since - 1.0
+        except OSError:
+            return False
+
+    def read() -> dict:
+        deadline = time.monotonic() + wait_s
+        while not all(fresh(v) for v in range(1, n_vehicles + 1)) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.2)      # a report seen is being written: let its writer finish
+        out = {}
+        for v in range(1, n_vehicles + 1):
+            path = report_file(folder, v)
+            if not fresh(v):
+                _say(log, f"rig: no report of ECU_{v} in {folder} after {wait_s:g} s (expected {path.name})")
+                out[v] = None
+                continue
+            try:
+                out[v] = json.loads(path.read_text(encoding="utf-8"))
+            except (OSError, UnicodeDecodeError, ValueError) as exc:
+                _say(log, f"rig: the report {path} cannot be read ({exc}); left out")
+                out[v] = None
+        return out
+
+    return read
+
+
 def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
             fmu_dir: Path | None = None, command_timeout_s: float = 1.0, start_delay_s: float = 0.2,
             start_timeout_s: float = 300.0, drop=(), log=sys.stderr, ecu_reports=None) -> RunResult:
@@ -217,9 +269,26 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
             say(f"t={alarm['t_s']:.3f} s: {alarm['kind']} alarm on {alarm['id']} at {alarm['node']}")
             _act(alarm)
 
-        ids.on_alarm, ids.on_clear = on_alarm, policy.on_clear
+        # its own alarms go out as RigAlarm frames; the ECUs' come in as IdsAlarm_n
+        alarm_tx = AlarmSender(formation, protection.sender(RIG_NODE), codec, 0)
+
+        def on_own_alarm(alarm):
+            on_alarm(alarm)
+            alarm_tx.raised(alarm)
+
+        def on_own_clear(alarm, t_s):
+            policy.on_clear(alarm, t_s)
+            alarm_tx.cleared(alarm, t_s)
+
+        def on_heard(alarm):
+            say(f"t={alarm['t_s']:.3f} s: {alarm['node']} reports a {alarm['kind']} alarm on {alarm['id']}")
+            policy.on_alarm(alarm)
+
+        ids.on_alarm, ids.on_clear = on_own_alarm, on_own_clear
+        alarm_rx = AlarmListener(protection.receiver(), codec, RIG_NODE, vehicle_of=ids.vehicle_of,
+                              on_alarm=on_heard, on_clear=policy.on_clear, own_vehicle=0)
         publisher = SensorPublisher(sensors, codec)
-        stages = [RigStage(formation, gateway, monitor, publisher, plan=plan, detector=ids)]
+        stages = [RigStage(formation, gateway, monitor, publisher, plan=plan, detector=ids, alarms=alarm_rx)]
         attacker = attacker_node = None
         if plan.has_attacker:
             attacker_node = _SendLog(open_node(bus, ATTACKER_NODE, **fd))
@@ -250,6 +319,9 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
         frames_written = monitor.frames_written
         monitor.stop()
         reports = merge_ecu_reports(ecu_reports() if ecu_reports is not None else None, n_veh)
+        # an ECU that reported: its alarms as its own clock stamped them; else as heard
+        reported = {ecu_node(v) for v in reports["reported"]}
+        from_ecus = reports["alarms"] + [a for a in alarm_rx.alarms if a["node"] not in reported]
         nan = np.full((n + 1, n_veh, 2), np.nan)
         say(f"done, {frames_written} frames on the formation bus"
             + (f", {gateway.dropped_on_request} lost at the gateway on request" if drop else "")
@@ -266,7 +338,7 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
                          bus_config=bus, log_path=out_dir / "bus.log", fmu_path=fmu_path,
                          neighbour_silences=[(t, v, j) for t, v, j, why in reports["degraded"] if why == "silent"],
                          security_mode=protection.mode,
-                         alarms=sorted(ids.alarms + reports["alarms"], key=lambda a: a["t_s"]),
+                         alarms=sorted(ids.alarms + from_ecus, key=lambda a: a["t_s"]),
                          protection_stats={GATEWAY_NODE: gateway.rx.stats()} | reports["protection_stats"],
                          fault_stats=fault_stats,
                          frames_by_sender=(frames_by_sender(monitor.frames, attacker_node.sent, n_veh)

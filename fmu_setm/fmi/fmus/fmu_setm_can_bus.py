@@ -15,8 +15,11 @@ data_bitrate_bps), and is delivered at its end of frame. Every delivered frame r
 as in the in-process run (sim.run), the gateway (Gateway.from_scenario: the scenario's
 protection, [[faults]] losses at "GW", command_timeout_s; state frames are the ECUs'
 heartbeats), the log and the intrusion detector (nodes.ids: the rate monitor, each
-ECU's own-id check, the gateway's receiver); then the gateway's check_timeouts at
-t + h gives every actuator whose ECU fell silent its safe state from the sensor inputs.
+ECU's own-id check, the gateway's receiver, and the ECUs' receivers: the alarms each ECU
+FMU's receiver raised in its step, ECU_i_rx_alarm_events and ECU_i_rx_alarm{m}_*, read
+in the in-process run's order, ECU_1 .. ECU_n, then the gateway); then the gateway's
+check_timeouts at t + h gives every actuator whose ECU fell silent its safe state from
+the sensor inputs.
 
 Outputs at t + h: the last delivered state frame of each vehicle with its delivery time,
 the force of each actuator (the last accepted command, or the safe state's), AVi_safe_state
@@ -60,7 +63,8 @@ from can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
 from can_bus.timing import classic_bitrate_problem
 from fmu_setm.faults import ATTACKER_NODE, GATEWAY_NODE, AttackerStage, FaultPlan
 from fmu_setm.fmi.slave import ScenarioSlave
-from fmu_setm.fmi.system import frame_bytes, slot_variables
+from fmu_setm.fmi.system import (RX_ALARM_COUNT, bus_rx_alarm_input, frame_bytes, rx_alarm_kind, rx_alarm_names,
+                                 rx_alarm_slots, slot_variables)
 from fmu_setm.nodes.gateway import Gateway
 from fmu_setm.nodes.ids import DegradationPolicy, detector_from_scenario
 from fmu_setm.nodes.monitor import Monitor
@@ -145,6 +149,20 @@ class FmuSetmCanBus(ScenarioSlave):
                          "heard (0: it heard the last; more: the campaign made it lose them)")
                 slots.append((state_frame_id(j + 1), name))
             self._unheard.append(slots)
+        # the alarms of each ECU's receiver (its FMU's rx_alarm outputs), for the detector
+        self._rx_alarm_inputs = []
+        for i in range(1, n + 1):
+            count = bus_rx_alarm_input(i, RX_ALARM_COUNT)
+            self.add(Integer, count, 0, _IN, f"ECU_{i}'s {RX_ALARM_COUNT}: frames its receiver refused with an "
+                                             "alarm so far")
+            slots = []
+            for m in range(1, rx_alarm_slots(sc) + 1):
+                names = tuple(bus_rx_alarm_input(i, name) for name in rx_alarm_names(m))
+                for name, kind, what in zip(names, (Integer, Integer, Real), ("frame id", "kind", "time [s]")):
+                    self.add(kind, name, 0.0 if kind is Real else 0, _IN,
+                             f"ECU_{i}'s receiver alarm {m} of its step: {what}")
+                slots.append(names)
+            self._rx_alarm_inputs.append((count, slots))
         self.add(Integer, "frames_delivered", 0, _OUT, "frames delivered so far")
         self.add(Integer, "frames_dropped", 0, _OUT, "frames dropped at full transmit queues so far")
         self.add(Real, "busy_s", 0.0, _OUT, "time the medium was occupied so far [s]")
@@ -153,7 +171,7 @@ class FmuSetmCanBus(ScenarioSlave):
                  "gateway's end-to-end check refused, so far")
         self.add(Integer, "alarms", 0, _OUT,
                  "intrusion alarms raised so far by the bus's detector (nodes.ids): rate monitor, "
-                 "the ECUs' own-id check, the gateway's receiver")
+                 "the ECUs' own-id check, the ECUs' receivers (their rx_alarm inputs), the gateway's receiver")
         self.add(Integer, "auth_failures", 0, _OUT,
                  "actuator frames the gateway rejected as not authentic (SecOC MAC or freshness) so far")
         self.add(String, "report_path", "", _P,
@@ -189,8 +207,12 @@ class FmuSetmCanBus(ScenarioSlave):
                 return [f"cannot write log_path {self.log_path!r}: {err.strerror}"]
         sc = self._sc
         self._codec = codec = FrameCodec()
+        keyed, problem = self._with_bundled_keys(sc)
+        if problem:
+            return [problem]
         try:
-            protection = protection_of(sc, codec)
+            # its keys from the copy in the resources
+            protection = protection_of(keyed, codec)
             plan = FaultPlan.from_scenario(sc, codec)
         except Exception as err:   # InputError: the scenario's keys or faults
             return [f"scenario: {err}"]
@@ -212,6 +234,11 @@ class FmuSetmCanBus(ScenarioSlave):
         self._gateway = Gateway.from_scenario(sc, self._apply_force, codec=codec, sense=self._sense,
                                               protection=protection, say=self._say)
         self._ids = ids = detector_from_scenario(sc, codec=codec, bus_time_is_simulation=True)
+        # the receivers in the in-process run's order: every ECU's, then the gateway's
+        self._rx_relays = [_RelayedReceiver() for _ in range(self._n)]
+        self._rx_alarms_seen = [0] * self._n
+        for i, relay in enumerate(self._rx_relays, start=1):
+            ids.watch(f"ECU_{i}", relay)
         ids.watch(GATEWAY_NODE, self._gateway.rx)
         # the ECUs are FMUs of their own: what the policy makes them distrust goes out as
         # one bit mask per ECU (distrusted_name), which its FMU applies
@@ -349,6 +376,7 @@ class FmuSetmCanBus(ScenarioSlave):
                     count = getattr(self, self._state_out[frame_id].count)
                     setattr(self, out, int32(count - heard[frame_id]))
         self._policy_phase(views, "poll")
+        self._take_rx_alarms(t_s)
         ids.poll(t_end_s)
         delivered = sim.stats.delivered
         self._busy_bits += sum(tr.bits for tr in delivered)
@@ -365,6 +393,27 @@ class FmuSetmCanBus(ScenarioSlave):
         for view in self._ecu_views:
             setattr(self, distrusted_name(view.vehicle), view.output())
         return True
+
+    def _take_rx_alarms(self, t_s):
+        """The alarms the ECUs' receivers raised in their step, from their rx_alarm
+        inputs, to the relays the detector reads at its poll."""
+        for i, ((count_name, slots), relay) in enumerate(zip(self._rx_alarm_inputs, self._rx_relays)):
+            count = getattr(self, count_name)
+            seen = self._rx_alarms_seen[i]
+            if count == seen:
+                continue
+            advance = (count - seen) % _COUNT_SPAN
+            self._rx_alarms_seen[i] = count
+            if advance >= _BACKWARDS:
+                self.log(f"t={t_s!r}: receiver alarms of ECU_{i + 1} (input {count_name}={count}) not taken: "
+                         "its count went backwards", Fmi2Status.warning)
+                continue
+            if advance > len(slots):
+                self.log(f"t={t_s!r}: ECU_{i + 1} raised {advance} receiver alarms in one step; its "
+                         f"{len(slots)} alarm inputs carry the first {len(slots)}", Fmi2Status.warning)
+            for fid, kind, time in slots[:advance]:
+                relay.alarms.append((float(getattr(self, time)), int(getattr(self, fid)),
+                                     rx_alarm_kind(int(getattr(self, kind)))))
 
     def _e2e_refused(self) -> int:
         stats = self._gateway.rx.stats()
@@ -442,6 +491,16 @@ def distrusted_name(i: int) -> str:
 def unheard_name(i: int, k: int) -> str:
     """The bus FMU's output of ECU i's slot k (1-based): frames it did not hear."""
     return f"ECU_{i}_rx{k}_unheard"
+
+
+class _RelayedReceiver:
+    """An ECU's receiver as the detector watches it inside the bus FMU: the alarms
+    (t_s, frame_id, kind) its ECU FMU handed over, appended as they arrive."""
+
+    __slots__ = ("alarms",)
+
+    def __init__(self):
+        self.alarms = []
 
 
 class _EcuView:

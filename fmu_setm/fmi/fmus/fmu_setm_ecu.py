@@ -17,7 +17,11 @@ and says which neighbours to distrust (`distrusted`, bit j-1 for vehicle j; its
 intrusion alarms); a silent or distrusted neighbour is watched through the radar
 inputs radar{k}_x_m, _y_m, _vx_mps, _vy_mps (the neighbour's plant outputs:
 degraded mode, `degraded`); `alarms` counts its receiver's replay and auth_failure
-alarms.
+alarms (episodes, as its own detector sees them), and rx_alarm_events with
+rx_alarm{m}_id, _kind, _time_s hand each alarm its receiver raised to the bus, whose
+detector lists them with the node name ECU_n, as the in-process run's one detector does
+(the step's alarms in positions 1.., at most one per neighbour slot: one frame per slot
+per step, one alarm per frame).
 
 No frame input stops it. A slot's count is read modulo 2**32: an advance of 1 .. 2**31 - 1
 is that many frames (all but the last superseded in the one-frame mailbox), anything else
@@ -40,7 +44,8 @@ from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.faults import FaultPlan
 from fmu_setm.fmi.slave import ScenarioSlave
-from fmu_setm.fmi.system import frame_bytes, slot_variables
+from fmu_setm.fmi.system import (RX_ALARM_COUNT, frame_bytes, rx_alarm_code, rx_alarm_names, rx_alarm_slots,
+                                 slot_variables)
 from models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
 from fmu_setm.nodes.ecu import Ecu
 from fmu_setm.nodes.ids import detector_from_scenario
@@ -135,6 +140,15 @@ class FmuSetmEcu(ScenarioSlave):
         for name, text in _DIAGNOSTICS:
             self.add(Real, name, 0.0, _OUT, text)
         self.add(Integer, "alarms", 0, _OUT, "intrusion alarms (replay, auth_failure) its receiver raised so far")
+        self.add(Integer, RX_ALARM_COUNT, 0, _OUT,
+                 "frames its receiver refused with an alarm so far (replayed, not authentic): the bus's "
+                 "detector takes this step's from rx_alarm{m}_*")
+        self._rx_alarm_outputs = [rx_alarm_names(m) for m in range(1, rx_alarm_slots(sc) + 1)]
+        for m, (fid, kind, time) in enumerate(self._rx_alarm_outputs, start=1):
+            self.add(Integer, fid, 0, _OUT, f"frame id of the {_ordinal(m)} receiver alarm of the step")
+            self.add(Integer, kind, 0, _OUT, f"kind of the {_ordinal(m)} receiver alarm of the step: 1 replay, "
+                                             "2 auth_failure, 0 other")
+            self.add(Real, time, 0.0, _OUT, f"time [s] of the {_ordinal(m)} receiver alarm of the step")
         self.add(Integer, "silent", 0, _OUT, "1 while a [[faults]] silent entry has this ECU dead, else 0")
         self.add(Integer, "degraded", 0, _OUT,
                  "neighbours it keeps the spacing to from its own sensors now (silent or distrusted): "
@@ -148,9 +162,13 @@ class FmuSetmEcu(ScenarioSlave):
         i = self.vehicle - 1
         self._codec = codec = FrameCodec()
         self._bus = _SlotBus()
+        keyed, problem = self._with_bundled_keys(sc)
+        if problem:
+            return [problem]
         try:
-            # the scenario's protection (Ecu.from_scenario's default) and fault campaign
-            self._ecu = Ecu.from_scenario(sc, self.vehicle, self._bus, codec=codec, bus_time_is_simulation=True)
+            # the scenario's protection (Ecu.from_scenario's default: its keys from the
+            # copy in the resources) and fault campaign
+            self._ecu = Ecu.from_scenario(keyed, self.vehicle, self._bus, codec=codec, bus_time_is_simulation=True)
             self._plan = FaultPlan.from_scenario(sc, codec)
         except Exception as err:   # InputError: the scenario's keys or faults
             return [f"scenario: {err}"]
@@ -159,6 +177,8 @@ class FmuSetmEcu(ScenarioSlave):
         self._ids.watch(self._name, self._ecu.rx)
         self._distrusted = 0
         self.alarms = 0
+        setattr(self, RX_ALARM_COUNT, 0)
+        self._rx_alarms_relayed = 0
         self.silent = 0
         self._slot_vehicles = [j + 1 for j in neighbour_slots(sc, i)]
         self._slot_ids = [state_frame_id(j + 1) for j in neighbour_slots(sc, i)]
@@ -249,6 +269,7 @@ class FmuSetmEcu(ScenarioSlave):
         e = ecu.last_errors
         self.z1_x_m, self.z1_y_m = e.z1
         self.z2_x, self.z2_y = e.z2
+        self._relay_rx_alarms(t_s)
         self._ids.poll(t_s)
         self.alarms = int32(len(self._ids.alarms))
         mask = 0
@@ -256,6 +277,31 @@ class FmuSetmEcu(ScenarioSlave):
             mask |= 1 << (j - 1)
         self.degraded = int32(mask)
         return True
+
+    def _relay_rx_alarms(self, t_s):
+        """This step's receiver alarms to the rx_alarm outputs, for the bus's detector."""
+        alarms = self._ecu.rx.alarms
+        done = self._rx_alarms_relayed
+        if len(alarms) == done:
+            return
+        new = alarms[done:]
+        self._rx_alarms_relayed = len(alarms)
+        setattr(self, RX_ALARM_COUNT, int32(getattr(self, RX_ALARM_COUNT) + len(new)))
+        outputs = self._rx_alarm_outputs
+        if len(new) > len(outputs):
+            self.log(f"t={t_s!r}: {len(new)} receiver alarms in one step, {len(outputs)} outputs: the bus "
+                     f"lists the first {len(outputs)}", Fmi2Status.warning)
+        for k, (fid, kind, time) in enumerate(outputs):
+            if k < len(new):
+                t_alarm, frame_id, what = new[k]
+                setattr(self, fid, int32(frame_id))
+                setattr(self, kind, rx_alarm_code(what))
+                # a receiver called without a time stamps None: raised now
+                setattr(self, time, t_s if t_alarm is None else float(t_alarm))
+            else:
+                setattr(self, fid, 0)
+                setattr(self, kind, 0)
+                setattr(self, time, 0.0)
 
     def _apply_distrust(self, t_s):
         """The bus's intrusion alarms: distrust (trust again) the neighbours it names."""
@@ -286,6 +332,10 @@ class FmuSetmEcu(ScenarioSlave):
         if before < LOG_FIRST or before // LOG_EVERY != (before + n) // LOG_EVERY:
             self.log(f"t={t_s!r}: {what}; {before + n} frames rejected so far (the first "
                      f"{LOG_FIRST} are logged, then one line every {LOG_EVERY})", Fmi2Status.warning)
+
+
+def _ordinal(m: int) -> str:
+    return {1: "1st", 2: "2nd", 3: "3rd"}.get(m, f"{m}th")
 
 
 def radar_name(k: int, quantity: str) -> str:
