@@ -324,10 +324,10 @@ def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = No
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "rig"
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
     if ecu_reports is not None and not Path(ecu_reports).is_dir():
-        raise InputError("--ecu-reports", f"no folder {ecu_reports}; create it and give the ECUs "
-                                          f"--report {Path(ecu_reports) / 'ecu_N.json'}")
+        raise InputError("ecu_reports", f"no folder {ecu_reports}; create it and have every ECU "
+                                         f"write its report to {Path(ecu_reports) / 'ecu_N.json'}")
     if not (math.isfinite(report_wait_s) and report_wait_s >= 0):
-        raise InputError("--report-wait", f"must be a finite number of seconds >= 0 (got {report_wait_s})")
+        raise InputError("report_wait_s", f"must be a finite number of seconds >= 0 (got {report_wait_s})")
     _prepare(out)
     kw = {"log": log} if log is not None else {}
     if ecu_reports is not None:

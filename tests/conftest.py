@@ -22,6 +22,22 @@ def exported(tmp_path_factory):
     return export("paper", tmp_path_factory.mktemp("export"))
 
 
+# platoon64 for 25 s (its 64 vehicles cost a minute or more): run once, through the stress
+# suite as `fmu-setm stress --only platoon64 --duration 25` runs it, for the stress verdict
+# (tests/test_stress.py: the case's first 20 s and 5 s more) and for the settling check
+# (tests/test_platoons.py); both tests carry this group, so one pytest-xdist worker runs it
+PLATOON64_GROUP = "platoon64-25s"
+PLATOON64_DURATION_S = 25.0
+
+
+@pytest.fixture(scope="session")
+def platoon64_stress(tmp_path_factory, fmu_dir):
+    """(out folder, stress.json's content) of the stress case platoon64 run for 25 s."""
+    from fmu_setm import stress
+    out = tmp_path_factory.mktemp("platoon64")
+    return out, stress.stress(["platoon64"], out, duration_s=PLATOON64_DURATION_S, fmu_dir=fmu_dir)
+
+
 @pytest.fixture
 def short_paper():
     """The paper's scenario cut to its first 3 s: the transient, with every mechanism."""
@@ -62,6 +78,37 @@ def pytest_unconfigure(config):
             if stream is not None:
                 stream.flush()
         os._exit(_EXIT_STATUS["status"])
+
+
+def _module_fixture_group(item) -> str | None:
+    """The test's file when it uses a fixture of module (or class, package) scope, else
+    None."""
+    info = getattr(item, "_fixtureinfo", None)
+    if info is None:
+        return None
+    for name in info.names_closure:
+        defs = info.name2fixturedefs.get(name)
+        if defs and defs[-1].scope in ("module", "class", "package"):
+            return item.nodeid.split("::")[0]
+    return None
+
+
+def pytest_collection_modifyitems(config, items):
+    """In a parallel run (pytest-xdist, `-n`; this runs in each worker, alike in all):
+
+    - the tests of a file that share a module-scoped fixture (a run of minutes, say)
+      form one xdist_group, so that with `--dist loadgroup` one worker computes it, not
+      every worker that gets one of them; a test that names its own group keeps it;
+    - the tests marked slow go first: a long test picked up last would leave the other
+      workers idle at the end."""
+    if not hasattr(config, "workerinput"):
+        return
+    for item in items:
+        if item.get_closest_marker("xdist_group") is None:
+            group = _module_fixture_group(item)
+            if group is not None:
+                item.add_marker(pytest.mark.xdist_group(name=group))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)
 
 
 def pytest_addoption(parser):

@@ -121,9 +121,16 @@ def test_secoc_paper_exported_gives_the_in_process_log(tmp_path):
     assert _violations(result, sc)[0] == 0
 
 
-def _same_campaign(name, tmp_path):
-    sc = load_scenario(name)
-    result, fmu_log, report = _exported_run(name, tmp_path)
+# the built-in campaigns below attack from 10 s: 4 s of it hold their first alarms, the
+# safe states they lead to (one command timeout) and a second in them; the in-process
+# tests (tests/test_fault_campaigns.py) run them whole
+CAMPAIGN_CUT_S = 14.0
+
+
+def _same_campaign(name, tmp_path, duration_s=CAMPAIGN_CUT_S):
+    path = _scenario_file(tmp_path, name, duration_s)
+    sc = load_scenario(str(path))
+    result, fmu_log, report = _exported_run(str(path), tmp_path)
     s, log = _in_process(sc, tmp_path)
     names = [v.name for v in sc.vehicles]
     safe = [{"t_s": e["t_s"], "vehicle": names[e["vehicle"] - 1], "entered": e["entered"]}
@@ -168,16 +175,17 @@ def test_a_dead_ecu_s_actuator_brakes_in_the_exported_system(tmp_path):
 
 @pytest.mark.slow
 def test_forged_commands_under_secoc_in_the_exported_system(tmp_path):
-    """fault-forge-cmd-secoc: the attacker on the bus FMU's medium sends 15,000 forged
-    ActuatorCmd_2 from 10 s; the gateway refuses every one (auth_failure), ECU_2's own-id
-    check raises spoofing at the first; no safe state, no violation; the alarms, the
-    refusals and the log are the in-process run's."""
+    """fault-forge-cmd-secoc: the attacker on the bus FMU's medium sends forged
+    ActuatorCmd_2 at 1 kHz from 10 s; the gateway refuses every one (auth_failure),
+    ECU_2's own-id check raises spoofing at the first; no safe state, no violation; the
+    alarms, the refusals and the log are the in-process run's (whose whole 15 s of
+    forgeries, >= 10,000, tests/test_fault_campaigns.py counts)."""
     sc, result, fmu_log, report, s, log, safe = _same_campaign("fault-forge-cmd-secoc", tmp_path)
     assert report["alarms"] == s["security"]["alarms"]
     kinds = sorted((a["kind"], a["node"]) for a in report["alarms"])
     assert kinds == [("auth_failure", "GW"), ("spoofing", "ECU_2")]
     refused = int(result[f"{BUS_COMPONENT}.auth_failures"][-1])
-    assert refused >= 10_000 and refused == s["bus"]["gateway"]["auth_failures"]
+    assert refused >= 0.95 * (sc.duration_s - 10.0) * 1000 and refused == s["bus"]["gateway"]["auth_failures"]
     assert report["fault_stats"]["attacker"]["sent"]["faults[0]"] >= refused
     assert result[f"{BUS_COMPONENT}.alarms"][-1] == len(report["alarms"])
     assert safe == [] == s["security"]["safe_states"]

@@ -9,9 +9,23 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")
-def paper(tmp_path_factory, fmu_dir):
-    out = tmp_path_factory.mktemp("paper")
-    return out, api.run("paper", out, fmu_dir=fmu_dir)
+def compared(tmp_path_factory, fmu_dir):
+    """`fmu-setm compare` of the switched rule against each fixed threshold, 50 s each."""
+    out = tmp_path_factory.mktemp("compare")
+    return out, api.compare("paper", out, modes=["fixed-delta1", "fixed-delta2", "switched"], fmu_dir=fmu_dir)
+
+
+@pytest.fixture(scope="module")
+def paper(compared):
+    """The paper's run: the comparison's switched one, the paper's own rule (compare runs
+    the scenario as it is under it, figures off), not a fourth 50 s run."""
+    import json
+    from fmu_setm.scenario import load_scenario
+    assert load_scenario("paper").trigger.mode == api.COMPARE_MODES["switched"]["mode"]
+    out = compared[0] / "switched"
+    s = json.loads((out / api.SUMMARY).read_text())
+    assert s["scenario"] == "paper" and s["duration_s"] == 50.0 and s["trigger"]["mode"] == "switched"
+    return out, s
 
 
 def test_every_vehicle_updates_at_most_600_times(paper):
@@ -66,7 +80,7 @@ def test_no_neighbour_is_taken_for_dead_and_the_weights_stay_in_their_ball(paper
         assert v["state_broadcasts"] >= 50 / 0.5 - 1        # the heartbeat, at least every 0.5 s
 
 
-def test_switched_beats_each_fixed_threshold(tmp_path, fmu_dir):
-    c = api.compare("paper", tmp_path, modes=["fixed-delta1", "fixed-delta2", "switched"], fmu_dir=fmu_dir)
+def test_switched_beats_each_fixed_threshold(compared):
+    _, c = compared
     assert c["claim"]["holds"], c["claim"]
     assert all(r["violations"] == 0 for r in c["rules"].values())

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import PLATOON64_GROUP
 
 from can_bus import FrameCodec, actuator_frame_id, build_database, state_frame_id
 from can_bus.dbc import DBC_VEHICLES, MAX_VEHICLES_LIMIT, position_frame_id, velocity_frame_id
@@ -328,10 +329,15 @@ def test_a_64_vehicle_export_builds_wires_every_vehicle_and_runs_like_the_in_pro
 
 
 @pytest.mark.slow
-def test_platoon64_settles_within_20_s(tmp_path):
-    from fmu_setm.api import run
-    sc = dataclasses.replace(load_scenario("platoon64"), duration_s=25.0)
-    s = run(sc, tmp_path, figures=False)
+@pytest.mark.xdist_group(name=PLATOON64_GROUP)
+def test_platoon64_settles_within_20_s(platoon64_stress):
+    """platoon64 run for 25 s (the run the stress suite's platoon64 verdict checks too)."""
+    import json
+    out, res = platoon64_stress
+    (row,) = res["rows"]
+    assert row["duration_s"] == 25.0
+    s = json.loads((out / row["summary"]).read_text())
+    assert s["scenario"] == "platoon64" and s["duration_s"] == 25.0 and len(s["vehicles"]) == 64
     assert s["formation"]["settling_time_s"] is not None
     assert s["formation"]["settling_time_s"] < 20.0
     assert s["formation"]["max_error_after_settling_m"] < s["formation"]["threshold_m"]

@@ -30,8 +30,11 @@ MARKED_TEST = textwrap.dedent("""\
 
 
 def pytest_run(cwd, *args, env=None):
+    # a fresh pytest, not one of this run's workers: pytest-xdist marks its workers with
+    # PYTEST_XDIST_* (other plugins read them, e.g. pytest-benchmark warns it is off)
     clean = {k: v for k, v in os.environ.items()
-             if k not in ("PYTEST_ADDOPTS", "PYTEST_PLUGINS", "PYTEST_DISABLE_PLUGIN_AUTOLOAD")}
+             if k not in ("PYTEST_ADDOPTS", "PYTEST_PLUGINS", "PYTEST_DISABLE_PLUGIN_AUTOLOAD",
+                          "PYTEST_CURRENT_TEST") and not k.startswith("PYTEST_XDIST_")}
     clean.update(env or {})
     return subprocess.run([sys.executable, "-m", "pytest", "-p", "no:cacheprovider", *args],
                           cwd=cwd, env=clean, capture_output=True, text=True, timeout=120)

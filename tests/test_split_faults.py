@@ -321,7 +321,8 @@ def test_spoofed_states_under_e2e_are_distrusted_by_the_neighbours_over_the_bus(
     for v in (2, 4):
         assert ("ECU_3", "0x103", "spoofing") in [(a["node"], a["id"], a["kind"]) for a in run.ecus[v]["alarms_heard"]]
         [d] = [d for d in run.ecus[v]["distrusts"] if d["neighbour"] == 3]
-        assert d["t_s"] >= from_s and "spoofing of 0x103" in d["why"], run.logs[v]
+        # at v's own clock, which may lag ECU_3's (and the rig's) by a few steps
+        assert d["t_s"] >= from_s - 0.25 and "spoofing of 0x103" in d["why"], run.logs[v]
     assert {(d["ecu"], d["neighbour"]) for d in sec["degraded"]} >= {("AV2", "AV3"), ("AV4", "AV3")}
     assert sec["safe_states"] == [] and "distrusted" not in run.rig_log
     assert s["constraints"]["violations"] == 0

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import pytest
+from conftest import PLATOON64_GROUP
 
 from fmu_setm import api, stress
 from fmu_setm.cli import main
@@ -250,9 +251,16 @@ def test_stress_rejects_unknown_names_and_bad_durations(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", stress.names())
-def test_stress_scenario_keeps_its_bounds(name, tmp_path, fmu_dir):
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.xdist_group(name=PLATOON64_GROUP))
+                                  if n == "platoon64" else n for n in stress.names()])
+def test_stress_scenario_keeps_its_bounds(name, tmp_path, fmu_dir, request):
     if not stress.is_builtin(next(c for c in stress.CASES if c.name == name).scenario):
         pytest.skip(f"{name} is not a built-in scenario yet")
-    (row,) = stress.stress([name], tmp_path, fmu_dir=fmu_dir)["rows"]
+    if name == "platoon64":
+        # the case's 20 s and 5 s more, in the run test_platoons' settling check reads too
+        # (a run's first 20 s do not depend on how long it goes on)
+        (row,) = request.getfixturevalue("platoon64_stress")[1]["rows"]
+        assert row["duration_s"] >= stress.PLATOON_DURATION_S
+    else:
+        (row,) = stress.stress([name], tmp_path, fmu_dir=fmu_dir)["rows"]
     assert row["violations"] == 0, row

@@ -1,6 +1,12 @@
-"""On a real SocketCAN bus (vcan0, vcan1): a run captured by candump, the split run
-(rig plus four ECU processes) and an ECU killed midway. Skipped, with the reason, where
-the kernel has no vcan; CI boots a guest kernel that has it (.ci/vcan-tests)."""
+"""On a real SocketCAN bus (vcan0, vcan1): a run captured by candump, a bus log replayed
+by canplayer, the split run (rig plus four ECU processes) under SecOC with forged
+commands, and an ECU killed midway. Skipped, with the reason, where the kernel has no
+vcan; CI boots a guest kernel that has it (.ci/vcan-tests).
+
+There every Python process runs on an emulated CPU: a set of ECU processes costs
+minutes, so one split run serves every check of the split rig but the kill, and the
+plant FMU is built once (the session's fmu_dir) and put where each run looks for it
+before building its own (half a minute of emulated CPU per build)."""
 
 import re
 import shutil
@@ -13,7 +19,8 @@ from pathlib import Path
 import can
 import pytest
 
-from can_bus.dbc import DBC_PATH
+from can_bus.dbc import DBC_PATH, actuator_frame_id
+from fmu_setm.fmi.build import PLANT_FMU_NAME
 from fmu_setm.scenario import load_scenario
 from fmu_setm.testing import socketcan_available
 
@@ -29,20 +36,26 @@ def fmu_setm(*args, timeout=900):
                           text=True, timeout=timeout)
 
 
-@pytest.fixture(scope="module")
-def in_process(tmp_path_factory):
-    """The same scenario in one process on the simulated bus: the reference counts."""
-    from fmu_setm import api
-    return api.run(str(HIL), tmp_path_factory.mktemp("ref"), figures=False)
+def with_plant_fmu(out: Path, fmu_dir: Path) -> Path:
+    """out, with the session's plant FMU in out/fmus: a run or a rig writing to out uses
+    the FMU it finds there (whole, fmu_setm.fmi.build.ensure_plant_fmu) and builds none."""
+    (out / "fmus").mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(fmu_dir / PLANT_FMU_NAME, out / "fmus" / PLANT_FMU_NAME)
+    return out
 
 
-def test_run_on_vcan0_is_what_candump_captures(tmp_path):
+def test_run_on_vcan0_is_what_candump_captures(tmp_path, fmu_dir):
     candump = shutil.which("candump")
     assert candump, "can-utils must be installed where vcan tests run"
+    # hil.toml cut to 2 s: every kind of frame and the transient, at half the emulated CPU
+    scenario = tmp_path / "hil2.toml"
+    scenario.write_text(HIL.read_text().replace("duration_s = 4.0", "duration_s = 2.0"))
+    assert load_scenario(str(scenario)).duration_s == 2.0
+    with_plant_fmu(tmp_path / "out", fmu_dir)
     cap = subprocess.Popen([candump, "-l", "vcan0"], cwd=tmp_path, stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE)
     time.sleep(1.0)
-    proc = fmu_setm("run", HIL, "--bus", "socketcan:vcan0", "--out", tmp_path / "out", "--no-figures")
+    proc = fmu_setm("run", scenario, "--bus", "socketcan:vcan0", "--out", tmp_path / "out", "--no-figures")
     time.sleep(1.0)
     cap.send_signal(signal.SIGINT)
     cap.wait(10)
@@ -64,7 +77,7 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path):
     assert s["constraints"]["violations"] == 0
 
 
-def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path):
+def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path, fmu_dir):
     """A simulated run's bus.log (simulation time on the 1e9 s epoch) replayed with its
     own timing by canplayer (vcan0=can0), captured on vcan0 by python-can with the
     kernel's receive timestamps: every frame, in order, never ahead of the log's timing
@@ -80,7 +93,7 @@ def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path):
     canplayer = shutil.which("canplayer")
     assert canplayer, "can-utils must be installed where vcan tests run"
     sc = dataclasses.replace(load_scenario(str(HIL)), duration_s=2.0)
-    s = api.run(sc, tmp_path / "run", figures=False)
+    s = api.run(sc, tmp_path / "run", figures=False, fmu_dir=fmu_dir)
     assert s["bus"]["time_base"] == "simulation" and s["bus"]["log_epoch_s"] == 1e9
     logged = list(can.LogReader(str(tmp_path / "run" / "bus.log")))
     assert len(logged) == s["bus"]["frames"] > 500
@@ -121,24 +134,6 @@ def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path):
     assert cap_rel[-1] >= log_rel[-1] - 0.005
 
 
-def test_split_run_matches_the_in_process_run(can_rig, in_process):
-    rig = can_rig(str(HIL), speed=0.1)
-    first = rig.expect(0x081, within_s=300.0)         # AV1's first command reaches the bus
-    assert first.dlc == 6
-    s = rig.wait()
-    assert s["constraints"]["violations"] == 0, rig.log("rig")
-    assert s["formation"]["final_error_m"] < 0.5
-    for v, ref in zip(s["vehicles"], in_process["vehicles"]):
-        # wall-clock scheduling: an ECU reads its sensors when the OS runs it, a command
-        # reaches the plant a step or more later than in the lock-step run
-        assert abs(v["control_updates"] - ref["control_updates"]) <= 0.5 * ref["control_updates"] + 20, \
-            (v["name"], v["control_updates"], ref["control_updates"])
-    for n in range(1, 5):
-        rep = rig.report(n)
-        assert rep["ended"] == "rig clock said the run is over"
-        assert rep["events"] == s["vehicles"][n - 1]["control_updates"]
-
-
 def readme_example(after: str) -> str:
     """The first indented code block after the README paragraph that starts with `after`,
     dedented, on its own line numbers in README.md (a failure points at the README)."""
@@ -149,13 +144,15 @@ def readme_example(after: str) -> str:
     return "\n" * (first_line - 1) + "\n".join(line[4:] for line in block.group(1).splitlines())
 
 
-def test_killing_one_ecu_is_noticed_and_survived(can_rig, tmp_path, monkeypatch):
+def test_killing_one_ecu_is_noticed_and_survived(can_rig, tmp_path, monkeypatch, fmu_dir):
     """The README's can_rig example as written, on the scenario file it names (hil.toml's
     content as my_scenario.toml in the working directory): ECU_3 killed at 2 s and no
-    constraint violated. Then what the neighbours and the rig said about it."""
+    constraint violated. Then what the neighbours and the rig said about it, and every
+    command on the wire in E2E's layout (hil.toml's security: classic 6-byte frames)."""
     code = readme_example("For your own HIL-style tests")
     assert 'can_rig("my_scenario.toml"' in code and "rig.wait_until(2.0)" in code and "rig.kill(3)" in code
     (tmp_path / "my_scenario.toml").write_text(HIL.read_text())
+    with_plant_fmu(tmp_path / "rig", fmu_dir)        # where can_rig's rig writes (--out)
     monkeypatch.chdir(tmp_path)
     rigs = []
 
@@ -184,6 +181,10 @@ def test_killing_one_ecu_is_noticed_and_survived(can_rig, tmp_path, monkeypatch)
         assert "no state frame from vehicle 3" in rig.log(n)
     assert "ECU_3" in rig.log("rig") and "safe state" in rig.log("rig")
     assert s["constraints"]["violations"] == 0
+    commands = [m for m in can.LogReader(str(tmp_path / "rig" / "bus.log"))
+                if m.arbitration_id in {actuator_frame_id(n) for n in range(1, 5)}]
+    assert {m.arbitration_id for m in commands} == {actuator_frame_id(n) for n in range(1, 5)}
+    assert all(not m.is_fd and m.dlc == 6 for m in commands)
 
 
 SECOC_FORGE = """
@@ -202,31 +203,53 @@ with_keys = false
 """
 
 
-def test_secoc_forged_commands_on_vcan0_are_fd_frames_and_all_refused(tmp_path):
-    """SecOC on vcan0 (CAN FD: the sockets opened with fd=True, vcan0 at MTU 72): the
-    rig's attacker forges ActuatorCmd_2 at 1 kHz from 1.5 s, four ECU processes run the
-    formation. Every ActuatorCmd_2 on the wire is a 16-byte FD frame; the forgeries the
-    rig logged are exactly those an independent SecOC receiver refuses and as many as the
-    attacker sent; the gateway refused every one it read; only ECU_2's own commands
-    reached AV2; ECU_2's process raised the spoofing alarm, the gateway the auth_failure
-    alarm; no safe state, no violated bound. The rig runs in this process (run_rig, the
-    same as `fmu-setm rig`), so its ECUs' reports join its result."""
+def forge_scenario(folder: Path) -> Path:
+    """hil.toml cut to 3 s (settled by 2.5 s, 1.5 s of forgeries) under SecOC with
+    SECOC_FORGE's attacker, as folder/forge.toml."""
+    text = HIL.read_text().replace("duration_s = 4.0", "duration_s = 3.0").replace(
+        'name = "hil"', 'name = "hil-secoc-forge"')
+    assert "duration_s = 3.0" in text and "hil-secoc-forge" in text
+    assert "\n[security]" not in text and "[[faults]]" not in text
+    path = folder / "forge.toml"
+    path.write_text(text + SECOC_FORGE)
+    return path
+
+
+@pytest.fixture(scope="module")
+def in_process(tmp_path_factory, fmu_dir):
+    """The split run's scenario in one process on the simulated bus: the reference counts."""
+    from fmu_setm import api
+    d = tmp_path_factory.mktemp("ref")
+    return api.run(str(forge_scenario(d)), d / "out", figures=False, fmu_dir=fmu_dir)
+
+
+def test_split_run_under_secoc_matches_the_in_process_run_and_refuses_every_forgery(tmp_path, fmu_dir,
+                                                                                     in_process):
+    """The split run (the rig in this process: run_rig, the same as `fmu-setm rig`, so
+    its ECUs' reports join its result; four ECU processes) on vcan0 and vcan1, under
+    SecOC (CAN FD: the sockets opened with fd=True, vcan0 at MTU 72) while the rig's
+    attacker forges ActuatorCmd_2 at 1 kHz from 1.5 s.
+
+    As the in-process run of the same scenario: no bound violated, the formation settled,
+    each vehicle's own command count that of the in-process run within what wall-clock
+    scheduling moves, and what each ECU counted what the rig read from it (AV2's, which
+    the forgeries share an id with: at least what its gateway applied, at most what ECU_2
+    sent). The attack: every ActuatorCmd on the wire is a 16-byte FD frame; the
+    forgeries the rig logged are exactly those an independent SecOC receiver refuses and
+    as many as the attacker sent; the gateway refused every one it read; only ECU_2's
+    own commands reached AV2; ECU_2's process raised the spoofing alarm, the gateway the
+    auth_failure alarm; no safe state."""
     import collections
     import json
 
-    from can_bus.dbc import actuator_frame_id
     from fmu_setm.nodes.security import protection_of
-    from fmu_setm.results.summary import security_summary, violation_mask
+    from fmu_setm.results.summary import security_summary, summarize, violation_mask
     from fmu_setm.sim.buses import bus_settings
     from fmu_setm.sim.rig import run_rig
 
     mtu = Path("/sys/class/net/vcan0/mtu").read_text().strip()
     assert mtu == "72", f"vcan0 has MTU {mtu}: CAN FD needs `ip link set vcan0 mtu 72` before `up`"
-    text = HIL.read_text().replace("duration_s = 4.0", "duration_s = 3.0").replace(
-        'name = "hil"', 'name = "hil-secoc-forge"')
-    assert "duration_s = 3.0" in text and "hil-secoc-forge" in text
-    path = tmp_path / "forge.toml"
-    path.write_text(text + SECOC_FORGE)
+    path = forge_scenario(tmp_path)
     sc = load_scenario(str(path))
     from_s, fid = 1.5, actuator_frame_id(2)
     logs = {v: open(tmp_path / f"ecu{v}.log", "w") for v in range(1, 5)}
@@ -244,7 +267,7 @@ def test_secoc_forged_commands_on_vcan0_are_fd_frames_and_all_refused(tmp_path):
     try:
         r = run_rig(sc, tmp_path / "rig", bus=bus_settings(sc, ("socketcan", "vcan0")),
                     sensor_bus=bus_settings(sc, ("socketcan", "vcan1")), speed=0.1, log=rig_log,
-                    command_timeout_s=sc.bus.command_timeout_s, ecu_reports=reports)
+                    fmu_dir=fmu_dir, command_timeout_s=sc.bus.command_timeout_s, ecu_reports=reports)
     finally:
         for p in procs.values():
             if p.poll() is None:
@@ -260,8 +283,12 @@ def test_secoc_forged_commands_on_vcan0_are_fd_frames_and_all_refused(tmp_path):
     rig_text = (tmp_path / "rig.log").read_text()
     assert "security secoc (CAN FD)" in rig_text and "every ECU is up" in rig_text, rig_text
     # the wire, as the rig's monitor logged it (candump format, FD flagged)
-    wire = [m for m in can.LogReader(str(tmp_path / "rig" / "bus.log")) if m.arbitration_id == fid]
-    assert wire and all(m.is_fd and len(m.data) == 16 for m in wire)
+    logged = list(can.LogReader(str(tmp_path / "rig" / "bus.log")))
+    commands = [m for m in logged if m.arbitration_id in {actuator_frame_id(n) for n in range(1, 5)}]
+    assert {m.arbitration_id for m in commands} == {actuator_frame_id(n) for n in range(1, 5)}
+    assert all(m.is_fd and len(m.data) == 16 for m in commands)
+    wire = [m for m in logged if m.arbitration_id == fid]
+    assert wire
     check = protection_of(sc).receiver()
     forged = collections.Counter(bytes(m.data) for m in wire if check.receive(m, 0.0) is None)
     sec = security_summary(r)
@@ -282,3 +309,19 @@ def test_secoc_forged_commands_on_vcan0_are_fd_frames_and_all_refused(tmp_path):
     assert all(rep[v]["alarms"] == [] for v in (1, 3, 4))
     assert sec["safe_states"] == [], rig_text
     assert int(violation_mask(r).sum()) == 0
+    # the split run against the in-process one
+    s = summarize(r)
+    assert s["constraints"]["violations"] == 0, rig_text
+    assert s["formation"]["final_error_m"] < 0.5
+    # a real bus names no sender: AV2's count holds every 0x082 the rig read, forgeries too
+    assert s["vehicles"][1]["control_updates"] == len(read)
+    own = [v["control_updates"] for v in s["vehicles"]]
+    own[1] = sum(1 for _, d in read if d not in forged)
+    for n, (v, ref) in enumerate(zip(s["vehicles"], in_process["vehicles"]), start=1):
+        # wall-clock scheduling: an ECU reads its sensors when the OS runs it, a command
+        # reaches the plant a step or more later than in the lock-step run
+        assert abs(own[n - 1] - ref["control_updates"]) <= 0.5 * ref["control_updates"] + 20, \
+            (v["name"], own[n - 1], ref["control_updates"])
+        assert rep[n]["ended"] == "rig clock said the run is over", ecu_log[n]
+        if n != 2:
+            assert rep[n]["events"] == own[n - 1], (v["name"], rep[n]["events"], own[n - 1])

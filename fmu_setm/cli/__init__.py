@@ -64,6 +64,8 @@ FLAG_OF_KEY = {
     "sweep_runs": "--sweep-runs",
     "workers": "--workers",
     "set": "--set",
+    "ecu_reports": "--ecu-reports",
+    "report_wait_s": "--report-wait",
 }
 
 INTERRUPTED = "fmu-setm: interrupted; results of this run are incomplete (no summary.json)"
