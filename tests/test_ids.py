@@ -308,3 +308,9 @@ def test_an_alarm_the_bus_refuses_is_counted_not_raised():
     tx = AlarmSender(Full(), make_protection("e2e").sender("RIG"), FrameCodec(), 0)
     tx.raised({"t_s": 1.0, "id": "0x000", "kind": "flooding", "node": "rig", "vehicle": None})
     assert (tx.sent, tx.refused) == (0, 1)
+
+
+def test_an_id_text_reads_back_as_its_id():
+    from fmu_setm.nodes.ids import id_of_text, id_text
+    for fid, ext in ((0x000, False), (0x082, False), (0x7FF, False), (0x7FF, True), (0x18DAF110, True)):
+        assert id_of_text(id_text(fid, ext)) == (fid, ext)

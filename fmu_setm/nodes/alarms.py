@@ -24,7 +24,7 @@ import can
 from can_bus.codec import ALARM, FrameCodec
 from can_bus.dbc import ALARM_KIND_CODES, RIG_NODE, alarm_frame_id, ecu_node
 
-from .ids import id_text
+from .ids import id_of_text, id_text
 
 
 def reporter_node(vehicle: int) -> str:
@@ -57,10 +57,9 @@ class AlarmSender:
         self._send(alarm, t_s, cleared=True)
 
     def _send(self, alarm: dict, t_s: float, cleared: bool) -> None:
-        text = alarm["id"]
-        extended = len(text) > 5       # id_text: 0x082 (11-bit) or 0x18DAF110 (29-bit)
-        pdu = self.codec.encode_alarm(self.vehicle, ALARM_KIND_CODES.index(alarm["kind"]), int(text, 16),
-                                      extended, cleared, self._counter)
+        fid, extended = id_of_text(alarm["id"])
+        pdu = self.codec.encode_alarm(self.vehicle, ALARM_KIND_CODES.index(alarm["kind"]), fid, extended, cleared,
+                                      self._counter)
         self._counter += 1
         try:
             self.bus.send(self.sender.message(self.frame_id, pdu, t_s))
@@ -85,7 +84,6 @@ class AlarmListener:
         an id is (nodes.ids.IntrusionDetector.vehicle_of); own_vehicle: the listener's own
         alarm frame, never taken as another's (0: the rig's; None: none)."""
         self.rx = receiver
-        self.codec = codec
         self.node = node
         self.vehicle_of = vehicle_of
         self.on_alarm = on_alarm
@@ -96,11 +94,6 @@ class AlarmListener:
         self.clears: list[tuple[float, dict]] = []
         self._open: dict[tuple, dict] = {}    # (reporter, id text, kind) -> the raised alarm
         self.ignored = 0                      # alarm frames refused by the receiver or undecodable
-
-    @property
-    def frame_ids(self) -> frozenset:
-        """The alarm frames this listener takes (every node's but its own)."""
-        return self._ids
 
     def on_frame(self, msg, t_s: float) -> None:
         if msg.arbitration_id not in self._ids or msg.is_extended_id:
@@ -136,4 +129,27 @@ class AlarmListener:
         return {"heard": len(self.alarms), "cleared": len(self.clears), "ignored": self.ignored}
 
 
-__all__ = ["AlarmListener", "AlarmSender", "reporter_node"]
+def connect(detector, listener: AlarmListener, sender: AlarmSender, policy, *,
+            said: Callable[[dict], None], heard: Callable[[dict], None]) -> None:
+    """One node's alarms, both ways: its detector's episodes go out through sender and to
+    its policy (nodes.ids.DegradationPolicy), the ones listener hears go to its policy;
+    said(alarm) / heard(alarm) log each as it starts."""
+
+    def own_raised(alarm):
+        said(alarm)
+        sender.raised(alarm)
+        policy.on_alarm(alarm)
+
+    def own_cleared(alarm, t_s):
+        sender.cleared(alarm, t_s)
+        policy.on_clear(alarm, t_s)
+
+    def other_raised(alarm):
+        heard(alarm)
+        policy.on_alarm(alarm)
+
+    detector.on_alarm, detector.on_clear = own_raised, own_cleared
+    listener.on_alarm, listener.on_clear = other_raised, policy.on_clear
+
+
+__all__ = ["AlarmListener", "AlarmSender", "connect", "reporter_node"]

@@ -70,6 +70,12 @@ def id_text(frame_id: int, extended: bool = False) -> str:
     return f"0x{frame_id:08X}" if extended else f"0x{frame_id:03X}"
 
 
+def id_of_text(text: str) -> tuple[int, bool]:
+    """(frame id, extended) of an id as id_text writes it: three hex digits for an 11-bit
+    id, eight for a 29-bit one."""
+    return int(text, 16), len(text) > 5
+
+
 def own_ids(node: str, n_vehicles: int) -> frozenset:
     """The 11-bit ids `node` sends: ECU_n its ActuatorCmd_n, VehicleState_n and IdsAlarm_n,
     the rig the sensor frames, RigClock and RigAlarm; the gateway and the monitor none."""
@@ -317,4 +323,4 @@ def detector_from_scenario(sc, *, codec: FrameCodec | None = None, name: str = "
 
 
 __all__ = ["ALARM_KINDS", "DegradationPolicy", "IntrusionDetector", "detector_from_scenario", "expected_rates",
-           "id_text", "own_ids"]
+           "id_of_text", "id_text", "own_ids"]

@@ -37,7 +37,7 @@ from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 
 from ..errors import InputError
 from ..faults import FaultPlan, RxFaults, TxFaults
-from ..nodes.alarms import AlarmListener, AlarmSender
+from ..nodes.alarms import AlarmListener, AlarmSender, connect
 from ..nodes.ecu import Ecu
 from ..nodes.ids import DegradationPolicy, detector_from_scenario
 from ..nodes.security import protection_of
@@ -146,23 +146,10 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
         policy.ecus.append(ecu)
         ids.watch(name, ecu.rx)
         alarm_tx = AlarmSender(formation, protection.sender(name), codec, vehicle)
-
-        def say_alarm(alarm):
-            _say(log, f"{name}: t={alarm['t_s']:.3f} s: {alarm['kind']} alarm on {alarm['id']}")
-            alarm_tx.raised(alarm)
-            policy.on_alarm(alarm)
-
-        def say_clear(alarm, t_s):
-            alarm_tx.cleared(alarm, t_s)
-            policy.on_clear(alarm, t_s)
-
-        def heard_alarm(alarm):
-            _say(log, f"{name}: t={alarm['t_s']:.3f} s: heard {alarm['node']}'s {alarm['kind']} alarm "
-                      f"on {alarm['id']}")
-            policy.on_alarm(alarm)
-
-        ids.on_alarm, ids.on_clear = say_alarm, say_clear
-        heard.on_alarm, heard.on_clear = heard_alarm, policy.on_clear
+        connect(ids, heard, alarm_tx, policy,
+                said=lambda a: _say(log, f"{name}: t={a['t_s']:.3f} s: {a['kind']} alarm on {a['id']}"),
+                heard=lambda a: _say(log, f"{name}: t={a['t_s']:.3f} s: heard {a['node']}'s {a['kind']} alarm "
+                                          f"on {a['id']}"))
         silent = plan.silent if plan.silences else None
         went_silent = None
         x0, y0 = initial_position(sc, i)

@@ -46,7 +46,7 @@ from can_bus.dbc import GATEWAY_NODE, RIG_NODE, actuator_frame_id, ecu_node, sta
 
 from ..faults import ATTACKER_NODE, AttackerStage, FaultPlan
 from ..fmi.build import ensure_plant_fmu
-from ..nodes.alarms import AlarmListener, AlarmSender
+from ..nodes.alarms import AlarmListener, AlarmSender, connect
 from ..nodes.gateway import Gateway
 from ..nodes.ids import DegradationPolicy, detector_from_scenario
 from ..nodes.monitor import Monitor, dispatch
@@ -264,29 +264,12 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
         ids = detector_from_scenario(sc, codec=codec, name="rig", bus_time_is_simulation=False)
         ids.watch(GATEWAY_NODE, gateway.rx)
         policy = DegradationPolicy((), gateway, authenticated=protection.mode == "secoc", codec=codec)
-
-        def on_alarm(alarm, _act=policy.on_alarm):
-            say(f"t={alarm['t_s']:.3f} s: {alarm['kind']} alarm on {alarm['id']} at {alarm['node']}")
-            _act(alarm)
-
         # its own alarms go out as RigAlarm frames; the ECUs' come in as IdsAlarm_n
         alarm_tx = AlarmSender(formation, protection.sender(RIG_NODE), codec, 0)
-
-        def on_own_alarm(alarm):
-            on_alarm(alarm)
-            alarm_tx.raised(alarm)
-
-        def on_own_clear(alarm, t_s):
-            policy.on_clear(alarm, t_s)
-            alarm_tx.cleared(alarm, t_s)
-
-        def on_heard(alarm):
-            say(f"t={alarm['t_s']:.3f} s: {alarm['node']} reports a {alarm['kind']} alarm on {alarm['id']}")
-            policy.on_alarm(alarm)
-
-        ids.on_alarm, ids.on_clear = on_own_alarm, on_own_clear
-        alarm_rx = AlarmListener(protection.receiver(), codec, RIG_NODE, vehicle_of=ids.vehicle_of,
-                              on_alarm=on_heard, on_clear=policy.on_clear, own_vehicle=0)
+        alarm_rx = AlarmListener(protection.receiver(), codec, RIG_NODE, vehicle_of=ids.vehicle_of, own_vehicle=0)
+        connect(ids, alarm_rx, alarm_tx, policy,
+                said=lambda a: say(f"t={a['t_s']:.3f} s: {a['kind']} alarm on {a['id']} at {a['node']}"),
+                heard=lambda a: say(f"t={a['t_s']:.3f} s: {a['node']} reports a {a['kind']} alarm on {a['id']}"))
         publisher = SensorPublisher(sensors, codec)
         stages = [RigStage(formation, gateway, monitor, publisher, plan=plan, detector=ids, alarms=alarm_rx)]
         attacker = attacker_node = None
