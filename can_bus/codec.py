@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 import cantools
 
 from .crc import e2e_crc
-from .dbc import (DBC_PATH, POSX_RANGE_M, POSX_SCALE_M, SECOC_DBC_PATH, SENSOR_POS_SCALE_M,
-                  SENSOR_POSX_RANGE_M)
+from .dbc import (POSX_RANGE_M, POSX_SCALE_M, SENSOR_POS_SCALE_M, SENSOR_POSX_RANGE_M, build_database,
+                  build_secoc_database)
 
 ACTUATOR = "actuator"
 STATE = "state"
@@ -41,16 +41,20 @@ _KEYS = {ACTUATOR: _ACTUATOR_KEYS, STATE: _STATE_KEYS, CLOCK: _CLOCK_KEYS, ALARM
 
 @functools.lru_cache(maxsize=1)
 def load_database() -> cantools.database.Database:
-    """The committed DBC, the same file external tools decode with."""
-    return cantools.database.load_file(str(DBC_PATH))
+    """The frames of the committed DBC (DBC_PATH, the file external tools decode with),
+    built from the definitions that file is the text of (can_bus.dbc; the tests hold
+    the file to dbc_text() byte for byte and the two databases to the same bytes for
+    every frame): parsing the file's 322 messages took most of a run's start-up."""
+    return build_database()
 
 
 @functools.lru_cache(maxsize=1)
 def load_secoc_database() -> cantools.database.Database:
-    """The committed DBC of security mode secoc (fmu_setm_secoc.dbc: the secured CAN FD
-    layout of can_bus.dbc). Frames are still encoded and decoded through FrameCodec on
-    load_database(); this one describes the secured frames around them."""
-    return cantools.database.load_file(str(SECOC_DBC_PATH))
+    """The frames of the committed DBC of security mode secoc (SECOC_DBC_PATH: the
+    secured CAN FD layout of can_bus.dbc), built as load_database() is. Frames are still
+    encoded and decoded through FrameCodec on load_database(); this one describes the
+    secured frames around them."""
+    return build_secoc_database()
 
 
 def unwrap_x(x_wrapped_m: float, reference_x_m: float, range_m: float = POSX_RANGE_M) -> float:

@@ -97,7 +97,7 @@ def default_out_dir(sc: Scenario) -> Path:
 def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s: float | None = None,
         figures: bool = True, fmu_dir=None, progress=None, bitrate_bps: int | None = None,
         realtime: float | None = None, log_epoch_s: float | str | None = None,
-        figures_progress=None) -> dict:
+        figures_progress=None, on_summary=None) -> dict:
     """Run a scenario end to end; write summary.json, bus.log, trace.csv and the figures
     into out_dir (default results/<scenario>); return the summary. bitrate_bps overrides
     the scenario's [bus].bitrate_bps (the simulated bus). log_epoch_s: on a simulated
@@ -106,7 +106,9 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     clock at the start, to the microsecond; a number: >= 0, finite; a number's text,
     as the command line gives it, works too); summary["bus"]["log_epoch_s"] records it.
     progress(done, total) follows the simulation steps, figures_progress(done, total)
-    the figures (called after each one)."""
+    the figures (called after each one). on_summary(summary): called once the summary is
+    known, before the figures are drawn (a command line prints its table there instead
+    of after the figures); summary.json is written after the figures, with their list."""
     epoch_s = _log_epoch_s(log_epoch_s)
     sc = scenario_with(scenario, bitrate_bps)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc)
@@ -125,6 +127,8 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     summary["realtime_speed"] = realtime
     summary["trace"] = {"file": "trace.csv", "every_s": every * sc.step_s,
                         "rows": write_trace(result, out / "trace.csv", every)}
+    if on_summary is not None:
+        on_summary(summary)
     if figures:
         from .results.plots import write_figures  # matplotlib only when there is something to draw
         summary["figures"] = write_figures(result, out, progress=figures_progress)

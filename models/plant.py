@@ -100,15 +100,21 @@ class Disturbance:
                 freq_hz = rng.uniform(0.05, 0.5)
                 self.tones.append((axis, bound_n * w / total, 2.0 * math.pi * freq_hz,
                                    rng.uniform(0.0, 2.0 * math.pi)))
+        # force_n's unrolled sum: axis 0's tones, then axis 1's, each in drawing order
+        self._by_axis = tuple(t for t in self.tones if t[0] == 0) + tuple(t for t in self.tones if t[0] == 1)
 
     def force_n(self, t_s: float) -> tuple[float, float]:
-        wx = wy = 0.0
-        for axis, amp, omega, phase in self.tones:
-            value = amp * math.sin(omega * t_s + phase)
-            if axis == 0:
-                wx += value
-            else:
-                wy += value
+        # the sum over self.tones in their order, per axis, unrolled (it runs several
+        # times per step): the same operations, so the same bits
+        (_, a0, o0, p0), (_, a1, o1, p1), (_, a2, o2, p2), (_, a3, o3, p3), (_, a4, o4, p4), (_, a5, o5, p5) = \
+            self._by_axis
+        sin = math.sin
+        wx = 0.0 + a0 * sin(o0 * t_s + p0)
+        wx += a1 * sin(o1 * t_s + p1)
+        wx += a2 * sin(o2 * t_s + p2)
+        wy = 0.0 + a3 * sin(o3 * t_s + p3)
+        wy += a4 * sin(o4 * t_s + p4)
+        wy += a5 * sin(o5 * t_s + p5)
         return wx, wy
 
 
@@ -147,27 +153,46 @@ def step_rk4(t_s: float, state: tuple[float, float, float, float], fx_cmd_n: flo
              fy_cmd_n: float, dt_s: float, p: PlantParams, dist: Disturbance,
              substeps: int = 1) -> tuple[float, float, float, float]:
     """Advance (x_m, y_m, vx_mps, vy_mps) over dt_s with the command held (zero-order
-    hold, as the bus delivers it), classic RK4 in `substeps` equal parts."""
+    hold, as the bus delivers it), classic RK4 in `substeps` equal parts.
+
+    The four stages are acceleration_mps2 written out, with the products of parameters
+    it evaluates first taken out of the loop: Python evaluates a * b * c * v as
+    ((a * b) * c) * v, so (a * b) * c computed once is the same number, and the result
+    is bit for bit that of calling acceleration_mps2 (tests/test_plant.py holds the two
+    to it); a call per stage cost more than the arithmetic."""
     fx, fy = saturate_force(fx_cmd_n, fy_cmd_n, p)
     x, y, vx, vy = state
     h = dt_s / substeps
     t = t_s
-    w0 = dist.force_n(t)
+    m = p.mass_kg
+    k_drag = 0.5 * p.air_density_kgpm3 * p.drag_area_m2       # drag = k_drag * v * |v|
+    k_roll = p.mass_kg * GRAVITY_MPS2 * p.rolling_coeff        # rolling = k_roll * tanh(v / s)
+    damp = p.lateral_damping_nspm
+    tanh = math.tanh
+    s_roll = ROLLING_SMOOTHING_MPS
+    half_h = 0.5 * h
+    sixth_h = h / 6.0
+    force_n = dist.force_n
+    w0x, w0y = force_n(t)
     for _ in range(substeps):
         # the disturbance depends on time only: three evaluations serve the four stages
-        wh = dist.force_n(t + 0.5 * h)
-        w1 = dist.force_n(t + h)
-        a1x, a1y = acceleration_mps2(vx, vy, fx, fy, w0, p)
-        v2x, v2y = vx + 0.5 * h * a1x, vy + 0.5 * h * a1y
-        a2x, a2y = acceleration_mps2(v2x, v2y, fx, fy, wh, p)
-        v3x, v3y = vx + 0.5 * h * a2x, vy + 0.5 * h * a2y
-        a3x, a3y = acceleration_mps2(v3x, v3y, fx, fy, wh, p)
+        whx, why = force_n(t + 0.5 * h)
+        w1x, w1y = force_n(t + h)
+        a1x = (fx - (k_drag * vx * abs(vx) + k_roll * tanh(vx / s_roll)) + w0x) / m
+        a1y = (fy - damp * vy + w0y) / m
+        v2x, v2y = vx + half_h * a1x, vy + half_h * a1y
+        a2x = (fx - (k_drag * v2x * abs(v2x) + k_roll * tanh(v2x / s_roll)) + whx) / m
+        a2y = (fy - damp * v2y + why) / m
+        v3x, v3y = vx + half_h * a2x, vy + half_h * a2y
+        a3x = (fx - (k_drag * v3x * abs(v3x) + k_roll * tanh(v3x / s_roll)) + whx) / m
+        a3y = (fy - damp * v3y + why) / m
         v4x, v4y = vx + h * a3x, vy + h * a3y
-        a4x, a4y = acceleration_mps2(v4x, v4y, fx, fy, w1, p)
-        x += h / 6.0 * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
-        y += h / 6.0 * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
-        vx += h / 6.0 * (a1x + 2.0 * a2x + 2.0 * a3x + a4x)
-        vy += h / 6.0 * (a1y + 2.0 * a2y + 2.0 * a3y + a4y)
+        a4x = (fx - (k_drag * v4x * abs(v4x) + k_roll * tanh(v4x / s_roll)) + w1x) / m
+        a4y = (fy - damp * v4y + w1y) / m
+        x += sixth_h * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+        y += sixth_h * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+        vx += sixth_h * (a1x + 2.0 * a2x + 2.0 * a3x + a4x)
+        vy += sixth_h * (a1y + 2.0 * a2y + 2.0 * a3y + a4y)
         t += h
-        w0 = w1
+        w0x, w0y = w1x, w1y
     return x, y, vx, vy

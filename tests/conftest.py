@@ -1,15 +1,26 @@
 import dataclasses
+import os
 import shutil
 import uuid
+from pathlib import Path
 
 import pytest
 
 from fmu_setm.scenario import load_scenario
-from fmu_setm.fmi.build import build_plant_fmu
+from fmu_setm.fmi.build import build_plant_fmu, ensure_plant_fmu
+
+# a folder with the plant FMU built already (.ci/vcan-tests builds it on the host: a build
+# in the guest kernel costs half a minute of emulated CPU); rebuilt there if it is not
+# whole or was built from other sources
+PREBUILT_FMU_DIR = "FMU_SETM_TEST_FMU_DIR"
 
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory):
+    prebuilt = os.environ.get(PREBUILT_FMU_DIR)
+    if prebuilt:
+        ensure_plant_fmu(prebuilt)
+        return Path(prebuilt)
     d = tmp_path_factory.mktemp("fmus")
     build_plant_fmu(d)
     return d

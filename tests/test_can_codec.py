@@ -53,6 +53,39 @@ def test_dbc_main_writes_the_committed_file(tmp_path):
     assert out.read_bytes() == DBC_PATH.read_bytes()
 
 
+@pytest.mark.parametrize("which", ["plain", "secoc"])
+def test_the_codecs_database_encodes_and_decodes_every_frame_as_the_committed_file_does(which):
+    """The codec builds its database from the definitions instead of parsing the file
+    (start-up time): every message, every signal, random raw values in range, the same
+    bytes from both, and both decode them to the same values."""
+    from can_bus.codec import load_database, load_secoc_database
+    from can_bus.dbc import SECOC_DBC_PATH
+    built = load_database() if which == "plain" else load_secoc_database()
+    parsed = cantools.database.load_file(str(DBC_PATH if which == "plain" else SECOC_DBC_PATH))
+    assert [m.name for m in built.messages] == [m.name for m in parsed.messages]
+    rng = random.Random(7)
+    for mb, mp in zip(built.messages, parsed.messages):
+        assert (mb.frame_id, mb.length, mb.is_extended_frame, mb.is_fd, mb.senders) == \
+               (mp.frame_id, mp.length, mp.is_extended_frame, mp.is_fd, mp.senders), mb.name
+        assert [(s.name, s.start, s.length, s.byte_order, s.is_signed, s.scale, s.offset, s.minimum, s.maximum)
+                for s in mb.signals] == \
+               [(s.name, s.start, s.length, s.byte_order, s.is_signed, s.scale, s.offset, s.minimum, s.maximum)
+                for s in mp.signals], mb.name
+        for _ in range(5):
+            raw = {}
+            for sig in mb.signals:
+                lo = -(1 << (sig.length - 1)) if sig.is_signed else 0
+                hi = (1 << (sig.length - 1)) - 1 if sig.is_signed else (1 << sig.length) - 1
+                if sig.minimum is not None:
+                    lo = max(lo, math.ceil((sig.minimum - sig.offset) / sig.scale - 1e-9))
+                if sig.maximum is not None:
+                    hi = min(hi, math.floor((sig.maximum - sig.offset) / sig.scale + 1e-9))
+                raw[sig.name] = rng.randint(lo, hi)
+            data = mb.encode(raw, scaling=False)
+            assert data == mp.encode(raw, scaling=False), mb.name
+            assert mb.decode(data) == mp.decode(data), mb.name
+
+
 def test_dbc_loads_and_is_consistent():
     db = cantools.database.load_file(str(DBC_PATH))
     # per vehicle a command, a state broadcast, the rig's two sensor frames and its ECU's

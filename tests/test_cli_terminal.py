@@ -19,7 +19,7 @@ from fmu_setm.cli.table import WIDTH, widest
 from fmu_setm.results.baseline import CANDIDATE_PERIODS_S, baseline_search, candidate
 from fmu_setm.results.compare import comparison, headline
 from fmu_setm.results.plots import FIGURES
-from fmu_setm.scenario import load_scenario
+from fmu_setm.scenario import builtin_path, load_scenario
 
 SCENARIOS = ("paper", "platoon16")
 
@@ -177,3 +177,43 @@ def test_figure_progress_is_reported_after_each_figure(tmp_path, fmu_dir):
     assert len(calls) == len(s["figures"]) == len(FIGURES)
     assert calls == [(k, len(FIGURES)) for k in range(1, len(FIGURES) + 1)]
     assert stream.getvalue().count("100%") == 1
+
+
+def test_the_summary_is_known_before_the_figures_and_written_after_them(tmp_path, fmu_dir):
+    """api.run hands the summary to on_summary before any figure is drawn (the command
+    line prints its table there, not after seconds of drawing) and writes summary.json
+    only after the last figure, with their list: a summary.json on disk means a whole
+    result."""
+    seen = {}
+
+    def on_summary(s):
+        seen["figures_on_disk"] = sorted(p.name for p in tmp_path.glob("*.png"))
+        seen["summary_on_disk"] = (tmp_path / "summary.json").exists()
+        seen["vehicles"] = len(s["vehicles"])
+
+    def progress(done, total):
+        seen.setdefault("first_figure_after_summary", "vehicles" in seen)
+
+    s = api.run(_short("paper", 0.3), tmp_path, fmu_dir=fmu_dir, on_summary=on_summary, figures_progress=progress)
+    assert seen["figures_on_disk"] == [] and seen["summary_on_disk"] is False and seen["vehicles"] == 4
+    assert seen["first_figure_after_summary"] is True
+    assert len(s["figures"]) == len(FIGURES) and (tmp_path / "summary.json").exists()
+
+
+def test_fmu_setm_run_prints_its_table_before_it_draws(tmp_path, fmu_dir):
+    import shutil
+    import subprocess
+    import sys
+    from fmu_setm.fmi.build import PLANT_FMU_NAME
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(builtin_path("paper").read_text().replace("duration_s = 50.0", "duration_s = 0.3"))
+    (tmp_path / "out" / "fmus").mkdir(parents=True)
+    shutil.copyfile(fmu_dir / PLANT_FMU_NAME, tmp_path / "out" / "fmus" / PLANT_FMU_NAME)
+    out = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(scenario), "--out", str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    table = next(i for i, line in enumerate(lines) if line.startswith("vehicle"))
+    drawing = next(i for i, line in enumerate(lines) if line.startswith("writing the figures"))
+    wrote = next(i for i, line in enumerate(lines) if line.startswith("wrote "))
+    assert table < drawing < wrote and "figures" in lines[wrote]

@@ -76,6 +76,26 @@ def test_bench_reports_wall_time_floor_and_ratio(short_toml):
     assert r["real_time_factor"] == pytest.approx(0.3 / r["wall_s"])
     assert sum(r["profile_share_pct"].values()) == pytest.approx(100.0)
     assert any("plant FMU" in k for k in r["profile_share_pct"])
+    # a fresh interpreter to the first step: more than starting Python, less than a run
+    assert 0.05 < r["startup_s"] < 60.0
+
+
+def test_bench_vehicles_prints_the_cost_per_vehicle_step_of_each_size():
+    proc = cli("bench", "--vehicles", "4,2", "--duration", "0.05", "--json")
+    assert proc.returncode == 0, proc.stderr
+    r = json.loads(proc.stdout)
+    assert [x["vehicles"] for x in r["sizes"]] == [2, 4]          # smallest first
+    for x in r["sizes"]:
+        assert x["steps"] == 50
+        assert x["us_per_vehicle_step"] == pytest.approx(1e6 * x["wall_s"] / (x["vehicles"] * 50))
+        assert x["floor_us_per_vehicle_step"] == pytest.approx(1e6 * x["floor_wall_s"] / (x["vehicles"] * 50))
+        assert x["ratio_to_smallest"] == pytest.approx(x["us_per_vehicle_step"] / r["sizes"][0]["us_per_vehicle_step"])
+    text = cli("bench", "--vehicles", "2", "--duration", "0.02")
+    assert text.returncode == 0 and "ratio to N=2" in text.stdout, text.stderr
+    for bad, word in (("3", "even"), ("66", "64"), ("4,x", "not a list")):
+        out = cli("bench", "--vehicles", bad, "--duration", "0.02")
+        assert out.returncode == 2 and "--vehicles" in out.stderr and word in out.stderr, out.stderr
+        assert "Traceback" not in out.stderr
 
 
 def test_bench_times_the_exported_system_under_each_master(short_toml):

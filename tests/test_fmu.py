@@ -120,6 +120,34 @@ def test_fmu_is_written_under_its_name_and_validates(fmu_path):
     assert validate_fmu(str(fmu_path)) == []
 
 
+def test_a_cached_plant_fmu_is_reused_only_when_built_from_these_sources(fmu_path, tmp_path, monkeypatch):
+    """ensure_plant_fmu reuses a whole FMU of this version (no build: the file is the
+    same object), and builds again one without the stamp or with another version's."""
+    import shutil
+    import zipfile
+
+    from fmu_setm.fmi import build
+    cache = tmp_path / "fmus"
+    cache.mkdir()
+    shutil.copyfile(fmu_path, cache / PLANT_FMU_NAME)
+    first = (cache / PLANT_FMU_NAME).stat()
+    assert build.ensure_plant_fmu(cache) == cache / PLANT_FMU_NAME
+    assert (cache / PLANT_FMU_NAME).stat().st_ino == first.st_ino   # reused, not rebuilt
+    stamp = zipfile.ZipFile(fmu_path).read(f"resources/{build.PLANT_SOURCE_RESOURCE}").decode().strip()
+    assert stamp == build.plant_source_digest()
+    # another version of the physics: the cached FMU is stale
+    monkeypatch.setattr(build, "plant_source_digest", lambda: "0" * 64)
+    builds = []
+    real = build.build_plant_fmu
+    monkeypatch.setattr(build, "build_plant_fmu", lambda out: builds.append(out) or real(out))
+    build.ensure_plant_fmu(cache)
+    assert len(builds) == 1
+    assert zipfile.ZipFile(cache / PLANT_FMU_NAME).read(
+        f"resources/{build.PLANT_SOURCE_RESOURCE}").decode().strip() == "0" * 64
+    build.ensure_plant_fmu(cache)   # now of "this" version: reused
+    assert len(builds) == 1
+
+
 def test_model_description_lists_exactly_the_interface(md):
     assert md.coSimulation.modelIdentifier == MODEL_IDENTIFIER
     assert md.author == "fmu-setm"

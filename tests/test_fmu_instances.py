@@ -181,3 +181,31 @@ def test_a_child_that_inherits_an_fmu_resources_folder_still_builds_whole_fmus(t
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert "binaries/linux64/FmuSetmVehiclePlant.so" in out.stdout, out.stdout + out.stderr
+
+
+def test_a_process_that_ran_an_ecu_fmu_first_still_exports(exported, tmp_path):
+    """An ECU FMU run in a process that had not imported pythonfmu yet (a notebook that
+    simulates an exported FMU with fmpy, then exports again) imports the copy of
+    pythonfmu bundled in the FMU's resources, and the package's slave base on top of it.
+    A later export in that process must still find the slave classes and build whole
+    FMUs, and the FMU that ran first must have run on the bundled copy (or the test
+    proves nothing)."""
+    import subprocess
+    import zipfile
+    ecu = exported.out_dir / ECU_FMU
+    code = ("import sys\n"
+            "from fmpy import simulate_fmu\n"
+            f"simulate_fmu({str(ecu)!r}, stop_time=0.01, step_size=0.001, start_values={{'vehicle': 1}})\n"
+            "import pythonfmu\n"
+            "print('first:', pythonfmu.__file__)\n"
+            "from fmu_setm.fmi.export import export\n"
+            f"e = export('paper', {str(tmp_path / 'again')!r}, cross_check=False)\n"
+            "print('exported:', sorted(p.name for p in e.fmus.values()))\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=600,
+                         cwd=tmp_path)
+    assert out.returncode == 0, out.stderr[-3000:]
+    first = next(line for line in out.stdout.splitlines() if line.startswith("first:"))
+    assert "resources" in first and "site-packages" not in first, out.stdout
+    for fmu in (BUS_FMU, ECU_FMU, PLANT_FMU):
+        names = zipfile.ZipFile(tmp_path / "again" / fmu).namelist()
+        assert any(n.startswith("binaries/linux64/") and n.endswith(".so") for n in names), (fmu, names)

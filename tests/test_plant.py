@@ -194,3 +194,68 @@ def test_command_equal_to_resistance_holds_the_speed():
     assert vy == 0.0
     assert x == pytest.approx(5.0 + v_mps * n * dt_s, abs=1e-8)
     assert y == 1.0
+
+
+def _step_rk4_by_calls(t_s, state, fx_cmd_n, fy_cmd_n, dt_s, p, dist, substeps=1):
+    """step_rk4 as the stage equations read: acceleration_mps2 at each stage."""
+    from models.plant import acceleration_mps2, saturate_force
+    fx, fy = saturate_force(fx_cmd_n, fy_cmd_n, p)
+    x, y, vx, vy = state
+    h = dt_s / substeps
+    t = t_s
+    w0 = _force_by_loop(dist, t)
+    for _ in range(substeps):
+        wh = _force_by_loop(dist, t + 0.5 * h)
+        w1 = _force_by_loop(dist, t + h)
+        a1x, a1y = acceleration_mps2(vx, vy, fx, fy, w0, p)
+        v2x, v2y = vx + 0.5 * h * a1x, vy + 0.5 * h * a1y
+        a2x, a2y = acceleration_mps2(v2x, v2y, fx, fy, wh, p)
+        v3x, v3y = vx + 0.5 * h * a2x, vy + 0.5 * h * a2y
+        a3x, a3y = acceleration_mps2(v3x, v3y, fx, fy, wh, p)
+        v4x, v4y = vx + h * a3x, vy + h * a3y
+        a4x, a4y = acceleration_mps2(v4x, v4y, fx, fy, w1, p)
+        x += h / 6.0 * (vx + 2.0 * v2x + 2.0 * v3x + v4x)
+        y += h / 6.0 * (vy + 2.0 * v2y + 2.0 * v3y + v4y)
+        vx += h / 6.0 * (a1x + 2.0 * a2x + 2.0 * a3x + a4x)
+        vy += h / 6.0 * (a1y + 2.0 * a2y + 2.0 * a3y + a4y)
+        t += h
+        w0 = w1
+    return x, y, vx, vy
+
+
+def _force_by_loop(dist, t_s):
+    """Disturbance.force_n as its definition reads: the sum over the tones in order."""
+    import math
+    wx = wy = 0.0
+    for axis, amp, omega, phase in dist.tones:
+        value = amp * math.sin(omega * t_s + phase)
+        if axis == 0:
+            wx += value
+        else:
+            wy += value
+    return wx, wy
+
+
+def test_the_written_out_rk4_and_disturbance_are_bit_for_bit_the_stage_equations():
+    """step_rk4 writes acceleration_mps2 out and Disturbance.force_n unrolls its sum
+    (speed); both must give exactly the same floats as the equations called stage by
+    stage, over random parameters, states (standstill, reversing, fast), commands past
+    the limits and substeps: the recorded bus log depends on every bit."""
+    import dataclasses
+    import random
+    from models.plant import Disturbance, PlantParams, step_rk4
+    rng = random.Random(20261218)
+    for trial in range(400):
+        p = dataclasses.replace(PlantParams(), mass_kg=rng.uniform(800, 3000), drag_area_m2=rng.uniform(0, 1.5),
+                                rolling_coeff=rng.uniform(0, 0.03), lateral_damping_nspm=rng.uniform(0, 900),
+                                disturbance_n=rng.uniform(0, 400))
+        dist = Disturbance(p.disturbance_n, rng.randrange(1 << 30))
+        t = rng.choice([0.0, rng.uniform(0, 1000), 25.0 + 1e-3 * rng.randrange(1000)])
+        state = (rng.uniform(-50, 500), rng.uniform(-5, 5),
+                 rng.choice([0.0, rng.uniform(-3, 3), rng.uniform(0, 40)]), rng.uniform(-2, 2))
+        fx, fy = rng.uniform(-12000, 8000), rng.uniform(-4000, 4000)
+        h = rng.choice([0.001, 0.01, rng.uniform(1e-4, 0.05)])
+        substeps = rng.choice([1, 1, 2, 5])
+        assert dist.force_n(t) == _force_by_loop(dist, t)
+        assert step_rk4(t, state, fx, fy, h, p, dist, substeps) == \
+            _step_rk4_by_calls(t, state, fx, fy, h, p, dist, substeps), trial

@@ -114,6 +114,7 @@ def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path, fmu_dir):
         reader = threading.Thread(target=read, daemon=True)
         reader.start()
         time.sleep(0.5)
+        launched_s = time.time()   # the kernel's clock, as the receive timestamps
         play = subprocess.run([canplayer, "-I", str(tmp_path / "run" / "bus.log"), "vcan0=can0"],
                               capture_output=True, text=True, timeout=300)
         deadline = time.monotonic() + 60.0
@@ -125,12 +126,16 @@ def test_canplayer_replays_a_run_log_onto_vcan0_faithfully(tmp_path, fmu_dir):
     assert [(m.channel, m.arbitration_id, bytes(m.data)) for m in captured] == \
         [("vcan0", m.arbitration_id, bytes(m.data)) for m in logged]
     # timing: canplayer sends a frame once its time since the first frame has come
-    # (polling every 1 ms); a guest kernel without KVM may run late, never early
+    # (polling every 1 ms), and its first frame comes after it was launched; a guest
+    # kernel without KVM may run late, never early. Measured from the launch: a first
+    # frame that came late (a busy machine) does not make the others look early
     log_rel = [m.timestamp - logged[0].timestamp for m in logged]
     cap_rel = [m.timestamp - captured[0].timestamp for m in captured]
-    late_s = [c - l for c, l in zip(cap_rel, log_rel)]
-    assert min(late_s) > -0.005, min(late_s)
-    assert max(late_s) < 1.0, max(late_s)
+    late_s = [m.timestamp - (launched_s + l) for m, l in zip(captured, log_rel)]
+    assert min(late_s) > -0.001, min(late_s)
+    # and none later than a second behind the first one's pace
+    behind_s = [c - l for c, l in zip(cap_rel, log_rel)]
+    assert max(behind_s) < 1.0, max(behind_s)
     assert cap_rel[-1] >= log_rel[-1] - 0.005
 
 

@@ -58,6 +58,7 @@ FLAG_OF_KEY = {
     "realtime speed": "--realtime",
     "modes": "--modes",
     "vehicle": "--vehicle",
+    "vehicles": "--vehicles",
     "order": "--order",
     "stop time / step": "--stop-time",
     "sweep_duration_s": "--sweep-duration",

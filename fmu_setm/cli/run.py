@@ -46,10 +46,15 @@ def main(args) -> int:
         print(f"fmu-setm: note: running as fast as it can on {args.bus}; frames are stamped with the "
               "kernel's clock, so their spacing is not the simulated timing (--realtime paces the run)",
               file=sys.stderr)
+    def table(summary):
+        # the table as soon as the numbers are known; the figures are drawn after it
+        print(report(summary), flush=True)
+        if not args.no_figures:
+            print(f"\nwriting the figures into {out}/ ...", flush=True)
+
     s = api.run(sc, out, bus=args.bus, trace_every_s=every, figures=not args.no_figures,
                 progress=ProgressBar(f"run {sc.name}"), realtime=args.realtime, log_epoch_s=args.log_epoch,
-                figures_progress=ProgressBar(f"figures {sc.name}", unit="fig"))
-    print(report(s))
+                figures_progress=ProgressBar(f"figures {sc.name}", unit="fig"), on_summary=table)
     print(f"\nwrote {out}/: summary.json, {s['bus']['log']}, trace.csv"
           + (f", {len(s['figures'])} figures" if s["figures"] else ""))
     return 0

@@ -55,6 +55,25 @@ _LINUX_BINARIES = "binaries/linux64/"
 _STATE_OPTIONS = {PLANT_FMU_NAME: True, ECU_FMU_NAME: True, BUS_FMU_NAME: False}
 
 
+# what the plant FMU was built from (plant_source_digest), in its resources: a cached
+# FMU built by another version of this package is built again
+PLANT_SOURCE_RESOURCE = "fmu_setm_plant_source.sha256"
+
+
+def plant_source_digest() -> str:
+    """SHA-256 of everything the plant FMU is built from: its script, the physics, the
+    slave base, the status shim's C source and pythonfmu's version."""
+    import hashlib
+    from importlib.metadata import version
+
+    h = hashlib.sha256()
+    for path in (_MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, _MODELS_DIR / "plant.py",
+                 _MODELS_DIR / "fmi_slave.py", _SHIM_SOURCE):
+        h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
+    h.update(version("pythonfmu").encode())
+    return h.hexdigest()
+
+
 def build_plant_fmu(out_dir) -> Path:
     """Write PLANT_FMU_NAME into out_dir (created if missing) and return its path.
 
@@ -64,7 +83,8 @@ def build_plant_fmu(out_dir) -> Path:
     physics = (_MODELS_DIR / "plant.py").read_text(encoding="utf-8")
     slave = (_MODELS_DIR / "fmi_slave.py").read_text(encoding="utf-8")
     return _build_fmu(out_dir, _MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, PLANT_FMU_NAME,
-                      {f"{PLANT_PHYSICS_MODULE}.py": physics, f"{PLANT_SLAVE_MODULE}.py": slave})
+                      {f"{PLANT_PHYSICS_MODULE}.py": physics, f"{PLANT_SLAVE_MODULE}.py": slave,
+                       PLANT_SOURCE_RESOURCE: plant_source_digest() + "\n"})
 
 
 def ensure_plant_fmu(fmu_dir) -> Path:
@@ -74,7 +94,7 @@ def ensure_plant_fmu(fmu_dir) -> Path:
     workers of a sweep, an interrupted build) see no FMU or a whole one, never a zip
     still being written."""
     path = Path(fmu_dir) / PLANT_FMU_NAME
-    if _complete(path):
+    if _complete(path, plant_source_digest()):
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".fmu_setm_build_", dir=path.parent) as tmp:
@@ -82,14 +102,17 @@ def ensure_plant_fmu(fmu_dir) -> Path:
     return path
 
 
-def _complete(fmu_path: Path) -> bool:
-    """Whether fmu_path is a whole FMU: a zip with its model description and binaries."""
+def _complete(fmu_path: Path, digest: str) -> bool:
+    """Whether fmu_path is a whole plant FMU (a zip with its model description and
+    binaries) built from the sources whose digest is given."""
     try:
         with zipfile.ZipFile(fmu_path) as z:
             names = z.namelist()
-    except (OSError, zipfile.BadZipFile):
+            built_from = z.read(f"resources/{PLANT_SOURCE_RESOURCE}").decode("ascii", "replace").strip()
+    except (OSError, KeyError, zipfile.BadZipFile):
         return False
-    return "modelDescription.xml" in names and any(n.startswith("binaries/") and not n.endswith("/") for n in names)
+    return (built_from == digest and "modelDescription.xml" in names
+            and any(n.startswith("binaries/") and not n.endswith("/") for n in names))
 
 
 def build_ecu_fmu(out_dir, scenario_toml: str, key_file: bytes | None = None) -> Path:
@@ -180,10 +203,47 @@ def _installed_builder():
             return pythonfmu.builder.FmuBuilder
         bundled = str(home.parent)
         sys.path[:] = [p for p in sys.path if str(Path(p or ".").resolve()) != bundled]
-        for name in [m for m in sys.modules if m == "pythonfmu" or m.startswith("pythonfmu.")]:
-            del sys.modules[name]
+        _forget_bundled_pythonfmu()
     raise RuntimeError("pythonfmu is installed without its FMI binaries (pythonfmu/resources/binaries): "
                        "reinstall it (pip install --force-reinstall pythonfmu)")
+
+
+_MODULE = type(sys)
+
+
+def _forget_bundled_pythonfmu() -> None:
+    """Drop the bundled pythonfmu from sys.modules, and every module built on it (the
+    FMU scripts' slave base and their slaves, imported when such an FMU ran here): kept,
+    they would subclass the bundled Fmi2Slave, in which the installed builder finds no
+    slave class."""
+    gone = {name: m for name, m in sys.modules.items() if name == "pythonfmu" or name.startswith("pythonfmu.")}
+    old = set()   # ids of the modules going and of what they define
+
+    def defined_in(name, m):
+        old.add(id(m))
+        old.update(id(v) for v in vars(m).values() if getattr(v, "__module__", None) == name)
+
+    for name, m in gone.items():
+        defined_in(name, m)
+    changed = True
+    while changed:
+        changed = False
+        for name, m in list(sys.modules.items()):
+            if name in gone or m is None or name == "__main__":
+                continue
+            # a package is not built on its submodule: only what it defines or imports
+            # by name counts (a gone submodule is taken off its package below)
+            values = [v for v in getattr(m, "__dict__", {}).values() if not isinstance(v, _MODULE)]
+            if any(id(v) in old or (isinstance(v, type) and any(id(b) in old for b in v.__mro__))
+                   for v in values):
+                gone[name] = m
+                defined_in(name, m)
+                changed = True
+    for name, m in gone.items():
+        del sys.modules[name]
+        parent, _, child = name.rpartition(".")
+        if parent in sys.modules and getattr(sys.modules[parent], child, None) is m:
+            delattr(sys.modules[parent], child)
 
 
 def has_status_shim(fmu_path) -> bool:

@@ -24,6 +24,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, f
                        fmi2True, fmi2ValueReference, fmi2Warning, printLogMessage)
 from fmpy.logging import addLoggerProxy
 
+from .. import signals
 from ..errors import InputError, SimulationError
 
 _CTYPE = {"Real": fmi2Real, "Integer": fmi2Integer, "Boolean": fmi2Boolean}
@@ -100,6 +101,14 @@ class ExtractedFmu:
             self.close()
             raise
         self.variables = {v.name: v for v in self.md.modelVariables}
+
+    @classmethod
+    def opened(cls, stack, path, unzipdir=None) -> ExtractedFmu:
+        """Extract `path` and register its removal on `stack` (an ExitStack) with signals
+        only noted in between: a signal landing after the folder is made and before the
+        stack holds it would leave the folder behind."""
+        with signals.deferred():
+            return stack.enter_context(cls(path, unzipdir))
 
     def instance(self, name: str) -> FmuInstance:
         return FmuInstance(self, name)
@@ -210,6 +219,18 @@ class FmuInstance:
         status = self.slave.dll.fmi2DoStep(self.slave.component, t_s, h_s, fmi2True)
         if status > fmi2Warning:
             raise SimulationError(f"{self.name} at t = {t_s:g} s", f"fmi2DoStep refused: {self.why()}")
+
+    def stepper(self):
+        """step() with the FMI function and the instance looked up once: what a loop
+        calls every step."""
+        do_step = self.slave.dll.fmi2DoStep
+        component = self.slave.component
+
+        def step(t_s: float, h_s: float) -> None:
+            if do_step(component, t_s, h_s, fmi2True) > fmi2Warning:
+                raise SimulationError(f"{self.name} at t = {t_s:g} s", f"fmi2DoStep refused: {self.why()}")
+
+        return step
 
     def close(self) -> None:
         if not self._live:

@@ -134,7 +134,7 @@ def simulate_system(ssp_path, *, stop_time_s: float | None = None, step_s: float
         components: list[_Component] = []
         for c in system.components:
             if c.fmu not in fmus:
-                fmus[c.fmu] = stack.enter_context(ExtractedFmu(tmp / "resources" / c.fmu, str(tmp / c.fmu[:-4])))
+                fmus[c.fmu] = ExtractedFmu.opened(stack, tmp / "resources" / c.fmu, str(tmp / c.fmu[:-4]))
             fmu = fmus[c.fmu]
             params = {name: value for name, _, value in c.parameters}
             for key, value in (parameters or {}).items():

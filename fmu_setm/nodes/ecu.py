@@ -141,14 +141,17 @@ class Ecu:
 
     @classmethod
     def from_scenario(cls, sc, vehicle: int, bus: can.BusABC, *, codec: FrameCodec | None = None,
-                      bus_time_is_simulation: bool = True, protection: Protection | None = None) -> "Ecu":
+                      bus_time_is_simulation: bool = True, protection: Protection | None = None,
+                      reference=None) -> "Ecu":
         """Vehicle `vehicle`'s (1-based) ECU as the scenario configures it, on `bus`;
-        protection: the run's (nodes.security.protection_of), else the scenario's."""
+        protection: the run's (nodes.security.protection_of), else the scenario's;
+        reference: the scenario's reference profile, shared by the ECUs of one process
+        (default: one of its own)."""
         from .security import protection_of
         i = vehicle - 1
         codec = codec or FrameCodec()
         return cls(vehicle, build_law(sc, i), Trigger(trigger_config(sc)), bus, initial_estimates(sc, i),
-                   codec, reference_profile(sc), sc.bus.state_timeout_s,
+                   codec, reference if reference is not None else reference_profile(sc), sc.bus.state_timeout_s,
                    sc.trigger.max_silence_s, bus_time_is_simulation=bus_time_is_simulation,
                    protection=protection if protection is not None else protection_of(sc, codec))
 

@@ -61,10 +61,19 @@ def scenario_text(spec: str | Path) -> tuple[str, str]:
 
 
 def parse_scenario(text: str, source: str = "scenario") -> Scenario:
+    return scenario_of(scenario_data(text, source))
+
+
+def scenario_data(text: str, source: str = "scenario") -> dict:
+    """The tables of a scenario's TOML text, unchecked (scenario_of checks them)."""
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(source, f"invalid TOML ({exc}); fix the syntax") from None
+
+
+def scenario_of(data: dict) -> Scenario:
+    """The Scenario of a scenario's tables (as TOML gives them), every key checked."""
     sc = _build(Scenario, data, "")
     sc.validate()
     return sc

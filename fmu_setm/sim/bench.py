@@ -12,8 +12,11 @@ from pathlib import Path
 
 from contextlib import ExitStack
 
+from ..errors import InputError
 from ..fmi.build import ensure_plant_fmu
 from ..scenario import Scenario
+from ..scenario.load import scenario_data, scenario_of, scenario_text
+from ..scenario.model import MAX_VEHICLES
 from .run import run_scenario
 from .stepper import open_plants, run_steps
 
@@ -124,9 +127,10 @@ def exported_runs(spec, sc: Scenario) -> dict[str, float]:
     return out
 
 
-def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_from=None) -> dict:
+def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_from=None, spec=None) -> dict:
     """exported_from: the scenario's spec (name or TOML path), to also time the exported
-    system under external masters against the in-process run."""
+    system under external masters against the in-process run. spec: the scenario's name
+    or TOML path, to time the start-up of a run of it in a fresh process (startup_s)."""
     with tempfile.TemporaryDirectory(prefix="fmu_setm_fmus_") as tmp:
         fmu_dir = Path(tmp)
         fmu_path = ensure_plant_fmu(fmu_dir)
@@ -135,6 +139,7 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_fro
             floors.append(floor_run(sc, fmu_path))
             fulls.append(full_run(sc, fmu_dir))
         shares, top = profile_run(sc, fmu_dir, profile_s) if profile_s > 0 else ({}, [])
+        start = startup_s(spec, fmu_dir, Path(tmp) / "startup") if spec is not None else None
     full, floor = min(fulls), min(floors)
     exported = exported_runs(exported_from, sc) if exported_from is not None else {}
     return {
@@ -150,6 +155,88 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_fro
         "profile_share_pct": shares,
         "profile_top": [{"tottime_s": tt, "function": f, "calls": nc} for tt, f, nc in top],
         "repeat": repeat,
+        "startup_s": start,
         "exported_wall_s": exported,
         "exported_ratio_to_full": {k: v / full for k, v in exported.items()},
     }
+
+
+# the platoon every size of `bench --vehicles` is cut from: two lanes, predecessor-leader
+# following, every vehicle pinned, so each vehicle has the same neighbours and the same
+# work at any N and the cost per vehicle-step shows what the bus and the loop add
+SIZES_TEMPLATE = "platoon64"
+DEFAULT_SIZES_DURATION_S = 10.0
+
+
+def platoon_of(n: int, duration_s: float) -> Scenario:
+    """SIZES_TEMPLATE with n vehicles (n / 2 per lane) over duration_s simulated seconds."""
+    if not (n % 2 == 0 and 2 <= n <= MAX_VEHICLES):
+        raise InputError("vehicles", f"{n} vehicles: need an even number from 2 to {MAX_VEHICLES} "
+                                     "(two lanes of equal length)")
+    data = scenario_data(*scenario_text(SIZES_TEMPLATE))
+    data["name"] = f"platoon{n}-bench"
+    data["duration_s"] = float(duration_s)
+    data["layout"]["per_lane"] = n // 2
+    return scenario_of(data)
+
+
+def bench_sizes(sizes, *, duration_s: float = DEFAULT_SIZES_DURATION_S, repeat: int = 1, progress=None) -> dict:
+    """Wall time per vehicle-step [us] of the full run and of the floor for each platoon
+    size (platoon_of), and the full run's per vehicle-step cost over the smallest
+    size's: 1.0 is linear scaling in the number of vehicles. progress(n) before each size."""
+    sizes = sorted(set(int(n) for n in sizes))
+    if not sizes:
+        raise InputError("vehicles", "give at least one platoon size, e.g. 4,16,64")
+    scenarios = [platoon_of(n, duration_s) for n in sizes]   # every size checked before any runs
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="fmu_setm_fmus_") as tmp:
+        fmu_dir = Path(tmp)
+        fmu_path = ensure_plant_fmu(fmu_dir)
+        # a first run pays for imports and caches that later ones do not: not timed
+        full_run(platoon_of(sizes[0], min(duration_s, 0.2)), fmu_dir)
+        for n, sc in zip(sizes, scenarios):
+            if progress is not None:
+                progress(n)
+            floors, fulls = [], []
+            for _ in range(repeat):
+                floors.append(floor_run(sc, fmu_path))
+                fulls.append(full_run(sc, fmu_dir))
+            vehicle_steps = n * sc.n_steps
+            rows.append({"vehicles": n, "steps": sc.n_steps, "wall_s": min(fulls), "floor_wall_s": min(floors),
+                         "us_per_vehicle_step": 1e6 * min(fulls) / vehicle_steps,
+                         "floor_us_per_vehicle_step": 1e6 * min(floors) / vehicle_steps})
+    first = rows[0]["us_per_vehicle_step"]
+    for r in rows:
+        r["ratio_to_smallest"] = r["us_per_vehicle_step"] / first
+        r["real_time_factor"] = duration_s / r["wall_s"]
+    return {"template": SIZES_TEMPLATE, "simulated_s": duration_s, "repeat": repeat, "sizes": rows}
+
+
+# the child of startup_s: the command line's path to the run, cut at its first step
+_STARTUP_CHILD = """
+import sys, time
+from fmu_setm import cli, api
+def first_step(k, n):
+    print(repr(time.time()), flush=True)
+    raise SystemExit(0)
+api.run(sys.argv[1], sys.argv[2], figures=False, progress=first_step, fmu_dir=sys.argv[3])
+"""
+
+
+def startup_s(scenario: str, fmu_dir, out_dir, repeat: int = 3) -> float:
+    """Wall seconds from starting `python` to the run's first simulated step, with the
+    plant FMU already built in fmu_dir (best of `repeat`): the interpreter, the command
+    line's imports, loading the scenario, extracting and instantiating the plants, the
+    nodes and the bus. Measured in a fresh process each time: imports are what it costs."""
+    import subprocess
+    import sys
+    best = float("inf")
+    for _ in range(repeat):
+        t0 = time.time()
+        out = subprocess.run([sys.executable, "-c", _STARTUP_CHILD, str(scenario), str(out_dir), str(fmu_dir)],
+                             capture_output=True, text=True, timeout=300)
+        try:
+            best = min(best, float(out.stdout.strip().splitlines()[-1]) - t0)
+        except (ValueError, IndexError):
+            raise RuntimeError(f"the start-up probe failed: {out.stderr.strip()[-500:]}") from None
+    return best

@@ -39,6 +39,7 @@ from ..nodes.ids import DegradationPolicy, detector_from_scenario
 from ..nodes.security import protection_of
 from ..nodes.sensors import VX, VY, X, Y, RowsSensing
 from ..results.record import RunResult
+from ..scenario import reference_profile
 from .buses import bus_settings, is_simulated, open_node
 from .ecu_process import fd_kwargs
 from .pacing import wall_clock_pacer
@@ -140,20 +141,11 @@ class EcuStage:
                 self.fired.append((k, i))
                 bus.fired_any = True
             e = ecu.last_errors
-            keep(e.z1)
-            keep(e.z2)
-            keep(e.v_star)
-            keep(ecu.last_trigger)
-            keep((ecu.law.net.norm,))
+            keep(e.z1 + e.z2 + e.v_star + ecu.last_trigger + (ecu.law.net.norm,))
 
     def _keep(self, ecu: Ecu) -> None:
         e = ecu.last_errors
-        keep = self.record.extend
-        keep(e.z1)
-        keep(e.z2)
-        keep(e.v_star)
-        keep(ecu.last_trigger)
-        keep((ecu.law.net.norm,))
+        self.record.extend(e.z1 + e.z2 + e.v_star + ecu.last_trigger + (ecu.law.net.norm,))
 
     def signals(self) -> dict[str, np.ndarray]:
         """name -> (n + 1, N) of every recorded signal, and the trigger's e_norm,
@@ -209,6 +201,9 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
         monitor = Monitor(log_path, bus_time_is_simulation=simulated, log_epoch_s=log_epoch_s or 0.0)
         stack.callback(monitor.stop)
         ecus = []
+        # one profile for every ECU: each asks for the same instant in a step, and the
+        # profile keeps its last answer
+        reference = reference_profile(sc)
         for i in range(n_veh):
             name = f"ECU_{i + 1}"
             ecu_bus = open_node(cfg, name, **fd)
@@ -219,7 +214,7 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
             if plan.corrupts:
                 ecu_bus = TxFaults(ecu_bus, plan)
             ecus.append(Ecu.from_scenario(sc, i + 1, ecu_bus, codec=codec, bus_time_is_simulation=simulated,
-                                          protection=protection))
+                                          protection=protection, reference=reference))
             ids.watch(name, ecus[-1].rx)
         ids.watch(GATEWAY_NODE, gateway.rx)
         DegradationPolicy(ecus, gateway, authenticated=protection.mode == "secoc", codec=codec).attach(ids)

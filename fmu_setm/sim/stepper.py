@@ -53,7 +53,7 @@ class Plant:
                 raise
         self.outputs = inst.reader(OUTPUT_NAMES)
         self._write = inst.writer(INPUT_NAMES)
-        self.step = inst.step
+        self.step = inst.stepper()
 
     def set_command(self, fx_n: float, fy_n: float) -> None:
         self._write((fx_n, fy_n))
@@ -66,7 +66,7 @@ class Plant:
 def open_plants(stack: ExitStack, sc, fmu_path) -> list[Plant]:
     """Every vehicle's plant of the scenario, closed (and the FMU's folder removed) when
     `stack` closes."""
-    fmu = stack.enter_context(ExtractedFmu(fmu_path))
+    fmu = ExtractedFmu.opened(stack, fmu_path)
     plants = []
     for i, v in enumerate(sc.vehicles):
         p = Plant(fmu, v.name, plant_start_values(sc, i))

@@ -268,6 +268,10 @@ def sweep(grid: Grid, out_dir, *, workers: int | None = None, scheduler: str | N
         running = 0
 
         def take(fut) -> None:
+            if fut.status in ("pending", "lost"):
+                # done when wait() returned, then its result went with a worker that died:
+                # the scheduler runs it again; it stays pending until that ends
+                return
             t = pending.pop(fut)
             if fut.status == "finished":
                 row = fut.result()
