@@ -374,3 +374,44 @@ def test_one_clock_per_channel_and_no_manual_advance_on_a_wall_clock(wall_channe
         SimChannel.get(name).advance(1.0)
     with pytest.raises(ValueError, match="clock must be one of"):
         can.Bus(interface="simbus", channel=f"bad-{uuid.uuid4().hex[:8]}", clock="tai")
+
+
+def test_acceptance_filters_are_python_cans_rule_applied_where_the_channel_delivers(channel):
+    """can_filters / set_filters on a simbus node: exactly the frames python-can's own
+    rule (BusABC._matches_filters) admits reach it, standard and extended, with an
+    exact-id list (the ECUs' filters) and with masks; the frames are filtered before
+    they are copied into its queue (a filtered node's queue never holds the others),
+    and a node without filters still hears everything. Changing the filters drops what
+    the new ones do not admit from the queue."""
+    import can
+    name, node = channel
+    tx = node()
+    exact = node(can_filters=[{"can_id": 0x103, "can_mask": 0x7FF, "extended": False},
+                              {"can_id": 0x082, "can_mask": 0x7FF, "extended": False}])
+    masked = node(can_filters=[{"can_id": 0x100, "can_mask": 0x700},                    # any 0x1xx, both formats
+                               {"can_id": 0x18DA0000, "can_mask": 0x1FFF0000, "extended": True}])
+    everyone = node()
+    frames = [(0x103, False), (0x104, False), (0x082, False), (0x182, False), (0x103, True),
+              (0x18DAF110, True), (0x18DB0001, True), (0x1FF, False), (0x100, True)]
+    for k, (fid, ext) in enumerate(frames):
+        tx.send(can.Message(arbitration_id=fid, is_extended_id=ext, data=bytes([k]), timestamp=0.0))
+    ch = SimChannel.get(name)
+    ch.advance(0.05)
+    assert len(exact.rx_queue) == 2          # filtered on delivery, not on recv
+    sent = [(m.arbitration_id, m.is_extended_id) for m in drain(everyone)]
+    assert sorted(sent) == sorted(frames)
+    for rx in (exact, masked):
+        want = [f for f in sent if rx._matches_filters(can.Message(arbitration_id=f[0], is_extended_id=f[1]))]
+        assert [(m.arbitration_id, m.is_extended_id) for m in drain(rx)] == want
+    assert sorted(want) == sorted([(0x103, False), (0x104, False), (0x182, False), (0x103, True),
+                                   (0x18DAF110, True), (0x1FF, False), (0x100, True)])
+    # new filters: what is queued and not admitted is gone, what comes later obeys them
+    tx.send(msg(0x104, b"\x01", 0.05))
+    tx.send(msg(0x103, b"\x02", 0.05))
+    ch.advance(0.1)
+    masked.set_filters([{"can_id": 0x103, "can_mask": 0x7FF, "extended": False}])
+    assert [m.arbitration_id for m in drain(masked)] == [0x103]
+    masked.set_filters(None)
+    tx.send(msg(0x104, b"\x03", 0.1))
+    ch.advance(0.15)
+    assert [m.arbitration_id for m in drain(masked)] == [0x104]

@@ -335,6 +335,8 @@ class SimChannel:
         for node in self.nodes:
             if node.node_name == tr.sender and not node.receive_own_messages:
                 continue
+            if node._accepts is not None and not node._accepts(msg):
+                continue   # its acceptance filter: never copied into its queue
             rx = copy.copy(msg)
             rx.timestamp = tr.delivered_s
             rx.channel = self.name
@@ -389,8 +391,26 @@ class SimBus(BusABC):
         self.tx_heap: list = []
         self.rx_queue: deque[Message] = deque()
         self._seq = self.sim._seq
+        # the node's acceptance filter (set_filters / can_filters), applied where the
+        # channel delivers, as a CAN controller's: None admits every frame
+        self._accepts = None
         self.sim.nodes.append(self)
         super().__init__(channel=channel, **kwargs)
+
+    def _apply_filters(self, filters) -> None:
+        """python-can's filters (set_filters, can_filters), applied at delivery: a frame
+        none admits is not copied into this node's queue (on a channel of many nodes,
+        most frames are not for most of them); frames already queued that they do not
+        admit are dropped, as if they had been filtered on arrival."""
+        if not filters:
+            self._accepts = None
+            return
+        if all(f.get("extended") is False and f["can_mask"] == 0x7FF for f in filters):
+            ids = frozenset(f["can_id"] & 0x7FF for f in filters)
+            self._accepts = lambda msg: not msg.is_extended_id and msg.arbitration_id in ids
+        else:
+            self._accepts = self._matches_filters   # python-can's own rule
+        self.rx_queue = deque(m for m in self.rx_queue if self._accepts(m))
 
     def send(self, msg: Message, timeout: float | None = None) -> None:
         """Queue msg at msg.timestamp (simulation time; on a wall-clock channel, at the
@@ -434,11 +454,12 @@ class SimBus(BusABC):
             stats.max_queue_depth[self.node_name] = depth
 
     def _recv_internal(self, timeout):
+        # True: filtered already, at delivery (_apply_filters)
         if self.sim.clock == "wall":
-            return self._recv_wall(timeout), False
+            return self._recv_wall(timeout), True
         if self.rx_queue:
-            return self.rx_queue.popleft(), False
-        return None, False
+            return self.rx_queue.popleft(), True
+        return None, True
 
     def _recv_wall(self, timeout):
         """Advance the medium to the wall clock until a frame is delivered to this node or

@@ -33,7 +33,7 @@ import can
 from can_bus.codec import FrameCodec, unwrap_x
 from can_bus.e2e import TxCounter
 from can_bus.protection import Protection, make_protection
-from can_bus.dbc import actuator_frame_id, state_frame_id
+from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 
 from ..control.law import Errors, VehicleLaw
 from ..control.trigger import Trigger, approach_fires
@@ -70,6 +70,16 @@ def initial_estimates(sc, i: int) -> dict[int, NeighbourEstimate]:
         (xj, yj), (vxj, vyj) = initial_position(sc, j), initial_velocity(sc, j)
         out[j + 1] = NeighbourEstimate(0.0, xj, yj, vxj, vyj)
     return out
+
+
+def ecu_filters(sc, vehicle: int) -> list[dict]:
+    """python-can filters for what vehicle's (1-based) ECU reads on the control bus: its
+    neighbours' states and alarms and the rig's alarm, and its own ids, which only
+    someone else can have sent (a spoofing alarm, nodes.ids.own_frame). Everything else
+    it would read and discard."""
+    admitted = [fid for j in neighbours_of(sc, vehicle - 1) for fid in (state_frame_id(j + 1), alarm_frame_id(j + 1))]
+    admitted += [alarm_frame_id(0), actuator_frame_id(vehicle), state_frame_id(vehicle), alarm_frame_id(vehicle)]
+    return [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in admitted]
 
 
 @dataclass

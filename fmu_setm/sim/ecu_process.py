@@ -33,12 +33,11 @@ import sys
 import time
 
 from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 
 from ..errors import InputError
 from ..faults import FaultPlan, RxFaults, TxFaults
 from ..nodes.alarms import AlarmListener, AlarmSender, connect
-from ..nodes.ecu import Ecu
+from ..nodes.ecu import Ecu, ecu_filters
 from ..nodes.ids import DegradationPolicy, detector_from_scenario
 from ..nodes.security import protection_of
 from ..nodes.sensors import SensorReader, sensor_filters
@@ -115,10 +114,7 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
     # kernel-side filters: an ECU reads only its neighbours' states and alarms and the
     # rig's alarm, so a busy bus cannot overflow its socket with frames it would discard;
     # and its own ids, which only someone else can have sent (spoofing)
-    admitted = [fid for j in neighbours_of(sc, i) for fid in (state_frame_id(j + 1), alarm_frame_id(j + 1))]
-    admitted += [alarm_frame_id(0), actuator_frame_id(vehicle), state_frame_id(vehicle), alarm_frame_id(vehicle)]
-    filters = [{"can_id": fid, "can_mask": 0x7FF, "extended": False} for fid in admitted]
-    raw = open_node(bus, name, can_filters=filters, **fd_kwargs(bus, protection))
+    raw = open_node(bus, name, can_filters=ecu_filters(sc, vehicle), **fd_kwargs(bus, protection))
     try:
         # its own sensors, and its radar/lidar of its neighbours (degraded mode, nodes.ecu)
         watched = [j + 1 for j in neighbours_of(sc, i)]

@@ -31,7 +31,7 @@ from can_bus.dbc import GATEWAY_NODE
 
 from ..errors import InputError, SimulationError
 from ..fmi.build import ensure_plant_fmu
-from ..nodes.ecu import Ecu
+from ..nodes.ecu import Ecu, ecu_filters
 from ..nodes.gateway import Gateway
 from ..nodes.monitor import Monitor, dispatch
 from ..faults import ATTACKER_NODE, AttackerStage, FaultPlan, RxFaults, TxFaults
@@ -206,7 +206,12 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
         reference = reference_profile(sc)
         for i in range(n_veh):
             name = f"ECU_{i + 1}"
-            ecu_bus = open_node(cfg, name, **fd)
+            # the ECU reads only what is for it (nodes.ecu.ecu_filters; on simbus applied
+            # where the channel delivers, so a platoon's frames are not copied to every
+            # node), unless a campaign loses frames at receivers: each loss draws for every
+            # frame a receiver is handed, and those draws are the campaign's recorded stream
+            filters = None if plan.loses else ecu_filters(sc, i + 1)
+            ecu_bus = open_node(cfg, name, can_filters=filters, **fd)
             stack.callback(ecu_bus.shutdown)
             # each ECU watches its own ids (a frame of its own it did not send: spoofing)
             # and loses what the campaign makes it lose; corruption is on the wire
