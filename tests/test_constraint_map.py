@@ -45,15 +45,23 @@ def test_clamp_keeps_the_log_defined_at_and_beyond_a_bound():
 
 def test_the_laws_precomputed_speed_map_is_bit_for_bit_extended_unconstrained():
     """VehicleLaw.errors evaluates the speed map from constants computed once
-    (control.law._extension / _extended): the same floats as
-    constraint_map.extended_unconstrained inside, at and past either bound."""
+    (constraint_map.extension / extended_at): the same floats as the map's definition,
+    s(v) inside, continued linearly with the slope at its ends, inside, at and past
+    either bound."""
+    import math
     import random
     from fmu_setm.control import constraint_map as cm
-    from fmu_setm.control.law import _extended, _extension
     rng = random.Random(5)
     for lo, hi in ((3.0, 16.0), (-1.5, 1.5), (0.0, 1e-3), (-40.0, 70.0)):
-        ext = _extension(lo, hi)
+        ext = cm.extension(lo, hi)
         w = cm.edge_width(lo, hi)
+        a, b = lo + w, hi - w
         for v in [lo, hi, lo + w, hi - w, lo - 5.0, hi + 5.0] + [rng.uniform(lo - (hi - lo), hi + (hi - lo))
                                                                  for _ in range(2000)]:
-            assert _extended(v, ext) == cm.extended_unconstrained(v, lo, hi), (lo, hi, v)
+            if v < a:
+                want = math.log(w / (hi - a)) + cm.gain(a, lo, hi) * (v - a)
+            elif v > b:
+                want = math.log((b - lo) / w) + cm.gain(b, lo, hi) * (v - b)
+            else:
+                want = math.log((v - lo) / (hi - v))
+            assert cm.extended_at(v, ext) == want == cm.extended_unconstrained(v, lo, hi), (lo, hi, v)

@@ -58,10 +58,23 @@ def extended_unconstrained(v: float, lo: float, hi: float) -> float:
     has there: finite and strictly increasing for every v, so a state at or past a bound
     still has an error that grows as it moves further out (the trigger sees it and the
     law pushes back), where a clamp would freeze it."""
+    return extended_at(v, extension(lo, hi))
+
+
+def extension(lo: float, hi: float) -> tuple:
+    """What extended_unconstrained evaluates of the bounds alone, to be computed once
+    where it runs every step: (lo, hi, a, b, s(a), Gamma(a), s(b), Gamma(b)), with a, b
+    the ends of the map's smooth part."""
     w = edge_width(lo, hi)
     a, b = lo + w, hi - w
+    return (lo, hi, a, b, math.log(w / (hi - a)), gain(a, lo, hi), math.log((b - lo) / w), gain(b, lo, hi))
+
+
+def extended_at(v: float, ext: tuple) -> float:
+    """extended_unconstrained(v, lo, hi) from ext = extension(lo, hi)."""
+    lo, hi, a, b, s_a, g_a, s_b, g_b = ext
     if v < a:
-        return math.log(w / (hi - a)) + gain(a, lo, hi) * (v - a)
+        return s_a + g_a * (v - a)
     if v > b:
-        return math.log((b - lo) / w) + gain(b, lo, hi) * (v - b)
+        return s_b + g_b * (v - b)
     return math.log((v - lo) / (hi - v))

@@ -87,10 +87,8 @@ class VehicleLaw:
             (n.weight, self.offset_m[0] - n.offset_m[0], self.offset_m[1] - n.offset_m[1],
              cm.to_unconstrained(dstar, dlo, dhi), 1.0 / cm.gain(dstar, dlo, dhi))
             for n, dstar in zip(self.neighbours, self.desired_spacing_m)]
-        # per speed axis, what extended_unconstrained evaluates of the bounds alone, so
-        # errors() runs it without the call: (lo, hi, a, b, s(a), Gamma(a), s(b), Gamma(b))
-        # with a, b the ends of the map's smooth part (the same floats it computes)
-        self._speed_map = tuple(_extension(lo, hi) for lo, hi in (b.vx_mps, b.vy_mps))
+        # per speed axis, the speed map's constants, computed once (errors runs every step)
+        self._speed_map = tuple(cm.extension(lo, hi) for lo, hi in (b.vx_mps, b.vy_mps))
         self._zone_v = tuple(self.safety.zone_share * (hi - lo) for lo, hi in (b.vx_mps, b.vy_mps))
         self._zone_d = self.safety.zone_share * (dhi - dlo)
         self.filter_engaged = 0   # events at which the safety filter changed the command
@@ -137,8 +135,8 @@ class VehicleLaw:
         vsx = cm.clamp_inside(v_ref[0] + _clip(-g.k1_per_s * z1x - kd * bx, dv), xlo, xhi, m)
         vsy = cm.clamp_inside(v_ref[1] + _clip(-g.k1_per_s * z1y - kd * by, dv), ylo, yhi, m)
         mx, my = self._speed_map
-        z2x = _extended(vx, mx) - math.log((vsx - xlo) / (xhi - vsx))
-        z2y = _extended(vy, my) - math.log((vsy - ylo) / (yhi - vsy))
+        z2x = cm.extended_at(vx, mx) - math.log((vsx - xlo) / (xhi - vsx))
+        z2y = cm.extended_at(vy, my) - math.log((vsy - ylo) / (yhi - vsy))
         zx, zy = self._zone_v
         headroom = min((min(vx - xlo, xhi - vx) - m) / zx, (min(vy - ylo, yhi - vy) - m) / zy,
                        (spacing_margin - self.safety.spacing_margin_m) / self._zone_d, 1.0)
@@ -212,22 +210,6 @@ class VehicleLaw:
         window = acceleration_window(p, v, safe_p, safe_v, self.bounds, self.limits, self.mass_kg, f, self.safety,
                                      a, safe_a)
         return any(x < lo - tolerance_mps2 or x > hi + tolerance_mps2 for x, (lo, hi) in zip(a, window))
-
-
-def _extension(lo: float, hi: float) -> tuple:
-    w = cm.edge_width(lo, hi)
-    a, b = lo + w, hi - w
-    return (lo, hi, a, b, math.log(w / (hi - a)), cm.gain(a, lo, hi), math.log((b - lo) / w), cm.gain(b, lo, hi))
-
-
-def _extended(v: float, ext: tuple) -> float:
-    """cm.extended_unconstrained(v, lo, hi) from _extension(lo, hi): the same floats."""
-    lo, hi, a, b, s_a, g_a, s_b, g_b = ext
-    if v < a:
-        return s_a + g_a * (v - a)
-    if v > b:
-        return s_b + g_b * (v - b)
-    return math.log((v - lo) / (hi - v))
 
 
 def _clip(value: float, limit: float) -> float:

@@ -12,6 +12,7 @@ fmi2OK. `has_status_shim(path)` tells which an FMU got.
 
 from __future__ import annotations
 
+import functools
 import os
 import shlex
 import shutil
@@ -60,6 +61,7 @@ _STATE_OPTIONS = {PLANT_FMU_NAME: True, ECU_FMU_NAME: True, BUS_FMU_NAME: False}
 PLANT_SOURCE_RESOURCE = "fmu_setm_plant_source.sha256"
 
 
+@functools.lru_cache(maxsize=1)
 def plant_source_digest() -> str:
     """SHA-256 of everything the plant FMU is built from: its script, the physics, the
     slave base, the status shim's C source and pythonfmu's version."""

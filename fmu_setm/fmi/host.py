@@ -215,11 +215,6 @@ class FmuInstance:
 
         return write
 
-    def step(self, t_s: float, h_s: float) -> None:
-        status = self.slave.dll.fmi2DoStep(self.slave.component, t_s, h_s, fmi2True)
-        if status > fmi2Warning:
-            raise SimulationError(f"{self.name} at t = {t_s:g} s", f"fmi2DoStep refused: {self.why()}")
-
     def stepper(self):
         """step() with the FMI function and the instance looked up once: what a loop
         calls every step."""

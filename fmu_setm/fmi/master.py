@@ -167,7 +167,7 @@ def simulate_system(ssp_path, *, stop_time_s: float | None = None, step_s: float
             raise InputError(", ".join(unknown), "not an output of the system; record outputs as Component.variable")
         rows = [[values[key] for key in keys]]
         jacobi = order == "jacobi"
-        steppers = [(comp, comp.instance.step) for comp in components]
+        steppers = [(comp, comp.instance.stepper()) for comp in components]
         for step in range(n):
             t = system.start_s + step * h
             snapshot = dict(values) if jacobi else values

@@ -64,6 +64,15 @@ def full_run(sc: Scenario, fmu_dir: Path) -> float:
         return time.perf_counter() - t0
 
 
+def best_of(sc: Scenario, fmu_dir: Path, fmu_path: Path, repeat: int) -> tuple[float, float]:
+    """(full run, floor) wall seconds, each the best of `repeat`, alternating."""
+    floors, fulls = [], []
+    for _ in range(repeat):
+        floors.append(floor_run(sc, fmu_path))
+        fulls.append(full_run(sc, fmu_dir))
+    return min(fulls), min(floors)
+
+
 def profile_run(sc: Scenario, fmu_dir: Path, duration_s: float) -> tuple[dict, list]:
     short = dataclasses.replace(sc, duration_s=min(duration_s, sc.duration_s))
     prof = cProfile.Profile()
@@ -134,13 +143,9 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_fro
     with tempfile.TemporaryDirectory(prefix="fmu_setm_fmus_") as tmp:
         fmu_dir = Path(tmp)
         fmu_path = ensure_plant_fmu(fmu_dir)
-        floors, fulls = [], []
-        for _ in range(repeat):
-            floors.append(floor_run(sc, fmu_path))
-            fulls.append(full_run(sc, fmu_dir))
+        full, floor = best_of(sc, fmu_dir, fmu_path, repeat)
         shares, top = profile_run(sc, fmu_dir, profile_s) if profile_s > 0 else ({}, [])
         start = startup_s(spec, fmu_dir, Path(tmp) / "startup") if spec is not None else None
-    full, floor = min(fulls), min(floors)
     exported = exported_runs(exported_from, sc) if exported_from is not None else {}
     return {
         "scenario": sc.name,
@@ -197,14 +202,11 @@ def bench_sizes(sizes, *, duration_s: float = DEFAULT_SIZES_DURATION_S, repeat: 
         for n, sc in zip(sizes, scenarios):
             if progress is not None:
                 progress(n)
-            floors, fulls = [], []
-            for _ in range(repeat):
-                floors.append(floor_run(sc, fmu_path))
-                fulls.append(full_run(sc, fmu_dir))
+            full, floor = best_of(sc, fmu_dir, fmu_path, repeat)
             vehicle_steps = n * sc.n_steps
-            rows.append({"vehicles": n, "steps": sc.n_steps, "wall_s": min(fulls), "floor_wall_s": min(floors),
-                         "us_per_vehicle_step": 1e6 * min(fulls) / vehicle_steps,
-                         "floor_us_per_vehicle_step": 1e6 * min(floors) / vehicle_steps})
+            rows.append({"vehicles": n, "steps": sc.n_steps, "wall_s": full, "floor_wall_s": floor,
+                         "us_per_vehicle_step": 1e6 * full / vehicle_steps,
+                         "floor_us_per_vehicle_step": 1e6 * floor / vehicle_steps})
     first = rows[0]["us_per_vehicle_step"]
     for r in rows:
         r["ratio_to_smallest"] = r["us_per_vehicle_step"] / first
