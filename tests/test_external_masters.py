@@ -1,4 +1,4 @@
-"""The exported paper scenario, 10 s, under three FMI masters, against the in-process
+"""The exported paper scenario, its first 5 s (settled by 3 s), under three FMI masters, against the in-process
 master (fmu_setm.master) that never leaves this package.
 
 - this package's master, Gauss-Seidel (ECUs, plants, bus in the SSD's order): the same
@@ -14,7 +14,7 @@ master (fmu_setm.master) that never leaves this package.
   sensors_valid false and wait one step.
 
 The extra step per hop moves every event a little: positions stay within POSITION_TOL_M
-of the in-process run over the 10 s, the frame counts within FRAME_TOL.
+of the in-process run over the 5 s, the frame counts within FRAME_TOL.
 """
 
 import dataclasses
@@ -29,14 +29,15 @@ from fmu_setm.fmi.master import simulate_system
 from fmu_setm.sim.run import run_scenario
 from fmu_setm.results.summary import summarize
 
-# the module fixture `runs` takes over 30 s (six 10 s runs under four masters)
+# the module fixture `runs` takes over 30 s (six 5 s runs under four masters; 10 s runs
+# took 74 s of the suite's time and check nothing more: the formation settles by 3 s)
 pytestmark = pytest.mark.slow
 
-STOP_S = 10.0
+STOP_S = 5.0
 N = int(round(STOP_S / 0.001))
 POSITION_TOL_M = 0.25
-# measured on the 10 s paper run: Jacobi and libcosim 1101 frames, in-process 1146
-# (3.9 %); with the continuous adaptation and the heartbeat the run has fewer events than
+# measured on the paper run: over 10 s Jacobi and libcosim 1101 frames, in-process 1146
+# (3.9 %); over 5 s 817 and 831 (1.7 %, the worst x 0.06 m); with the continuous adaptation and the heartbeat the run has fewer events than
 # it had (1588), so the same one-step shifts are a larger share of them
 FRAME_TOL = 0.05
 
@@ -115,7 +116,7 @@ def test_gauss_seidel_reproduces_the_in_process_master_exactly(runs):
     frames = log_frames(runs["logs"]["gs"])
     assert frames == log_frames(runs["logs"]["inproc"])
     assert len(frames) == ip.bus_frames == int(gs["CAN.frames_delivered"][-1])
-    # the ECUs' event counts: the in-process master also evaluates at t = 10 s itself,
+    # the ECUs' event counts: the in-process master also evaluates at the stop time itself,
     # the FMU masters stop at the last step's start
     events_before_end = ip.fired[:-1].sum(axis=0)
     assert [int(gs[f"ECU_{i}.updates"][-1]) for i in range(1, 5)] == list(events_before_end)

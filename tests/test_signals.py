@@ -190,10 +190,12 @@ def test_five_signals_at_random_times(reference, sig):
     _tries(reference, sig, 5, 11 + sig)
 
 
+# two dozen per signal (a process each, 0.7 s): fifty took 74 s of the suite for
+# instants no more varied than these, drawn from the same ranges
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_fifty_signals_at_random_times(reference, sig):
-    _tries(reference, sig, 50, 1100 + sig)
+def test_two_dozen_signals_at_random_times(reference, sig):
+    _tries(reference, sig, 24, 1100 + sig)
 
 
 # ---- the pieces, in this process ------------------------------------------------------------

@@ -473,8 +473,10 @@ def test_bench_sweep_measures_both_cluster_sizes():
     one, many = r["one_worker"], r["all_workers"]
     assert one["runs"] == 2 and many["runs"] == 4 and many["workers_used"] == 2
     assert one["runs_per_min"] == pytest.approx(60 * 2 / one["wall_s"])
-    # a task on a worker is at least the run itself
-    assert one["wall_s"] / one["runs"] >= 0.5 * r["in_process_wall_s"]
+    # wall times are this machine's figures, never asserted against each other (a loaded
+    # machine turns any bound into a coin toss); their arithmetic is
+    assert one["task_wall_s_median"] > 0 and r["in_process_wall_s"] > 0
+    assert r["per_task_overhead_s"] == pytest.approx(one["wall_s"] / one["runs"] - r["in_process_wall_s"])
     assert r["efficiency"] == pytest.approx(many["runs_per_min"] / (2 * one["runs_per_min"]))
     text = format_bench(r)
     assert "efficiency at 2 workers" in text and max(map(len, text.splitlines())) <= 100

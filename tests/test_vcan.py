@@ -8,6 +8,8 @@ minutes, so one split run serves every check of the split rig but the kill, and 
 plant FMU is built once (the session's fmu_dir) and put where each run looks for it
 before building its own (half a minute of emulated CPU per build)."""
 
+import json
+import os
 import re
 import shutil
 import signal
@@ -61,7 +63,6 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path, fmu_dir):
     cap.wait(10)
     assert proc.returncode == 0, proc.stderr
     assert "as fast as it can" in proc.stderr
-    import json
     s = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert s["bus"]["interface"] == "socketcan" and s["bus"]["time_base"] == "kernel"
     logs = list(tmp_path.glob("candump-*.log"))
@@ -220,12 +221,30 @@ def forge_scenario(folder: Path) -> Path:
     return path
 
 
+def reference_summary(folder: Path, fmu_dir: Path | None) -> dict:
+    """The split run's scenario (forge_scenario) run in one process on the simulated bus:
+    its summary, and the scenario's text it ran."""
+    from fmu_setm import api
+    path = forge_scenario(folder)
+    api.run(str(path), folder / "out", figures=False, fmu_dir=fmu_dir)
+    # as the file has it, so that a reference read back is the same as one just run
+    return {"scenario": path.read_text(), "summary": json.loads((folder / "out" / "summary.json").read_text())}
+
+
 @pytest.fixture(scope="module")
 def in_process(tmp_path_factory, fmu_dir):
-    """The split run's scenario in one process on the simulated bus: the reference counts."""
-    from fmu_setm import api
+    """The reference counts: reference_summary(), or the one in the file that
+    FMU_SETM_TEST_VCAN_REFERENCE names when it ran this very scenario. The simulated bus
+    is deterministic, so CI computes it at the host's native speed (.ci/vcan-tests:
+    `python tests/test_vcan.py reference FILE FMU_DIR`) instead of the guest's emulated
+    CPU; any other text is run again here."""
     d = tmp_path_factory.mktemp("ref")
-    return api.run(str(forge_scenario(d)), d / "out", figures=False, fmu_dir=fmu_dir)
+    given = os.environ.get("FMU_SETM_TEST_VCAN_REFERENCE")
+    if given and Path(given).is_file():
+        ref = json.loads(Path(given).read_text())
+        if ref.get("scenario") == forge_scenario(d).read_text():
+            return ref["summary"]
+    return reference_summary(d, fmu_dir)["summary"]
 
 
 def test_split_run_under_secoc_matches_the_in_process_run_and_refuses_every_forgery(tmp_path, fmu_dir,
@@ -245,7 +264,6 @@ def test_split_run_under_secoc_matches_the_in_process_run_and_refuses_every_forg
     own commands reached AV2; ECU_2's process raised the spoofing alarm, the gateway the
     auth_failure alarm; no safe state."""
     import collections
-    import json
 
     from fmu_setm.nodes.security import protection_of
     from fmu_setm.results.summary import security_summary, summarize, violation_mask
@@ -330,3 +348,14 @@ def test_split_run_under_secoc_matches_the_in_process_run_and_refuses_every_forg
         assert rep[n]["ended"] == "rig clock said the run is over", ecu_log[n]
         if n != 2:
             assert rep[n]["events"] == own[n - 1], (v["name"], rep[n]["events"], own[n - 1])
+
+
+if __name__ == "__main__":
+    # python tests/test_vcan.py reference FILE FMU_DIR: the in_process fixture's
+    # reference, computed here for a guest to read (.ci/vcan-tests)
+    import tempfile
+    if len(sys.argv) != 4 or sys.argv[1] != "reference":
+        sys.exit("usage: python tests/test_vcan.py reference FILE FMU_DIR")
+    with tempfile.TemporaryDirectory() as tmp:
+        ref = reference_summary(Path(tmp), Path(sys.argv[3]))
+    Path(sys.argv[2]).write_text(json.dumps(ref))
