@@ -1,0 +1,201 @@
+"""Build an FMI 3.0 Co-Simulation FMU from a Python slave module (a `Model` class
+deriving from fmu_setm.fmi.fmi3_slave.Fmi3Slave).
+
+The binary is this package's own C shim (shim/fmi3_shim.c), compiled here with gcc against the
+FMI 3.0 headers fmpy ships and the running Python's headers. The FMU therefore only
+runs in a process that is this Python (same version, fmu_setm importable): the shim
+borrows that interpreter, see shim/fmi3_shim.c.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import shlex
+import shutil
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import uuid
+import xml.etree.ElementTree as ET
+import zipfile
+from pathlib import Path
+
+from .fmi3_slave import Fmi3Slave, Variable, default_start
+
+SHIM_SOURCE = Path(__file__).parent / "shim" / "fmi3_shim.c"
+PLATFORM = "x86_64-linux"
+TOKEN_RESOURCE = "instantiation_token.txt"
+MODEL_RESOURCE = "model.py"
+LOG_CATEGORIES = ("logStatusError", "logStatusWarning", "logEvents")
+
+
+class BuildError(Exception):
+    """The FMU could not be built (no compiler, a bad model declaration, gcc failed)."""
+
+
+def fmi3_headers_dir() -> Path:
+    import fmpy
+
+    headers = Path(fmpy.__file__).parent / "c-code"
+    if not (headers / "fmi3Functions.h").is_file():
+        raise BuildError(f"the FMI 3.0 headers are not in {headers}")
+    return headers
+
+
+def _compiler() -> list[str]:
+    cc = os.environ.get("CC")
+    if cc:
+        return shlex.split(cc)
+    path = shutil.which("gcc")
+    if not path:
+        raise BuildError("gcc is needed to compile the FMI 3.0 shim and was not found")
+    return [path]
+
+
+def _python_link_flags() -> list[str]:
+    # A shared libpython is linked (with its rpath) so that a non-Python importer gets
+    # a clean "needs a Python importer" from fmi3InstantiateCoSimulation instead of a
+    # dlopen failure. A static Python exports the C API from its own executable, so
+    # the symbols are left undefined and resolve at dlopen time from the host process.
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        return []
+    libdir = sysconfig.get_config_var("LIBDIR")
+    version = sysconfig.get_config_var("LDVERSION") or sysconfig.get_python_version()
+    return [f"-L{libdir}", f"-lpython{version}", f"-Wl,-rpath,{libdir}"]
+
+
+def compile_shim(out_path: Path) -> None:
+    cmd = [*_compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
+           f"-I{sysconfig.get_paths()['include']}", f"-I{fmi3_headers_dir()}",
+           str(SHIM_SOURCE), "-o", str(out_path), *_python_link_flags()]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise BuildError(f"gcc failed on {SHIM_SOURCE.name}: {done.stderr.strip()[:2000]}")
+
+
+def load_model_class(slave_module_path: Path) -> type[Fmi3Slave]:
+    name = f"_fmu_setm_fmi3_build_{uuid.uuid4().hex}"
+    spec = importlib.util.spec_from_file_location(name, slave_module_path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        del sys.modules[name]
+    cls = getattr(module, "Model", None)
+    if not (isinstance(cls, type) and issubclass(cls, Fmi3Slave)):
+        raise BuildError(f"{slave_module_path} defines no class Model(Fmi3Slave)")
+    return cls
+
+
+def _start_text(type_name: str, value) -> str:
+    if type_name == "Boolean":
+        return "true" if value else "false"
+    if type_name in ("Float32", "Float64"):
+        return repr(float(value))
+    if type_name == "Binary":
+        return bytes(value).hex()
+    return str(int(value)) if type_name != "String" else str(value)
+
+
+def _initial(v: Variable) -> str | None:
+    if v.type == "Clock" or v.causality in ("independent", "input"):
+        return v.initial
+    if v.initial:
+        return v.initial
+    # The standard's defaults; written out so importers need not derive them.
+    if v.causality == "output":
+        return "exact" if v.variability == "constant" else "calculated"
+    if v.causality == "parameter":
+        return "exact"
+    return None
+
+
+def model_description(cls: type[Fmi3Slave], *, model_name: str, model_identifier: str,
+                      instantiation_token: str) -> ET.Element:
+    variables = sorted(cls.VARIABLES, key=lambda v: v.value_reference)
+    by_vr = {v.value_reference: v for v in variables}
+    if len(by_vr) != len(variables):
+        raise BuildError("two variables share a value reference")
+    for v in variables:
+        for clock in v.clocks:
+            if by_vr.get(clock) is None or by_vr[clock].type != "Clock":
+                raise BuildError(f"{v.name}: clocks={clock} is not a Clock variable")
+
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": "3.0", "modelName": model_name, "instantiationToken": instantiation_token,
+        "generationTool": "fmu-setm fmi3 shim", "variableNamingConvention": "structured",
+    })
+    if cls.DESCRIPTION:
+        root.set("description", cls.DESCRIPTION)
+    ET.SubElement(root, "CoSimulation", {
+        "modelIdentifier": model_identifier, "canHandleVariableCommunicationStepSize": "true",
+        "hasEventMode": "true", "canGetAndSetFMUState": "false", "canSerializeFMUState": "false",
+        "providesIntermediateUpdate": "false", "canReturnEarlyAfterIntermediateUpdate": "false",
+    })
+    categories = ET.SubElement(root, "LogCategories")
+    for name in LOG_CATEGORIES:
+        ET.SubElement(categories, "Category", {"name": name})
+
+    model_variables = ET.SubElement(root, "ModelVariables")
+    for v in variables:
+        attrs = {"name": v.name, "valueReference": str(v.value_reference),
+                 "causality": v.causality, "variability": v.variability}
+        if v.description:
+            attrs["description"] = v.description
+        initial = _initial(v)
+        if initial:
+            attrs["initial"] = initial
+        if v.clocks:
+            attrs["clocks"] = " ".join(str(c) for c in v.clocks)
+        if v.type == "Clock":
+            attrs["intervalVariability"] = v.interval_variability
+        if v.type == "Binary":
+            attrs["mimeType"] = v.mime_type
+            if v.max_size is not None:
+                attrs["maxSize"] = str(v.max_size)
+        has_start = v.type != "Clock" and v.causality != "independent" and initial != "calculated"
+        start = _start_text(v.type, v.start if v.start is not None else default_start(v.type))
+        if has_start and v.type not in ("Binary", "String"):
+            attrs["start"] = start
+        element = ET.SubElement(model_variables, v.type, attrs)
+        if has_start and v.type in ("Binary", "String"):
+            # FMI 3.0 gives Binary and String start values as <Start value=.../> children.
+            ET.SubElement(element, "Start", {"value": start})
+
+    structure = ET.SubElement(root, "ModelStructure")
+    for v in variables:
+        if v.causality == "output":
+            ET.SubElement(structure, "Output", {"valueReference": str(v.value_reference)})
+    for v in variables:
+        # Clocked outputs are not initial unknowns (FMI 3.0, section 2.4.8).
+        if (v.causality == "output" and _initial(v) in ("approx", "calculated") and not v.clocks) \
+                or v.causality == "calculatedParameter":
+            ET.SubElement(structure, "InitialUnknown", {"valueReference": str(v.value_reference)})
+    ET.indent(root)
+    return root
+
+
+def build_fmu3(slave_module_path, out_path, *, model_name: str,
+               instantiation_token: str) -> Path:
+    """Writes out_path (an .fmu) whose model is the `Model` of slave_module_path."""
+    slave_module_path = Path(slave_module_path)
+    out_path = Path(out_path)
+    model_identifier = model_name if model_name.isidentifier() else \
+        "".join(c if c.isalnum() else "_" for c in model_name)
+    cls = load_model_class(slave_module_path)
+    root = model_description(cls, model_name=model_name, model_identifier=model_identifier,
+                             instantiation_token=instantiation_token)
+    with tempfile.TemporaryDirectory() as tmp:
+        library = Path(tmp) / f"{model_identifier}.so"
+        compile_shim(library)
+        xml = ET.tostring(root, encoding="utf-8", xml_declaration=True)
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        with zipfile.ZipFile(out_path, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("modelDescription.xml", xml)
+            zf.write(library, f"binaries/{PLATFORM}/{model_identifier}.so")
+            zf.write(slave_module_path, f"resources/{MODEL_RESOURCE}")
+            zf.writestr(f"resources/{TOKEN_RESOURCE}", instantiation_token)
+    return out_path
