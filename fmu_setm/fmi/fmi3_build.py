@@ -179,8 +179,11 @@ def model_description(cls: type[Fmi3Slave], *, model_name: str, model_identifier
 
 
 def build_fmu3(slave_module_path, out_path, *, model_name: str,
-               instantiation_token: str) -> Path:
-    """Writes out_path (an .fmu) whose model is the `Model` of slave_module_path."""
+               instantiation_token: str, extra_files: dict[str, bytes] | None = None) -> Path:
+    """Writes out_path (an .fmu) whose model is the `Model` of slave_module_path.
+    extra_files: more files for the zip, path inside it -> bytes (e.g. resources/...,
+    terminalsAndIcons/..., extra/...); none may replace a file the builder writes."""
+    extra_files = dict(extra_files or {})
     slave_module_path = Path(slave_module_path)
     out_path = Path(out_path)
     model_identifier = model_name if model_name.isidentifier() else \
@@ -188,6 +191,10 @@ def build_fmu3(slave_module_path, out_path, *, model_name: str,
     cls = load_model_class(slave_module_path)
     root = model_description(cls, model_name=model_name, model_identifier=model_identifier,
                              instantiation_token=instantiation_token)
+    reserved = {"modelDescription.xml", f"resources/{MODEL_RESOURCE}", f"resources/{TOKEN_RESOURCE}"}
+    for name in extra_files:
+        if name in reserved or name.startswith("binaries/") or name.startswith("/") or ".." in name.split("/"):
+            raise BuildError(f"extra_files: {name!r} is not a path the builder leaves free")
     with tempfile.TemporaryDirectory() as tmp:
         library = Path(tmp) / f"{model_identifier}.so"
         compile_shim(library)
@@ -198,4 +205,6 @@ def build_fmu3(slave_module_path, out_path, *, model_name: str,
             zf.write(library, f"binaries/{PLATFORM}/{model_identifier}.so")
             zf.write(slave_module_path, f"resources/{MODEL_RESOURCE}")
             zf.writestr(f"resources/{TOKEN_RESOURCE}", instantiation_token)
+            for name, data in sorted(extra_files.items()):
+                zf.writestr(name, bytes(data))
     return out_path

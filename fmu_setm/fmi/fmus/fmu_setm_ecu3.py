@@ -1,0 +1,421 @@
+"""FMI 3.0 co-simulation slave of one vehicle's ECU (fmu_setm.nodes.ecu.Ecu) with one
+FMI-LS-BUS CAN terminal (`CAN`), for the shim of fmu_setm.fmi.fmi3_slave / fmi3_build.
+
+The non-bus side is the FMI 2.0 ECU FMU's (fmus/fmu_setm_ecu.py), Float64 for Real and
+Int32 for Integer: sensors in (x_m, y_m, vx_mps, vy_mps, sensors_valid), the radar inputs
+of each neighbour slot, `distrusted`; the command and diagnostics out. The ECU logic is
+the same Ecu object, unchanged; only its bus differs: an LsBusCanBus
+(can_bus.interfaces.lsbus) instead of the Integer-word frame slots.
+
+    DoStep(t, h): the ECU reads the frames delivered by t (recv), evaluates its trigger
+                  at t with the sensors as they are at t, and sends (send -> Tx buffer);
+                  with a Tx buffer pending, CAN.Tx_Clock ticks and DoStep returns
+                  eventHandlingNeeded.
+    Event Mode:   GetClock(CAN.Tx_Clock) true once, GetBinary(CAN.Tx_Data) the buffer
+                  (taken from the bus at the first read of the event);
+                  SetClock(CAN.Rx_Clock) then SetBinary(CAN.Rx_Data): the buffer is
+                  delivered at UpdateDiscreteStates, stamped with the FMU's current
+                  time (the event time), and read by the ECU in its next step.
+
+Without BusNotifications (this FMU has none) a frame counts as confirmed once taken.
+A malformed Rx buffer never fails a call: its faults are counted in
+`lsbus_decode_errors` (and logged with logging on). Reading CAN.Tx_Data outside Event
+Mode, and setting CAN.Rx_Data while CAN.Rx_Clock is not active, are fmi3Error.
+
+The variables depend on the scenario's shape (neighbour slots, receiver alarm outputs):
+`model_class(n_slots, n_alarm_slots)` makes the Model class; the FMU's model.py
+(written by fmu_setm.fmi.lsbus_fmu.build_ecu_fmu3) calls it. The scenario itself is
+read at instantiation from the resources, as the FMI 2.0 ECU reads it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+from pathlib import Path
+
+from can_bus.codec import FrameCodec
+from can_bus.dbc import actuator_frame_id, state_frame_id
+from can_bus.interfaces.lsbus import LsBusCanBus
+from fmu_setm.fmi.fmi3_slave import EVENT, Fmi3Error, Fmi3Slave, Variable
+from fmu_setm.fmi.lsbus_fmu import (KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE, TERMINAL,
+                                    member_name, terminal_variables)
+from fmu_setm.fmi.system import RX_ALARM_COUNT, rx_alarm_code, rx_alarm_names, rx_alarm_slots
+
+# the 32-bit integer outputs wrap as the FMI 2.0 ECU's do
+_INT32_SPAN = 1 << 32
+
+SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),
+           ("vx_mps", "longitudinal speed sensor"), ("vy_mps", "lateral speed sensor"))
+RADAR = ("x_m", "y_m", "vx_mps", "vy_mps")
+DIAGNOSTICS = (("force_x_cmd_n", "longitudinal force of the last actuator frame (as decoded)"),
+               ("force_y_cmd_n", "lateral force of the last actuator frame (as decoded)"),
+               ("z1_x_m", "formation (consensus) error, longitudinal"),
+               ("z1_y_m", "formation (consensus) error, lateral"),
+               ("z2_x", "transformed speed error, longitudinal (dimensionless map)"),
+               ("z2_y", "transformed speed error, lateral (dimensionless map)"))
+# the receiver statistics (can_bus.e2e, can_bus.secoc) that count a refused frame
+REFUSED_KEYS = ("drops_crc", "drops_counter", "unknown", "auth_failures", "replays", "no_key")
+LOG_FIRST = 10
+
+
+def int32(value: int) -> int:
+    value %= _INT32_SPAN
+    return value - _INT32_SPAN if value >= 1 << 31 else value
+
+
+def radar_name(k: int, quantity: str) -> str:
+    return f"radar{k}_{quantity}"
+
+
+def variables(n_slots: int, n_alarm_slots: int) -> tuple[Variable, ...]:
+    """The ECU FMU's variables, value references in declaration order from 0."""
+    out: list[Variable] = []
+
+    def add(name, type_name, causality="local", **kw):
+        out.append(Variable(name, len(out), type_name, causality=causality, **kw))
+
+    add("time", "Float64", "independent", description="simulation time [s]")
+    for v in terminal_variables(len(out)):
+        out.append(v)
+    add("vehicle", "Int32", "parameter", variability="fixed", start=1,
+        description="which vehicle of the scenario (1..)")
+    for name, text in SENSORS:
+        add(name, "Float64", "input", start=0.0, description=text)
+    add("sensors_valid", "Boolean", "input", start=True,
+        description="the plant's signal qualifier: while false the ECU does not run its control")
+    for k in range(1, n_slots + 1):
+        for q in RADAR:
+            add(radar_name(k, q), "Float64", "input", start=0.0,
+                description=f"radar/lidar: {q} of neighbour {k} (read only while it is silent or distrusted)")
+    add("distrusted", "Int32", "input", start=0,
+        description="neighbours to distrust (intrusion alarms): bit j-1 for vehicle j")
+    discrete = {"variability": "discrete"}
+    add("updates", "Int32", "output", description="control updates (events) so far")
+    add("frames_rejected", "Int32", "output",
+        description="state frames refused by the end-to-end check so far (CRC, counter, length)")
+    for name, text in DIAGNOSTICS:
+        add(name, "Float64", "output", description=text, **discrete)
+    add("alarms", "Int32", "output", description="intrusion alarms (replay, auth_failure) its receiver raised so far")
+    add(RX_ALARM_COUNT, "Int32", "output", description="frames its receiver refused with an alarm so far")
+    for m in range(1, n_alarm_slots + 1):
+        fid, kind, time = rx_alarm_names(m)
+        add(fid, "Int32", "output", description=f"frame id of receiver alarm {m} of the step")
+        add(kind, "Int32", "output", description=f"kind of receiver alarm {m} of the step: 1 replay, 2 auth_failure")
+        add(time, "Float64", "output", description=f"time [s] of receiver alarm {m} of the step", **discrete)
+    add("silent", "Int32", "output", description="1 while a [[faults]] silent entry has this ECU dead, else 0")
+    add("degraded", "Int32", "output", description="neighbours kept at distance by own sensors: bit j-1 for vehicle j")
+    # LS-BUS diagnostics (new with this FMU)
+    add("frames_sent", "Int32", "output", description="CAN frames the ECU sent (Transmit operations) so far")
+    add("frames_received", "Int32", "output",
+        description="CAN frames the terminal delivered to the ECU so far (Transmit operations received)")
+    add("lsbus_decode_errors", "Int32", "output",
+        description="faults in received Rx buffers so far (malformed operations: dropped, never fatal)")
+    add("last_rx_time_s", "Float64", "output", start=-1.0, initial="exact",
+        description="event time [s] of the last Rx buffer delivered (-1: none yet)", **discrete)
+    for k in range(1, n_slots + 1):
+        add(f"estimate{k}_x_m", "Float64", "output",
+            description=f"the ECU's last accepted position of neighbour {k}, longitudinal", **discrete)
+        add(f"estimate{k}_time_s", "Float64", "output",
+            description=f"time stamp [s] of the ECU's last accepted state frame of neighbour {k}", **discrete)
+    return tuple(out)
+
+
+class EcuFmi3(Fmi3Slave):
+    """One vehicle's ECU with an FMI-LS-BUS CAN terminal. Subclassed by model_class."""
+
+    DESCRIPTION = ("Vehicle ECU: state-constrained formation control with a switched event-triggered "
+                   "mechanism; CAN through one FMI-LS-BUS terminal")
+    N_SLOTS = 0
+    N_ALARM_SLOTS = 0
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        self.vr = {v.name: v.value_reference for v in self.VARIABLES}
+        self.rx_data_vr = self.vr[member_name("Rx_Data")]
+        self.rx_clock_vr = self.vr[member_name("Rx_Clock")]
+        self.tx_data_vr = self.vr[member_name("Tx_Data")]
+        self.tx_clock_vr = self.vr[member_name("Tx_Clock")]
+        from fmu_setm.scenario import parse_scenario, slot_count
+        text = (Path(self.resource_dir) / SCENARIO_RESOURCE).read_text(encoding="utf-8")
+        self.scenario = sc = parse_scenario(text, SCENARIO_RESOURCE)
+        if slot_count(sc) != self.N_SLOTS or rx_alarm_slots(sc) != self.N_ALARM_SLOTS:
+            raise Fmi3Error(f"the scenario in the resources has {slot_count(sc)} neighbour slots, "
+                            f"the model declares {self.N_SLOTS}: the FMU was not built from it")
+        self.ecu = None
+        self.bus = None
+        self._rx_set = False
+        self._tx_taken = False
+
+    # ---- helpers ---------------------------------------------------------------------
+
+    def _get(self, name):
+        return self.values[self.vr[name]]
+
+    def _put(self, name, value):
+        self.values[self.vr[name]] = value
+
+    def _keyed_scenario(self, sc):
+        sec = sc.security
+        if sec.mode != "secoc" or not str(sec.key_file):
+            return sc
+        bundled = Path(self.resource_dir) / KEY_RESOURCE
+        if not bundled.is_file():
+            raise Fmi3Error(f"scenario: security.key_file: the FMU carries no key file in its resources "
+                            f"({KEY_RESOURCE})")
+        try:
+            os.chmod(bundled, KEY_RESOURCE_MODE)
+        except OSError:
+            pass
+        return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(bundled)))
+
+    # ---- hooks -------------------------------------------------------------------------
+
+    def exit_initialization_mode(self):
+        from fmu_setm.faults import FaultPlan
+        from fmu_setm.nodes.ecu import Ecu
+        from fmu_setm.nodes.ids import detector_from_scenario
+        from fmu_setm.scenario import neighbour_slots
+
+        sc = self.scenario
+        vehicle = int(self._get("vehicle"))
+        if not 1 <= vehicle <= len(sc.vehicles):
+            raise Fmi3Error(f"vehicle must be in 1..{len(sc.vehicles)}, got {vehicle}")
+        self.vehicle = vehicle
+        self.codec = codec = FrameCodec()
+        self.bus = bus = _EcuBus(TERMINAL)
+        keyed = self._keyed_scenario(sc)
+        try:
+            self.ecu = Ecu.from_scenario(keyed, vehicle, bus, codec=codec, bus_time_is_simulation=True)
+            self.plan = FaultPlan.from_scenario(sc, codec)
+        except Exception as err:
+            raise Fmi3Error(f"scenario: {err}") from None
+        self.name = f"ECU_{vehicle}"
+        self.ids = detector_from_scenario(sc, codec=codec, name=self.name, bus_time_is_simulation=True)
+        self.ids.watch(self.name, self.ecu.rx)
+        self.distrusted_mask = 0
+        self.rx_alarms_relayed = 0
+        self.slot_vehicles = [j + 1 for j in neighbour_slots(sc, vehicle - 1)]
+        self.act_id = actuator_frame_id(vehicle)
+        self.state_id = state_frame_id(vehicle)
+        self.warned_invalid = False
+        self._outputs_from_ecu(with_errors=False)
+
+    def do_step(self, current_time_s, step_size_s):
+        if self.bus is None:
+            raise Fmi3Error("fmi3DoStep: the ECU is not initialised (fmi3ExitInitializationMode first)")
+        t_s = current_time_s
+        self._ecu_step(t_s)
+        if self.bus.tx_clock_due():
+            self.activate_clock(self.tx_clock_vr)
+        self._put("frames_sent", int32(self.bus.stats()["frames_sent"]))
+        return False, False, False, current_time_s + step_size_s
+
+    def update_discrete_states(self):
+        if self.values[self.rx_clock_vr]:
+            buffer = self.values[self.rx_data_vr] if self._rx_set else b""
+            self._deliver(bytes(buffer))
+        self.values[self.rx_data_vr] = b""
+        self._rx_set = False
+        return super().update_discrete_states()
+
+    def enter_step_mode(self):
+        self.values[self.tx_data_vr] = b""
+        self._tx_taken = False
+
+    def terminate(self):
+        self._close_bus()
+
+    def _close_bus(self):
+        # python-can warns about a bus never shut down; a Tx buffer left is dropped
+        if self.bus is not None:
+            self.bus.shutdown()
+        self.bus = None
+        self.ecu = None
+
+    def _fmi3_reset(self):
+        self._close_bus()
+        self._rx_set = False
+        self._tx_taken = False
+        super()._fmi3_reset()
+
+    def _fmi3_free_instance(self):
+        self._close_bus()
+        super()._fmi3_free_instance()
+
+    # ---- the shim's entry points, for the terminal's rules ---------------------------------
+
+    def _fmi3_get(self, type_name, vrs):
+        if self.tx_data_vr in vrs and type_name == "Binary":
+            if self.mode != EVENT:
+                raise Fmi3Error(f"{member_name('Tx_Data')} can only be read in {EVENT} (after "
+                                f"{member_name('Tx_Clock')} ticked), not in {self.mode}")
+            if not self._tx_taken and self.bus is not None:
+                self.values[self.tx_data_vr] = self.bus.take_tx()
+                self._tx_taken = True
+        return super()._fmi3_get(type_name, vrs)
+
+    def _fmi3_set(self, type_name, vrs, values):
+        if self.rx_data_vr in vrs and type_name == "Binary":
+            if self.mode != EVENT or not self.values[self.rx_clock_vr]:
+                raise Fmi3Error(f"{member_name('Rx_Data')} can only be set while its clock "
+                                f"{member_name('Rx_Clock')} is active (set the clock first, in {EVENT}); "
+                                f"mode {self.mode}")
+        super()._fmi3_set(type_name, vrs, values)
+        if self.rx_data_vr in vrs and type_name == "Binary":
+            self._rx_set = True
+
+    # ---- the ECU ---------------------------------------------------------------------------
+
+    def _deliver(self, buffer: bytes):
+        bus = self.bus
+        if bus is None:
+            self.log("an Rx buffer before initialization is done: ignored", "logStatusWarning", 1)
+            return
+        before = bus.stats()["decode_errors"]
+        bus.deliver(buffer, self.time_s)
+        stats = bus.stats()
+        self._put("frames_received", int32(stats["frames_delivered"]))
+        self._put("lsbus_decode_errors", int32(stats["decode_errors"]))
+        self._put("last_rx_time_s", float(self.time_s))
+        new = stats["decode_errors"] - before
+        if new:
+            problems = stats["recent_problems"][-min(new, LOG_FIRST):]
+            self.log(f"t={self.time_s!r}: {new} fault(s) in the Rx buffer ({len(buffer)} bytes), "
+                     f"its other operations are taken: " + "; ".join(problems), "logStatusWarning", 1)
+
+    def _refused(self) -> int:
+        stats = self.ecu.rx.stats()
+        return sum(int(stats.get(k, 0) or 0) for k in REFUSED_KEYS)
+
+    def _ecu_step(self, t_s):
+        if not self._get("sensors_valid"):
+            if not self.warned_invalid:
+                self.log(f"t={t_s!r}: sensors_valid is false: no control update until the plant's outputs "
+                         "arrive", "logStatusWarning", 1)
+                self.warned_invalid = True
+            return
+        ecu, bus, plan = self.ecu, self.bus, self.plan
+        self._apply_distrust(t_s)
+        if plan.silences and plan.silent(self.vehicle, t_s):
+            # a dead ECU: the frames delivered are gone, nothing is sent
+            self._put("silent", 1)
+            while bus.recv(0.0) is not None:
+                pass
+            return
+        self._put("silent", 0)
+        x, y, vx, vy = (float(self._get(n)) for n, _ in SENSORS)
+        refused = self._refused()
+        ecu.receive(t_s, x)
+        refused = self._refused() - refused
+        if refused:
+            total = int(self._get("frames_rejected")) + refused
+            self._put("frames_rejected", int32(total))
+            if total - refused < LOG_FIRST:
+                self.log(f"t={t_s!r}: {refused} state frame(s) refused by the end-to-end check; {total} so far",
+                         "logStatusWarning", 1)
+        fired = ecu.step(t_s, x, y, vx, vy, _Radar(self))
+        for msg in bus.sent:
+            if msg.arbitration_id == self.act_id:
+                n = self.codec.length_bytes(msg.arbitration_id)
+                values = self.codec.decode(msg.arbitration_id, bytes(msg.data[:n])).values
+                self._put("force_x_cmd_n", values["force_x_n"])
+                self._put("force_y_cmd_n", values["force_y_n"])
+        bus.sent.clear()
+        if fired:
+            self._put("updates", int32(self._get("updates") + 1))
+        self._outputs_from_ecu(with_errors=True)
+        self._relay_rx_alarms(t_s)
+        self.ids.poll(t_s)
+        self._put("alarms", int32(len(self.ids.alarms)))
+
+    def _outputs_from_ecu(self, *, with_errors):
+        ecu = self.ecu
+        if with_errors and ecu.last_errors is not None:
+            e = ecu.last_errors
+            self._put("z1_x_m", float(e.z1[0]))
+            self._put("z1_y_m", float(e.z1[1]))
+            self._put("z2_x", float(e.z2[0]))
+            self._put("z2_y", float(e.z2[1]))
+        mask = 0
+        for j in ecu.degraded:
+            mask |= 1 << (j - 1)
+        self._put("degraded", int32(mask))
+        for k, j in enumerate(self.slot_vehicles, start=1):
+            est = ecu.estimates[j]
+            self._put(f"estimate{k}_x_m", float(est.x_m))
+            self._put(f"estimate{k}_time_s", float(est.t_s))
+
+    def _relay_rx_alarms(self, t_s):
+        alarms = self.ecu.rx.alarms
+        done = self.rx_alarms_relayed
+        if len(alarms) == done:
+            return
+        new = alarms[done:]
+        self.rx_alarms_relayed = len(alarms)
+        self._put(RX_ALARM_COUNT, int32(self._get(RX_ALARM_COUNT) + len(new)))
+        n_out = self.N_ALARM_SLOTS
+        if len(new) > n_out:
+            self.log(f"t={t_s!r}: {len(new)} receiver alarms in one step, {n_out} outputs: the first "
+                     f"{n_out} are put out", "logStatusWarning", 1)
+        for m in range(1, n_out + 1):
+            fid, kind, time = rx_alarm_names(m)
+            if m <= len(new):
+                t_alarm, frame_id, what = new[m - 1]
+                self._put(fid, int32(frame_id))
+                self._put(kind, rx_alarm_code(what))
+                self._put(time, t_s if t_alarm is None else float(t_alarm))
+            else:
+                self._put(fid, 0)
+                self._put(kind, 0)
+                self._put(time, 0.0)
+
+    def _apply_distrust(self, t_s):
+        mask = int(self._get("distrusted")) & 0xFFFFFFFF
+        changed = mask ^ self.distrusted_mask
+        if not changed:
+            return
+        self.distrusted_mask = mask
+        for j in self.ecu.neighbour_ids:
+            bit = 1 << (j - 1)
+            if changed & bit:
+                if mask & bit:
+                    self.ecu.distrust(j, t_s, "intrusion alarm on the bus")
+                else:
+                    self.ecu.trust(j, t_s)
+
+
+class _EcuBus(LsBusCanBus):
+    """The terminal's bus, keeping the frames of the step for the command diagnostics."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.sent = []
+
+    def send(self, msg, timeout=None):
+        super().send(msg, timeout)
+        self.sent.append(msg)
+
+
+class _Radar:
+    """nodes.ecu's `sensed`: neighbour j's (x_m, y_m, vx_mps, vy_mps) from its slot's radar inputs."""
+
+    __slots__ = ("fmu",)
+
+    def __init__(self, fmu):
+        self.fmu = fmu
+
+    def get(self, j, default=None):
+        fmu = self.fmu
+        try:
+            k = fmu.slot_vehicles.index(j) + 1
+        except ValueError:
+            return default
+        return tuple(float(fmu._get(radar_name(k, q))) for q in RADAR)
+
+
+def model_class(n_slots: int, n_alarm_slots: int) -> type[EcuFmi3]:
+    """The Model class of an ECU FMU for a scenario of this shape."""
+    return type("Model", (EcuFmi3,), {"VARIABLES": variables(n_slots, n_alarm_slots),
+                                      "N_SLOTS": n_slots, "N_ALARM_SLOTS": n_alarm_slots,
+                                      "__module__": __name__})

@@ -1,0 +1,127 @@
+"""FMI-LS-BUS 1.0 pieces of an FMI 3.0 FMU with one CAN network terminal, and the build
+of the FMI 3.0 ECU FMU (fmus/fmu_setm_ecu3.py) on fmi3_build.
+
+    terminal_variables(first_vr)   CAN.Rx_Data, CAN.Rx_Clock, CAN.Tx_Data, CAN.Tx_Clock
+    terminals_and_icons_xml()      terminalsAndIcons/terminalsAndIcons.xml
+    ls_manifest_xml()              extra/org.fmi-standard.fmi-ls-bus/fmi-ls-manifest.xml
+    build_ecu_fmu3(out_dir, scenario_toml, key_file=None)
+
+The Binary variables carry buffers of LS-BUS operations (can_bus.lsbus_can, MIME_TYPE);
+the clocks are triggered (the Tx clock an output, ticked by the FMU after a step in
+which it sent; the Rx clock an input, set by the importer at an event). The terminal
+has no Configuration terminal: BusNotifications is false, a frame counts as confirmed
+once the importer has read it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+import uuid
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+from can_bus import lsbus_can
+
+from .build import KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE
+from .fmi3_slave import Variable
+
+__all__ = ["TERMINAL", "TERMINAL_KIND", "MATCHING_RULE", "MEMBERS", "TERMINALS_PATH", "MANIFEST_PATH",
+           "LS_NS", "LS_NAME", "LS_VERSION", "ECU3_FMU_NAME", "ECU3_MODEL_NAME", "KEY_RESOURCE",
+           "KEY_RESOURCE_MODE", "SCENARIO_RESOURCE", "member_name", "terminal_variables",
+           "terminals_and_icons_xml", "ls_manifest_xml", "build_ecu_fmu3"]
+
+TERMINAL = "CAN"
+TERMINAL_KIND = "org.fmi-ls-bus.network-terminal"
+MATCHING_RULE = "org.fmi-ls-bus.transceiver"
+# the terminal's members, in the order terminalsAndIcons.xml lists them
+MEMBERS = ("Tx_Data", "Tx_Clock", "Rx_Data", "Rx_Clock")
+TERMINALS_PATH = "terminalsAndIcons/terminalsAndIcons.xml"
+LS_NAME = "org.fmi-standard.fmi-ls-bus"
+LS_VERSION = "1.0.0"
+LS_NS = "http://fmi-standard.org/fmi-ls-manifest"
+MANIFEST_PATH = f"extra/{LS_NAME}/fmi-ls-manifest.xml"
+ECU3_MODEL_NAME = "FmuSetmEcu3"
+ECU3_FMU_NAME = f"{ECU3_MODEL_NAME}.fmu"
+_SLAVE_MODULE = "fmu_setm.fmi.fmus.fmu_setm_ecu3"
+
+
+def member_name(member: str, terminal: str = TERMINAL) -> str:
+    """The model variable of a terminal member: CAN.Tx_Data, ..."""
+    return f"{terminal}.{member}"
+
+
+def terminal_variables(first_vr: int, terminal: str = TERMINAL) -> tuple[Variable, ...]:
+    """The terminal's four variables, value references first_vr .. first_vr + 3:
+    Rx_Data, Rx_Clock, Tx_Data, Tx_Clock."""
+    rx_data, rx_clock, tx_data, tx_clock = range(first_vr, first_vr + 4)
+    name = lambda m: member_name(m, terminal)  # noqa: E731
+    return (
+        Variable(name("Rx_Data"), rx_data, "Binary", causality="input", clocks=(rx_clock,), start=b"",
+                 mime_type=lsbus_can.MIME_TYPE,
+                 description="LS-BUS operations received (set with Rx_Clock, in Event Mode)"),
+        Variable(name("Rx_Clock"), rx_clock, "Clock", causality="input", interval_variability="triggered",
+                 description="ticks when the importer hands over Rx_Data"),
+        Variable(name("Tx_Data"), tx_data, "Binary", causality="output", clocks=(tx_clock,),
+                 mime_type=lsbus_can.MIME_TYPE,
+                 description="LS-BUS operations to send (read after Tx_Clock ticked, in Event Mode)"),
+        Variable(name("Tx_Clock"), tx_clock, "Clock", causality="output", interval_variability="triggered",
+                 description="ticks after a step in which the ECU sent"),
+    )
+
+
+def _xml(root: ET.Element) -> bytes:
+    ET.indent(root)
+    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def terminals_and_icons_xml(terminal: str = TERMINAL) -> bytes:
+    root = ET.Element("fmiTerminalsAndIcons", {"fmiVersion": "3.0"})
+    terminals = ET.SubElement(root, "Terminals")
+    t = ET.SubElement(terminals, "Terminal", {"name": terminal, "terminalKind": TERMINAL_KIND,
+                                              "matchingRule": MATCHING_RULE})
+    for member in MEMBERS:
+        ET.SubElement(t, "TerminalMemberVariable", {"variableName": member_name(member, terminal),
+                                                    "memberName": member, "variableKind": "signal"})
+    return _xml(root)
+
+
+def ls_manifest_xml(description: str = "CAN network terminal of FMI-LS-BUS 1.0 (no bus simulation)") -> bytes:
+    ET.register_namespace("fmi-ls", LS_NS)
+    root = ET.Element("fmiLayeredStandardManifest", {
+        f"{{{LS_NS}}}fmi-ls-name": LS_NAME, f"{{{LS_NS}}}fmi-ls-version": LS_VERSION,
+        f"{{{LS_NS}}}fmi-ls-description": description, "isBusSimulationFMU": "false"})
+    return _xml(root)
+
+
+def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *,
+                   model_name: str = ECU3_MODEL_NAME) -> Path:
+    """Write out_dir/<model_name>.fmu: the FMI 3.0 ECU FMU with one LS-BUS CAN terminal for
+    the scenario whose TOML text is given (parameter `vehicle` picks the vehicle). It runs
+    only in this Python with this package importable (fmi3_build). key_file: the SecOC key
+    file's bytes, carried as resources/KEY_RESOURCE (the FMU file is then 0600)."""
+    from ..scenario import parse_scenario, slot_count
+    from .fmi3_build import build_fmu3
+    from .system import rx_alarm_slots
+
+    sc = parse_scenario(scenario_toml, SCENARIO_RESOURCE)
+    n_slots, n_alarms = slot_count(sc), rx_alarm_slots(sc)
+    digest = hashlib.sha256(scenario_toml.encode("utf-8")).hexdigest()
+    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"fmu-setm-ecu3:{digest}:{n_slots}:{n_alarms}")) + "}"
+    extra = {TERMINALS_PATH: terminals_and_icons_xml(), MANIFEST_PATH: ls_manifest_xml(),
+             f"resources/{SCENARIO_RESOURCE}": scenario_toml.encode("utf-8")}
+    if key_file is not None:
+        extra[f"resources/{KEY_RESOURCE}"] = bytes(key_file)
+    out_dir = Path(out_dir)
+    with tempfile.TemporaryDirectory(prefix="fmu_setm_ecu3_") as tmp:
+        stub = Path(tmp) / "model.py"
+        stub.write_text(f'"""The FMI 3.0 ECU FMU\'s model: {_SLAVE_MODULE}, shaped for its scenario."""\n'
+                        f"from {_SLAVE_MODULE} import model_class\n\n"
+                        f"Model = model_class(n_slots={n_slots}, n_alarm_slots={n_alarms})\n",
+                        encoding="utf-8")
+        path = build_fmu3(stub, out_dir / f"{model_name}.fmu", model_name=model_name,
+                          instantiation_token=token, extra_files=extra)
+    if key_file is not None:
+        os.chmod(path, KEY_RESOURCE_MODE)
+    return path

@@ -1,0 +1,270 @@
+"""The FMI 3.0 ECU FMU with one FMI-LS-BUS CAN terminal (fmu_setm.fmi.lsbus_fmu,
+fmu_setm/fmi/fmus/fmu_setm_ecu3.py): built for vehicle 1 of the paper scenario and
+driven through fmpy's FMU3Slave as an importer would."""
+
+import re
+import shutil
+import xml.etree.ElementTree as ET
+import zipfile
+
+import pytest
+
+pytestmark = pytest.mark.skipif(shutil.which("gcc") is None,
+                                reason="gcc is needed to compile the FMI 3.0 shim")
+
+fmpy = pytest.importorskip("fmpy")
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi3 import FMU3Slave  # noqa: E402
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from can_bus import lsbus_can  # noqa: E402
+from can_bus.codec import FrameCodec  # noqa: E402
+from can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
+from fmu_setm.fmi import lsbus_fmu  # noqa: E402
+from fmu_setm.scenario import initial_position, initial_velocity, parse_scenario, scenario_text  # noqa: E402
+
+VEHICLE = 1
+NEIGHBOUR = 2   # vehicle 1's first neighbour slot in the paper scenario
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    text, source = scenario_text("paper")
+    return text, parse_scenario(text, source)
+
+
+@pytest.fixture(scope="module")
+def fmu(tmp_path_factory, scenario):
+    text, _ = scenario
+    tmp = tmp_path_factory.mktemp("ecu3")
+    path = lsbus_fmu.build_ecu_fmu3(tmp, text)
+    unzipped = fmpy.extract(str(path), str(tmp / "unzipped"))
+    md = fmpy.read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    return path, unzipped, md, vr
+
+
+class Log(list):
+    def __call__(self, env, status, category, message):
+        self.append((status, message.decode()))
+
+    def text(self):
+        return "\n".join(m for _, m in self)
+
+
+def started(fmu, scenario, name="ECU_1"):
+    """An instance in Step Mode at t=0 with vehicle 1's initial sensors set."""
+    path, unzipped, md, vr = fmu
+    _, sc = scenario
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipped,
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+    log = Log()
+    slave.instantiate(eventModeUsed=True, logMessage=log)
+    slave.enterInitializationMode(startTime=0.0)
+    slave.setInt32([vr["vehicle"]], [VEHICLE])
+    slave.exitInitializationMode()
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    (x, y), (vx, vy) = initial_position(sc, VEHICLE - 1), initial_velocity(sc, VEHICLE - 1)
+    slave.setFloat64([vr[n] for n in ("x_m", "y_m", "vx_mps", "vy_mps")], [x, y, vx, vy])
+    return slave, log, vr
+
+
+def take_tx(slave, vr):
+    """Event Mode after a step that asked for it: (clock reads, Tx buffer); back to Step Mode."""
+    slave.enterEventMode()
+    clocks = [slave.getClock([vr["CAN.Tx_Clock"]])[0] for _ in range(2)]
+    buffer = slave.getBinary([vr["CAN.Tx_Data"]])[0] if clocks[0] else b""
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    return clocks, buffer
+
+
+def rx_event(slave, vr, buffer):
+    slave.enterEventMode()
+    slave.setClock([vr["CAN.Rx_Clock"]], [True])
+    slave.setBinary([vr["CAN.Rx_Data"]], [buffer])
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+
+
+def neighbour_frame(x_m=9.75, counter=0) -> bytes:
+    data = FrameCodec().encode_state(NEIGHBOUR, x_m, 0.8, 12.5, 0.0, counter)
+    return lsbus_can.encode(lsbus_can.CanTransmit(state_frame_id(NEIGHBOUR), False, False, data))
+
+
+# fmpy 0.3.x wants output Clocks among the InitialUnknowns; FMI 3.0 leaves them out
+# (as tests/test_fmi3_shim.py tolerates): the only difference allowed is CAN.Tx_Clock.
+_INITIAL_UNKNOWNS = re.compile(r"ModelStructure/InitialUnknowns does not contain the expected set of "
+                               r"variables\. Expected \{(.*)\} but was \{(.*)\}\.$")
+
+
+def _known_fmpy_false_positive(problem: str) -> bool:
+    m = _INITIAL_UNKNOWNS.match(problem)
+    if not m:
+        return False
+    expected, was = ({s.strip() for s in g.split(",") if s.strip()} for g in m.groups())
+    return expected - was == {"CAN.Tx_Clock"} and was <= expected
+
+
+def test_validates_and_carries_terminal_and_manifest(fmu):
+    path, _, md, vr = fmu
+    assert [p for p in validate_fmu(str(path)) if not _known_fmpy_false_positive(p)] == []
+    assert md.coSimulation.hasEventMode and md.coSimulation.canHandleVariableCommunicationStepSize
+    by_name = {v.name: v for v in md.modelVariables}
+    assert by_name["CAN.Rx_Data"].type == "Binary" and by_name["CAN.Rx_Data"].causality == "input"
+    assert by_name["CAN.Tx_Data"].type == "Binary" and by_name["CAN.Tx_Data"].causality == "output"
+    assert by_name["CAN.Rx_Clock"].type == "Clock" and by_name["CAN.Rx_Clock"].causality == "input"
+    assert by_name["CAN.Tx_Clock"].type == "Clock" and by_name["CAN.Tx_Clock"].causality == "output"
+    for name in ("x_m", "y_m", "vx_mps", "vy_mps", "force_x_cmd_n", "lsbus_decode_errors"):
+        assert name in by_name
+    with zipfile.ZipFile(path) as z:
+        md_root = ET.fromstring(z.read("modelDescription.xml"))
+        terminals = ET.fromstring(z.read(lsbus_fmu.TERMINALS_PATH))
+        manifest = ET.fromstring(z.read(lsbus_fmu.MANIFEST_PATH))
+    variables = {e.get("name"): e for e in md_root.find("ModelVariables")}
+    for member, clock in (("Rx_Data", "Rx_Clock"), ("Tx_Data", "Tx_Clock")):
+        e = variables[f"CAN.{member}"]
+        assert e.get("mimeType") == lsbus_can.MIME_TYPE
+        assert e.get("clocks") == str(vr[f"CAN.{clock}"])
+    assert variables["CAN.Rx_Data"].find("Start").get("value") == ""
+    for clock in ("CAN.Rx_Clock", "CAN.Tx_Clock"):
+        assert variables[clock].get("intervalVariability") == "triggered"
+    assert terminals.tag == "fmiTerminalsAndIcons" and terminals.get("fmiVersion") == "3.0"
+    (terminal,) = terminals.find("Terminals")
+    assert (terminal.get("name"), terminal.get("terminalKind"), terminal.get("matchingRule")) == \
+        ("CAN", "org.fmi-ls-bus.network-terminal", "org.fmi-ls-bus.transceiver")
+    members = {(m.get("memberName"), m.get("variableName"), m.get("variableKind"))
+               for m in terminal.findall("TerminalMemberVariable")}
+    assert members == {(m, f"CAN.{m}", "signal") for m in ("Tx_Data", "Tx_Clock", "Rx_Data", "Rx_Clock")}
+    ns = "{http://fmi-standard.org/fmi-ls-manifest}"
+    assert manifest.tag == "fmiLayeredStandardManifest"
+    assert manifest.get(f"{ns}fmi-ls-name") == "org.fmi-standard.fmi-ls-bus"
+    assert manifest.get(f"{ns}fmi-ls-version") == "1.0.0"
+    assert manifest.get(f"{ns}fmi-ls-description")
+    assert manifest.get("isBusSimulationFMU") == "false"
+
+
+def test_tx_after_the_first_step(fmu, scenario):
+    slave, log, vr = started(fmu, scenario)
+    _, sc = scenario
+    event, terminate, early, last_s = slave.doStep(0.0, sc.step_s)
+    assert (event, terminate, early) == (True, False, False)
+    clocks, buffer = take_tx(slave, vr)
+    assert clocks == [True, False]   # an output clock ticks once
+    decoded = lsbus_can.decode(buffer)
+    assert decoded.errors == () and decoded.skipped == ()
+    ops = decoded.operations
+    assert ops and all(isinstance(op, lsbus_can.CanTransmit) for op in ops)
+    assert {op.id for op in ops} == {actuator_frame_id(VEHICLE), state_frame_id(VEHICLE)}
+    codec = FrameCodec()
+    values = {}
+    for op in ops:
+        d = codec.decode(op.id, op.data)
+        assert d is not None and d.crc_ok
+        values[op.id] = d.values
+    state = values[state_frame_id(VEHICLE)]
+    (x0, y0), (vx0, _) = initial_position(sc, 0), initial_velocity(sc, 0)
+    assert state["vx_mps"] == pytest.approx(vx0, abs=0.05)
+    assert state["y_m"] == pytest.approx(y0, abs=0.05)
+    act = values[actuator_frame_id(VEHICLE)]
+    assert slave.getFloat64([vr["force_x_cmd_n"]])[0] == pytest.approx(act["force_x_n"])
+    assert slave.getInt32([vr["frames_sent"]]) == [len(ops)]
+    assert slave.getInt32([vr["updates"]]) == [1]
+    # nothing pending now: the Tx clock stays quiet until the ECU sends again
+    event, *_ = slave.doStep(sc.step_s, sc.step_s)
+    if not event:
+        slave.enterEventMode()
+        assert slave.getClock([vr["CAN.Tx_Clock"]]) == [False]
+        slave.updateDiscreteStates()
+        slave.enterStepMode()
+    slave.terminate()
+    slave.freeInstance()
+
+
+def test_rx_reaches_the_ecu_stamped_with_the_event_time(fmu, scenario):
+    slave, log, vr = started(fmu, scenario)
+    _, sc = scenario
+    dt, k = sc.step_s, 5
+    for n in range(k):
+        event, *_ = slave.doStep(n * dt, dt)
+        if event:
+            take_tx(slave, vr)
+    t_event = k * dt
+    rx_event(slave, vr, neighbour_frame(x_m=9.75))
+    assert slave.getInt32([vr["frames_received"]]) == [1]
+    assert slave.getFloat64([vr["last_rx_time_s"]]) == [pytest.approx(t_event, abs=1e-12)]
+    slave.doStep(t_event, dt)   # the ECU reads it in its next step
+    assert slave.getFloat64([vr["estimate1_time_s"]])[0] == pytest.approx(t_event, abs=1e-12)
+    assert slave.getFloat64([vr["estimate1_x_m"]])[0] == pytest.approx(9.75, abs=0.05)
+    assert slave.getInt32([vr["frames_rejected"]]) == [0]
+    assert slave.getInt32([vr["lsbus_decode_errors"]]) == [0]
+    slave.freeInstance()
+
+
+def test_malformed_rx_buffer_is_counted_not_fatal(fmu, scenario):
+    slave, log, vr = started(fmu, scenario)
+    _, sc = scenario
+    dt = sc.step_s
+    event, *_ = slave.doStep(0.0, dt)
+    if event:
+        take_tx(slave, vr)
+    good = neighbour_frame(counter=0)
+    rx_event(slave, vr, good + good[: len(good) // 2])   # the second operation cut in the middle
+    assert slave.getInt32([vr["lsbus_decode_errors"]]) == [1]
+    assert slave.getInt32([vr["frames_received"]]) == [1]   # the whole one before it is taken
+    event, terminate, early, last_s = slave.doStep(dt, dt)
+    assert not terminate and last_s == pytest.approx(2 * dt)
+    assert slave.getFloat64([vr["estimate1_time_s"]])[0] == pytest.approx(dt, abs=1e-12)
+    if event:
+        take_tx(slave, vr)
+    rx_event(slave, vr, good[:5])   # not even a header
+    assert slave.getInt32([vr["lsbus_decode_errors"]]) == [2]
+    slave.doStep(2 * dt, dt)
+    slave.freeInstance()
+
+
+def test_misuse_is_fmi3_error_and_the_instance_survives(fmu, scenario):
+    slave, log, vr = started(fmu, scenario)
+    _, sc = scenario
+    dt = sc.step_s
+    event, *_ = slave.doStep(0.0, dt)
+    assert event
+    with pytest.raises(FMICallException):
+        slave.getBinary([vr["CAN.Tx_Data"]])   # Step Mode
+    assert "CAN.Tx_Data can only be read in Event Mode" in log.text()
+    slave.enterEventMode()
+    with pytest.raises(FMICallException):
+        slave.setBinary([vr["CAN.Rx_Data"]], [neighbour_frame()])   # its clock not set
+    assert "CAN.Rx_Data can only be set while its clock CAN.Rx_Clock is active" in log.text()
+    # the instance still works: the Tx buffer of the first step is still there
+    assert slave.getClock([vr["CAN.Tx_Clock"]]) == [True]
+    ops = lsbus_can.decode(slave.getBinary([vr["CAN.Tx_Data"]])[0]).operations
+    assert {op.id for op in ops} == {actuator_frame_id(VEHICLE), state_frame_id(VEHICLE)}
+    slave.setClock([vr["CAN.Rx_Clock"]], [True])
+    slave.setBinary([vr["CAN.Rx_Data"]], [neighbour_frame()])
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    slave.doStep(dt, dt)
+    assert slave.getFloat64([vr["estimate1_time_s"]])[0] == pytest.approx(dt, abs=1e-12)
+    slave.freeInstance()
+
+
+def test_reset_then_run_again(fmu, scenario):
+    slave, log, vr = started(fmu, scenario)
+    _, sc = scenario
+    dt = sc.step_s
+    slave.doStep(0.0, dt)
+    slave.reset()
+    assert slave.getInt32([vr["frames_sent"]]) == [0]
+    slave.enterInitializationMode(startTime=0.0)
+    slave.exitInitializationMode()
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    slave.setFloat64([vr["vx_mps"]], [12.0])
+    event, *_ = slave.doStep(0.0, dt)
+    assert event
+    clocks, buffer = take_tx(slave, vr)
+    assert clocks == [True, False] and len(lsbus_can.decode(buffer).operations) == 2
+    slave.terminate()
+    slave.freeInstance()
