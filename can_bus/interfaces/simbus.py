@@ -290,6 +290,18 @@ class SimChannel:
         """clock="wall", with _cond held: run the medium to the wall clock."""
         self._run_to(max(self.now_s, self.wall_s()))
 
+    def next_delivery_s(self) -> float | None:
+        """When the next frame reaches its end of frame if nothing else is queued first
+        (the frame on the wire, else the next arbitration's winner): a bus simulation
+        FMU announces it as its countdown clocks' next tick. None: nothing pending."""
+        if self.in_flight is not None:
+            return self.in_flight[0].delivered_s
+        nxt = self._next()
+        if nxt is None:
+            return None
+        start, entry, _ = nxt
+        return start + entry[4].to_eof_s
+
     def _next_event_s(self) -> float | None:
         """When the medium next changes by itself: the end of the frame on the wire, else
         the start of the next transmission; None when nothing is pending."""
