@@ -268,3 +268,26 @@ def test_reset_then_run_again(fmu, scenario):
     assert clocks == [True, False] and len(lsbus_can.decode(buffer).operations) == 2
     slave.terminate()
     slave.freeInstance()
+
+
+def test_under_secoc_the_terminal_carries_can_fd_frames(tmp_path, scenario):
+    """SecOC's frames are 16-byte CAN FD frames: the ECU's terminal sends them as CAN FD
+    Transmit operations (a classic terminal would refuse them), with bit rate switch."""
+    text, _ = scenario
+    assert "\n[security]" not in text
+    secoc = text + '\n[security]\nmode = "secoc"          # keys derived from the seed (tests only)\n'
+    path = lsbus_fmu.build_ecu_fmu3(tmp_path, secoc)
+    unzipped = fmpy.extract(str(path), str(tmp_path / "unzipped"))
+    md = fmpy.read_model_description(str(path))
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    slave, log, vr = started((path, unzipped, md, vr), (secoc, parse_scenario(secoc, "secoc")))
+    event, *_ = slave.doStep(0.0, 0.001)
+    assert event, log.text()
+    clocks, buffer = take_tx(slave, vr)
+    decoded = lsbus_can.decode(buffer)
+    assert decoded.errors == () and clocks == [True, False]
+    ops = decoded.operations
+    assert {op.id for op in ops} == {actuator_frame_id(VEHICLE), state_frame_id(VEHICLE)}
+    assert all(isinstance(op, lsbus_can.CanFdTransmit) and len(op.data) == 16 for op in ops), ops
+    slave.terminate()
+    slave.freeInstance()

@@ -67,6 +67,7 @@ FLAG_OF_KEY = {
     "set": "--set",
     "ecu_reports": "--ecu-reports",
     "report_wait_s": "--report-wait",
+    "fmi": "--fmi",
 }
 
 INTERRUPTED = "fmu-setm: interrupted; results of this run are incomplete (no summary.json)"

@@ -7,6 +7,12 @@
     DIR/OspSystemStructure.xml    the same system for OSP libcosim, FMUs beside it
     DIR/<model>_in.csv, _ref.csv, _ref.opt   cross-check reference results per FMU
 
+With fmi=3, beside that FMI 2.0 system (unchanged), an FMI 3.0 one with FMI-LS-BUS:
+
+    DIR/fmi3/ECU_<n>.fmu                  per vehicle, the FMI 3.0 ECU FMU (lsbus_fmu), vehicle n
+    DIR/fmi3/CAN.fmu                      the bus simulation FMU (lsbus_bus_fmu), Node1..NodeN
+    DIR/fmi3/FmuSetmVehiclePlant.fmu      the FMI 2.0 plant FMU, copied (the plant stays FMI 2.0)
+
 The system itself (components, connections) is fmi.system's.
 
 A SecOC scenario with a [security].key_file: the ECU and bus FMUs carry a copy of the
@@ -18,6 +24,7 @@ The keys themselves are never printed or logged.
 
 from __future__ import annotations
 
+import re
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -35,6 +42,27 @@ from .ssp import SystemStructure, osp_xml, write_ssp
 from .system import system_structure
 
 OSP_NAME = "OspSystemStructure.xml"
+FMI3_DIR = "fmi3"
+FMI3_BUS_NAME = "CAN"
+FMI_VERSIONS = (2, 3)
+
+# fmpy 0.3.x wants output Clocks among the InitialUnknowns; FMI 3.0 leaves them out
+_INITIAL_UNKNOWNS = re.compile(r"ModelStructure/InitialUnknowns does not contain the expected set of "
+                               r"variables\. Expected \{(.*)\} but was \{(.*)\}\.$")
+
+
+def fmi3_ecu_name(vehicle: int) -> str:
+    return f"ECU_{vehicle}"
+
+
+def known_fmpy_false_positive(problem: str, output_clocks=frozenset({"CAN.Tx_Clock"})) -> bool:
+    """The fmpy 0.3.x validation message about output clocks missing among the
+    InitialUnknowns, when the only variables it misses are output_clocks."""
+    m = _INITIAL_UNKNOWNS.match(problem)
+    if not m:
+        return False
+    expected, was = ({s.strip() for s in g.split(",") if s.strip()} for g in m.groups())
+    return bool(expected - was) and expected - was <= set(output_clocks) and was <= expected
 
 
 @dataclass
@@ -45,13 +73,19 @@ class Export:
     fmus: dict[str, Path]
     cross_check: dict[str, dict[str, Path]] = field(default_factory=dict)
     system: SystemStructure | None = None
+    # fmi=3: the FMI 3.0 system's FMUs under out_dir/fmi3 (ECUs, the bus, the plant)
+    fmi3: list[Path] = field(default_factory=list)
 
 
-def export(scenario="paper", out_dir="export", *, cross_check: bool = True, progress=None) -> Export:
+def export(scenario="paper", out_dir="export", *, cross_check: bool = True, progress=None,
+           fmi: int = 2) -> Export:
     """Write the FMUs, the .ssp, OspSystemStructure.xml and (unless cross_check is False)
-    the cross-check reference results into out_dir."""
+    the cross-check reference results into out_dir; fmi=3: also the FMI 3.0 FMUs into
+    out_dir/fmi3."""
     from fmpy.validation import validate_fmu
 
+    if isinstance(fmi, bool) or fmi not in FMI_VERSIONS:
+        raise InputError("fmi", f"must be one of {', '.join(map(str, FMI_VERSIONS))} (got {fmi!r})")
     text, source = scenario_text(scenario)
     sc = parse_scenario(text, source)
     keys = key_file_bytes(sc)
@@ -75,6 +109,9 @@ def export(scenario="paper", out_dir="export", *, cross_check: bool = True, prog
         if keys is not None:
             ssp.chmod(KEY_RESOURCE_MODE)   # it holds the FMUs, and so the keys
         (tmp / OSP_NAME).write_text(osp_xml(system), encoding="utf-8")
+        fmi3 = []
+        if fmi == 3:
+            fmi3 = _build_fmi3(sc, text, keys, fmus[PLANT_FMU], tmp / FMI3_DIR)
         refs = {}
         if cross_check:
             refs = write_system_cross_checks(sc, ssp, tmp, stop_s=min(CROSS_CHECK_S, sc.duration_s),
@@ -85,7 +122,30 @@ def export(scenario="paper", out_dir="export", *, cross_check: bool = True, prog
                 shutil.rmtree(dest)
             f.replace(dest)
     return Export(out, out / ssp.name, out / OSP_NAME, {k: out / k for k in fmus},
-                  {m: {kind: out / p.name for kind, p in paths.items()} for m, paths in refs.items()}, system)
+                  {m: {kind: out / p.name for kind, p in paths.items()} for m, paths in refs.items()}, system,
+                  [out / FMI3_DIR / p.name for p in fmi3])
+
+
+def _build_fmi3(sc, text: str, keys: bytes | None, plant: Path, dest: Path) -> list[Path]:
+    """The FMI 3.0 FMUs into dest: ECU_<n>.fmu per vehicle, CAN.fmu, the plant (copied)."""
+    from fmpy.validation import validate_fmu
+
+    from .lsbus_bus_fmu import build_bus_fmu3
+    from .lsbus_fmu import build_ecu_fmu3
+
+    dest.mkdir()
+    n = len(sc.vehicles)
+    built = [build_ecu_fmu3(dest, text, keys, model_name=fmi3_ecu_name(k), vehicle=k) for k in range(1, n + 1)]
+    # the FMI 2.0 bus FMU's rates: the nominal one, and the data phase of CAN FD frames
+    built.append(build_bus_fmu3(dest, n, bitrate_bps=int(sc.bus.bitrate_bps),
+                                data_bitrate_bps=int(sc.bus.data_bitrate_bps), model_name=FMI3_BUS_NAME))
+    for path in built:
+        problems = [p for p in validate_fmu(str(path)) if not known_fmpy_false_positive(p)]
+        if problems:
+            raise ExportError(f"{FMI3_DIR}/{path.name}", "the built FMU does not validate: " + "; ".join(problems))
+    plant_copy = dest / plant.name
+    shutil.copy2(plant, plant_copy)
+    return built + [plant_copy]
 
 
 def key_file_bytes(sc) -> bytes | None:

@@ -8,9 +8,14 @@ of the FMI 3.0 ECU FMU (fmus/fmu_setm_ecu3.py) on fmi3_build.
 
 The Binary variables carry buffers of LS-BUS operations (can_bus.lsbus_can, MIME_TYPE);
 the clocks are triggered (the Tx clock an output, ticked by the FMU after a step in
-which it sent; the Rx clock an input, set by the importer at an event). The terminal
-has no Configuration terminal: BusNotifications is false, a frame counts as confirmed
-once the importer has read it.
+which it sent; the Rx clock an input, set by the importer at an event). With
+BusNotifications false (the default) a frame counts as confirmed once the importer has
+read it.
+
+The ECU FMU also carries the optional nested Configuration terminal of FMI-LS-BUS
+(terminalKind CONFIG_TERMINAL_KIND) with the structural parameter CAN.BusNotifications
+(Boolean, fixed, start false): set true, every sent frame awaits the bus simulation's
+Confirm / ArbitrationLost / BusError (can_bus.interfaces.lsbus, bus_notifications=True).
 """
 
 from __future__ import annotations
@@ -29,7 +34,8 @@ from .fmi3_slave import Variable
 
 __all__ = ["TERMINAL", "TERMINAL_KIND", "MATCHING_RULE", "MEMBERS", "TERMINALS_PATH", "MANIFEST_PATH",
            "LS_NS", "LS_NAME", "LS_VERSION", "ECU3_FMU_NAME", "ECU3_MODEL_NAME", "KEY_RESOURCE",
-           "KEY_RESOURCE_MODE", "SCENARIO_RESOURCE", "member_name", "terminal_variables",
+           "KEY_RESOURCE_MODE", "SCENARIO_RESOURCE", "CONFIG_TERMINAL", "CONFIG_TERMINAL_KIND",
+           "CONFIG_MATCHING_RULE", "BUS_NOTIFICATIONS", "member_name", "terminal_variables",
            "terminals_and_icons_xml", "ls_manifest_xml", "build_ecu_fmu3"]
 
 TERMINAL = "CAN"
@@ -38,6 +44,11 @@ MATCHING_RULE = "org.fmi-ls-bus.transceiver"
 # the terminal's members, in the order terminalsAndIcons.xml lists them
 MEMBERS = ("Tx_Data", "Tx_Clock", "Rx_Data", "Rx_Clock")
 TERMINALS_PATH = "terminalsAndIcons/terminalsAndIcons.xml"
+# the optional Configuration terminal, nested in the network terminal
+CONFIG_TERMINAL = "Configuration"
+CONFIG_TERMINAL_KIND = "org.fmi-ls-bus.configuration-terminal"
+CONFIG_MATCHING_RULE = "bus"
+BUS_NOTIFICATIONS = "BusNotifications"
 LS_NAME = "org.fmi-standard.fmi-ls-bus"
 LS_VERSION = "1.0.0"
 LS_NS = "http://fmi-standard.org/fmi-ls-manifest"
@@ -76,7 +87,9 @@ def _xml(root: ET.Element) -> bytes:
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)
 
 
-def terminals_and_icons_xml(terminal: str = TERMINAL) -> bytes:
+def terminals_and_icons_xml(terminal: str = TERMINAL, *, configuration: bool = False) -> bytes:
+    """configuration: the network terminal also holds the nested Configuration terminal
+    with its member BusNotifications (variable <terminal>.BusNotifications)."""
     root = ET.Element("fmiTerminalsAndIcons", {"fmiVersion": "3.0"})
     terminals = ET.SubElement(root, "Terminals")
     t = ET.SubElement(terminals, "Terminal", {"name": terminal, "terminalKind": TERMINAL_KIND,
@@ -84,6 +97,12 @@ def terminals_and_icons_xml(terminal: str = TERMINAL) -> bytes:
     for member in MEMBERS:
         ET.SubElement(t, "TerminalMemberVariable", {"variableName": member_name(member, terminal),
                                                     "memberName": member, "variableKind": "signal"})
+    if configuration:
+        c = ET.SubElement(t, "Terminal", {"name": CONFIG_TERMINAL, "terminalKind": CONFIG_TERMINAL_KIND,
+                                          "matchingRule": CONFIG_MATCHING_RULE})
+        ET.SubElement(c, "TerminalMemberVariable", {"variableName": member_name(BUS_NOTIFICATIONS, terminal),
+                                                    "memberName": BUS_NOTIFICATIONS,
+                                                    "variableKind": "signal"})
     return _xml(root)
 
 
@@ -96,20 +115,23 @@ def ls_manifest_xml(description: str = "CAN network terminal of FMI-LS-BUS 1.0 (
 
 
 def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *,
-                   model_name: str = ECU3_MODEL_NAME) -> Path:
+                   model_name: str = ECU3_MODEL_NAME, vehicle: int = 1) -> Path:
     """Write out_dir/<model_name>.fmu: the FMI 3.0 ECU FMU with one LS-BUS CAN terminal for
     the scenario whose TOML text is given (parameter `vehicle` picks the vehicle). It runs
     only in this Python with this package importable (fmi3_build). key_file: the SecOC key
-    file's bytes, carried as resources/KEY_RESOURCE (the FMU file is then 0600)."""
+    file's bytes, carried as resources/KEY_RESOURCE (the FMU file is then 0600).
+    vehicle: the start value of the parameter `vehicle` (1..the scenario's vehicles)."""
     from ..scenario import parse_scenario, slot_count
     from .fmi3_build import build_fmu3
     from .system import rx_alarm_slots
 
     sc = parse_scenario(scenario_toml, SCENARIO_RESOURCE)
     n_slots, n_alarms = slot_count(sc), rx_alarm_slots(sc)
+    if isinstance(vehicle, bool) or not isinstance(vehicle, int) or not 1 <= vehicle <= len(sc.vehicles):
+        raise ValueError(f"vehicle must be in 1..{len(sc.vehicles)}, got {vehicle!r}")
     digest = hashlib.sha256(scenario_toml.encode("utf-8")).hexdigest()
-    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"fmu-setm-ecu3:{digest}:{n_slots}:{n_alarms}")) + "}"
-    extra = {TERMINALS_PATH: terminals_and_icons_xml(), MANIFEST_PATH: ls_manifest_xml(),
+    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"fmu-setm-ecu3:{digest}:{n_slots}:{n_alarms}:{vehicle}")) + "}"
+    extra = {TERMINALS_PATH: terminals_and_icons_xml(configuration=True), MANIFEST_PATH: ls_manifest_xml(),
              f"resources/{SCENARIO_RESOURCE}": scenario_toml.encode("utf-8")}
     if key_file is not None:
         extra[f"resources/{KEY_RESOURCE}"] = bytes(key_file)
@@ -118,7 +140,7 @@ def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *
         stub = Path(tmp) / "model.py"
         stub.write_text(f'"""The FMI 3.0 ECU FMU\'s model: {_SLAVE_MODULE}, shaped for its scenario."""\n'
                         f"from {_SLAVE_MODULE} import model_class\n\n"
-                        f"Model = model_class(n_slots={n_slots}, n_alarm_slots={n_alarms})\n",
+                        f"Model = model_class(n_slots={n_slots}, n_alarm_slots={n_alarms}, vehicle={vehicle})\n",
                         encoding="utf-8")
         path = build_fmu3(stub, out_dir / f"{model_name}.fmu", model_name=model_name,
                           instantiation_token=token, extra_files=extra)

@@ -17,7 +17,11 @@ the same Ecu object, unchanged; only its bus differs: an LsBusCanBus
                   delivered at UpdateDiscreteStates, stamped with the FMU's current
                   time (the event time), and read by the ECU in its next step.
 
-Without BusNotifications (this FMU has none) a frame counts as confirmed once taken.
+With CAN.BusNotifications false (its start value; the nested Configuration terminal's
+structural parameter) a frame counts as confirmed once taken. Set true in
+Initialization Mode, every frame sent awaits the bus simulation's Confirm (or
+ArbitrationLost / sender BusError), which clears it; `frames_awaiting` counts those
+still waiting.
 A malformed Rx buffer never fails a call: its faults are counted in
 `lsbus_decode_errors` (and logged with logging on). Reading CAN.Tx_Data outside Event
 Mode, and setting CAN.Rx_Data while CAN.Rx_Clock is not active, are fmi3Error.
@@ -38,8 +42,8 @@ from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from can_bus.interfaces.lsbus import LsBusCanBus
 from fmu_setm.fmi.fmi3_slave import EVENT, Fmi3Error, Fmi3Slave, Variable
-from fmu_setm.fmi.lsbus_fmu import (KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE, TERMINAL,
-                                    member_name, terminal_variables)
+from fmu_setm.fmi.lsbus_fmu import (BUS_NOTIFICATIONS, KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE,
+                                    TERMINAL, member_name, terminal_variables)
 from fmu_setm.fmi.system import RX_ALARM_COUNT, rx_alarm_code, rx_alarm_names, rx_alarm_slots
 
 # the 32-bit integer outputs wrap as the FMI 2.0 ECU's do
@@ -68,7 +72,7 @@ def radar_name(k: int, quantity: str) -> str:
     return f"radar{k}_{quantity}"
 
 
-def variables(n_slots: int, n_alarm_slots: int) -> tuple[Variable, ...]:
+def variables(n_slots: int, n_alarm_slots: int, vehicle: int = 1) -> tuple[Variable, ...]:
     """The ECU FMU's variables, value references in declaration order from 0."""
     out: list[Variable] = []
 
@@ -78,8 +82,11 @@ def variables(n_slots: int, n_alarm_slots: int) -> tuple[Variable, ...]:
     add("time", "Float64", "independent", description="simulation time [s]")
     for v in terminal_variables(len(out)):
         out.append(v)
-    add("vehicle", "Int32", "parameter", variability="fixed", start=1,
+    add("vehicle", "Int32", "parameter", variability="fixed", start=int(vehicle),
         description="which vehicle of the scenario (1..)")
+    add(member_name(BUS_NOTIFICATIONS), "Boolean", "parameter", variability="fixed", start=False,
+        description="FMI-LS-BUS Configuration terminal: the bus simulation answers every Transmit "
+                    "(Confirm / ArbitrationLost / BusError)")
     for name, text in SENSORS:
         add(name, "Float64", "input", start=0.0, description=text)
     add("sensors_valid", "Boolean", "input", start=True,
@@ -111,6 +118,8 @@ def variables(n_slots: int, n_alarm_slots: int) -> tuple[Variable, ...]:
         description="CAN frames the terminal delivered to the ECU so far (Transmit operations received)")
     add("lsbus_decode_errors", "Int32", "output",
         description="faults in received Rx buffers so far (malformed operations: dropped, never fatal)")
+    add("frames_awaiting", "Int32", "output",
+        description="frames sent and not yet answered by the bus (0 unless CAN.BusNotifications)")
     add("last_rx_time_s", "Float64", "output", start=-1.0, initial="exact",
         description="event time [s] of the last Rx buffer delivered (-1: none yet)", **discrete)
     for k in range(1, n_slots + 1):
@@ -183,7 +192,9 @@ class EcuFmi3(Fmi3Slave):
             raise Fmi3Error(f"vehicle must be in 1..{len(sc.vehicles)}, got {vehicle}")
         self.vehicle = vehicle
         self.codec = codec = FrameCodec()
-        self.bus = bus = _EcuBus(TERMINAL)
+        # SecOC's frames are 16-byte CAN FD frames (can_bus.secoc): the terminal must carry them
+        self.bus = bus = _EcuBus(TERMINAL, fd=sc.security.mode == "secoc",
+                                 bus_notifications=bool(self._get(member_name(BUS_NOTIFICATIONS))))
         keyed = self._keyed_scenario(sc)
         try:
             self.ecu = Ecu.from_scenario(keyed, vehicle, bus, codec=codec, bus_time_is_simulation=True)
@@ -208,7 +219,9 @@ class EcuFmi3(Fmi3Slave):
         self._ecu_step(t_s)
         if self.bus.tx_clock_due():
             self.activate_clock(self.tx_clock_vr)
-        self._put("frames_sent", int32(self.bus.stats()["frames_sent"]))
+        stats = self.bus.stats()
+        self._put("frames_sent", int32(stats["frames_sent"]))
+        self._put("frames_awaiting", int32(stats["awaiting"]))
         return False, False, False, current_time_s + step_size_s
 
     def update_discrete_states(self):
@@ -277,6 +290,7 @@ class EcuFmi3(Fmi3Slave):
         stats = bus.stats()
         self._put("frames_received", int32(stats["frames_delivered"]))
         self._put("lsbus_decode_errors", int32(stats["decode_errors"]))
+        self._put("frames_awaiting", int32(stats["awaiting"]))
         self._put("last_rx_time_s", float(self.time_s))
         new = stats["decode_errors"] - before
         if new:
@@ -414,8 +428,9 @@ class _Radar:
         return tuple(float(fmu._get(radar_name(k, q))) for q in RADAR)
 
 
-def model_class(n_slots: int, n_alarm_slots: int) -> type[EcuFmi3]:
-    """The Model class of an ECU FMU for a scenario of this shape."""
-    return type("Model", (EcuFmi3,), {"VARIABLES": variables(n_slots, n_alarm_slots),
+def model_class(n_slots: int, n_alarm_slots: int, vehicle: int = 1) -> type[EcuFmi3]:
+    """The Model class of an ECU FMU for a scenario of this shape (vehicle: the start
+    value of the parameter `vehicle`)."""
+    return type("Model", (EcuFmi3,), {"VARIABLES": variables(n_slots, n_alarm_slots, vehicle),
                                       "N_SLOTS": n_slots, "N_ALARM_SLOTS": n_alarm_slots,
                                       "__module__": __name__})
