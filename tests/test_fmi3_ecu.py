@@ -2,7 +2,6 @@
 fmu_setm/fmi/fmus/fmu_setm_ecu3.py): built for vehicle 1 of the paper scenario and
 driven through fmpy's FMU3Slave as an importer would."""
 
-import re
 import shutil
 import xml.etree.ElementTree as ET
 import zipfile
@@ -21,6 +20,7 @@ from can_bus import lsbus_can  # noqa: E402
 from can_bus.codec import FrameCodec  # noqa: E402
 from can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
 from fmu_setm.fmi import lsbus_fmu  # noqa: E402
+from fmu_setm.fmi.fmi3_build import known_fmpy_false_positive  # noqa: E402
 from fmu_setm.scenario import initial_position, initial_velocity, parse_scenario, scenario_text  # noqa: E402
 
 VEHICLE = 1
@@ -93,23 +93,9 @@ def neighbour_frame(x_m=9.75, counter=0) -> bytes:
     return lsbus_can.encode(lsbus_can.CanTransmit(state_frame_id(NEIGHBOUR), False, False, data))
 
 
-# fmpy 0.3.x wants output Clocks among the InitialUnknowns; FMI 3.0 leaves them out
-# (as tests/test_fmi3_shim.py tolerates): the only difference allowed is CAN.Tx_Clock.
-_INITIAL_UNKNOWNS = re.compile(r"ModelStructure/InitialUnknowns does not contain the expected set of "
-                               r"variables\. Expected \{(.*)\} but was \{(.*)\}\.$")
-
-
-def _known_fmpy_false_positive(problem: str) -> bool:
-    m = _INITIAL_UNKNOWNS.match(problem)
-    if not m:
-        return False
-    expected, was = ({s.strip() for s in g.split(",") if s.strip()} for g in m.groups())
-    return expected - was == {"CAN.Tx_Clock"} and was <= expected
-
-
 def test_validates_and_carries_terminal_and_manifest(fmu):
     path, _, md, vr = fmu
-    assert [p for p in validate_fmu(str(path)) if not _known_fmpy_false_positive(p)] == []
+    assert [p for p in validate_fmu(str(path)) if not known_fmpy_false_positive(p)] == []
     assert md.coSimulation.hasEventMode and md.coSimulation.canHandleVariableCommunicationStepSize
     by_name = {v.name: v for v in md.modelVariables}
     assert by_name["CAN.Rx_Data"].type == "Binary" and by_name["CAN.Rx_Data"].causality == "input"

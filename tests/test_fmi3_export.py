@@ -19,7 +19,7 @@ from fmpy.validation import validate_fmu  # noqa: E402
 
 from can_bus import lsbus_can as ls  # noqa: E402
 from fmu_setm.fmi import lsbus_fmu  # noqa: E402
-from fmu_setm.fmi.export import known_fmpy_false_positive  # noqa: E402
+from fmu_setm.fmi.fmi3_build import known_fmpy_false_positive  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
 from fmu_setm.fmi.fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN  # noqa: E402
 from fmu_setm.scenario import load_scenario  # noqa: E402

@@ -24,7 +24,6 @@ The keys themselves are never printed or logged.
 
 from __future__ import annotations
 
-import re
 import shutil
 import tempfile
 from dataclasses import dataclass, field
@@ -39,6 +38,7 @@ from .build import PLANT_FMU_NAME as PLANT_FMU
 from .build import KEY_RESOURCE_MODE, build_bus_fmu, build_ecu_fmu, build_plant_fmu
 from .crosscheck import CROSS_CHECK_S, write_system_cross_checks
 from .ssp import SystemStructure, osp_xml, write_ssp
+from .fmi3_build import known_fmpy_false_positive
 from .system import system_structure
 
 OSP_NAME = "OspSystemStructure.xml"
@@ -46,23 +46,8 @@ FMI3_DIR = "fmi3"
 FMI3_BUS_NAME = "CAN"
 FMI_VERSIONS = (2, 3)
 
-# fmpy 0.3.x wants output Clocks among the InitialUnknowns; FMI 3.0 leaves them out
-_INITIAL_UNKNOWNS = re.compile(r"ModelStructure/InitialUnknowns does not contain the expected set of "
-                               r"variables\. Expected \{(.*)\} but was \{(.*)\}\.$")
-
-
 def fmi3_ecu_name(vehicle: int) -> str:
     return f"ECU_{vehicle}"
-
-
-def known_fmpy_false_positive(problem: str, output_clocks=frozenset({"CAN.Tx_Clock"})) -> bool:
-    """The fmpy 0.3.x validation message about output clocks missing among the
-    InitialUnknowns, when the only variables it misses are output_clocks."""
-    m = _INITIAL_UNKNOWNS.match(problem)
-    if not m:
-        return False
-    expected, was = ({s.strip() for s in g.split(",") if s.strip()} for g in m.groups())
-    return bool(expected - was) and expected - was <= set(output_clocks) and was <= expected
 
 
 @dataclass

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import re
 import shlex
 import shutil
 import subprocess
@@ -33,6 +34,21 @@ LOG_CATEGORIES = ("logStatusError", "logStatusWarning", "logEvents")
 
 class BuildError(Exception):
     """The FMU could not be built (no compiler, a bad model declaration, gcc failed)."""
+
+
+# fmpy 0.3.x wants output Clocks among the InitialUnknowns; FMI 3.0 leaves them out
+_INITIAL_UNKNOWNS = re.compile(r"ModelStructure/InitialUnknowns does not contain the expected set of "
+                               r"variables\. Expected \{(.*)\} but was \{(.*)\}\.$")
+
+
+def known_fmpy_false_positive(problem: str, output_clocks=frozenset({"CAN.Tx_Clock"})) -> bool:
+    """The fmpy 0.3.x validation message about output clocks missing among the
+    InitialUnknowns, when the only variables it misses are output_clocks."""
+    m = _INITIAL_UNKNOWNS.match(problem)
+    if not m:
+        return False
+    expected, was = ({s.strip() for s in g.split(",") if s.strip()} for g in m.groups())
+    return bool(expected - was) and expected - was <= set(output_clocks) and was <= expected
 
 
 def fmi3_headers_dir() -> Path:
