@@ -224,3 +224,21 @@ def build_fmu3(slave_module_path, out_path, *, model_name: str,
             for name, data in sorted(extra_files.items()):
                 zf.writestr(name, bytes(data))
     return out_path
+
+
+def build_shaped_fmu3(out_path, slave_module: str, model_kwargs: dict, *, model_name: str, token_key: str,
+                      extra_files: dict[str, bytes] | None = None, doc: str = "") -> Path:
+    """build_fmu3 for a slave module whose variables depend on arguments: the FMU's
+    model.py is a stub, `Model = model_class(**model_kwargs)` of slave_module (an
+    importable module of this package), so the zip carries no copy of its code. The
+    instantiation token is a name-based UUID of token_key (the same FMU, the same token)."""
+    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, token_key)) + "}"
+    arguments = ", ".join(f"{name}={value!r}" for name, value in model_kwargs.items())
+    with tempfile.TemporaryDirectory(prefix="fmu_setm_fmi3_") as tmp:
+        stub = Path(tmp) / "model.py"
+        stub.write_text(f'"""{doc or model_name}: {slave_module}."""\n'
+                        f"from {slave_module} import model_class\n\n"
+                        f"Model = model_class({arguments})\n", encoding="utf-8")
+        return build_fmu3(stub, out_path, model_name=model_name, instantiation_token=token,
+                          extra_files=extra_files)
+

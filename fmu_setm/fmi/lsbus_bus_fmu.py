@@ -19,8 +19,6 @@ bus); the importer sets it active at that time and reads NodeK.Tx_Data.
 from __future__ import annotations
 
 import hashlib
-import tempfile
-import uuid
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -28,8 +26,8 @@ from can_bus import lsbus_can
 from can_bus.interfaces.simbus import DEFAULT_BITRATE_BPS, DEFAULT_DATA_BITRATE_BPS
 
 from .fmi3_slave import Variable
-from .lsbus_fmu import LS_NAME, LS_NS, LS_VERSION, MANIFEST_PATH, MATCHING_RULE, MEMBERS, TERMINAL_KIND, \
-    TERMINALS_PATH, member_name
+from . import lsbus_fmu
+from .lsbus_fmu import MANIFEST_PATH, TERMINALS_PATH, member_name, network_terminal_element, xml_bytes
 
 __all__ = ["BUS3_MODEL_NAME", "BUS3_FMU_NAME", "DEFAULT_N_NODES", "node_terminal", "bus_terminal_variables",
            "variables", "terminals_and_icons_xml", "ls_manifest_xml", "build_bus_fmu3"]
@@ -89,30 +87,16 @@ def variables(n_nodes: int, bitrate_bps: int = DEFAULT_BITRATE_BPS,
     return tuple(out)
 
 
-def _xml(root: ET.Element) -> bytes:
-    ET.indent(root)
-    return ET.tostring(root, encoding="utf-8", xml_declaration=True)
-
-
 def terminals_and_icons_xml(n_nodes: int) -> bytes:
     root = ET.Element("fmiTerminalsAndIcons", {"fmiVersion": "3.0"})
     terminals = ET.SubElement(root, "Terminals")
     for k in range(1, n_nodes + 1):
-        terminal = node_terminal(k)
-        t = ET.SubElement(terminals, "Terminal", {"name": terminal, "terminalKind": TERMINAL_KIND,
-                                                  "matchingRule": MATCHING_RULE})
-        for member in MEMBERS:
-            ET.SubElement(t, "TerminalMemberVariable", {"variableName": member_name(member, terminal),
-                                                        "memberName": member, "variableKind": "signal"})
-    return _xml(root)
+        network_terminal_element(terminals, node_terminal(k))
+    return xml_bytes(root)
 
 
 def ls_manifest_xml(description: str = "CAN bus simulation of FMI-LS-BUS 1.0") -> bytes:
-    ET.register_namespace("fmi-ls", LS_NS)
-    root = ET.Element("fmiLayeredStandardManifest", {
-        f"{{{LS_NS}}}fmi-ls-name": LS_NAME, f"{{{LS_NS}}}fmi-ls-version": LS_VERSION,
-        f"{{{LS_NS}}}fmi-ls-description": description, "isBusSimulationFMU": "true"})
-    return _xml(root)
+    return lsbus_fmu.ls_manifest_xml(description, bus_simulation=True)
 
 
 def build_bus_fmu3(out_dir, n_nodes: int = DEFAULT_N_NODES, *, bitrate_bps: int = DEFAULT_BITRATE_BPS,
@@ -120,19 +104,14 @@ def build_bus_fmu3(out_dir, n_nodes: int = DEFAULT_N_NODES, *, bitrate_bps: int 
     """Write out_dir/<model_name>.fmu: the FMI 3.0 CAN bus simulation FMU of n_nodes nodes
     (bitrate_bps, data_bitrate_bps: the start values of its fixed parameters). It runs only
     in this Python with this package importable (fmi3_build)."""
-    from .fmi3_build import build_fmu3
+    from .fmi3_build import build_shaped_fmu3
 
     n_nodes = int(n_nodes)
     variables(n_nodes, bitrate_bps, data_bitrate_bps)   # checks n_nodes
     digest = hashlib.sha256(f"{n_nodes}:{bitrate_bps}:{data_bitrate_bps}".encode()).hexdigest()
-    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"fmu-setm-bus3:{digest}")) + "}"
     extra = {TERMINALS_PATH: terminals_and_icons_xml(n_nodes), MANIFEST_PATH: ls_manifest_xml()}
-    out_dir = Path(out_dir)
-    with tempfile.TemporaryDirectory(prefix="fmu_setm_bus3_") as tmp:
-        stub = Path(tmp) / "model.py"
-        stub.write_text(f'"""The FMI 3.0 CAN bus simulation FMU\'s model: {_SLAVE_MODULE}."""\n'
-                        f"from {_SLAVE_MODULE} import model_class\n\n"
-                        f"Model = model_class(n_nodes={n_nodes}, bitrate_bps={int(bitrate_bps)}, "
-                        f"data_bitrate_bps={int(data_bitrate_bps)})\n", encoding="utf-8")
-        return build_fmu3(stub, out_dir / f"{model_name}.fmu", model_name=model_name,
-                          instantiation_token=token, extra_files=extra)
+    return build_shaped_fmu3(Path(out_dir) / f"{model_name}.fmu", _SLAVE_MODULE,
+                             {"n_nodes": n_nodes, "bitrate_bps": int(bitrate_bps),
+                              "data_bitrate_bps": int(data_bitrate_bps)},
+                             model_name=model_name, token_key=f"fmu-setm-bus3:{digest}", extra_files=extra,
+                             doc="The FMI 3.0 CAN bus simulation FMU's model")

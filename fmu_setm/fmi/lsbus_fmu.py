@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
-import uuid
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -36,7 +34,8 @@ __all__ = ["TERMINAL", "TERMINAL_KIND", "MATCHING_RULE", "MEMBERS", "TERMINALS_P
            "LS_NS", "LS_NAME", "LS_VERSION", "ECU3_FMU_NAME", "ECU3_MODEL_NAME", "KEY_RESOURCE",
            "KEY_RESOURCE_MODE", "SCENARIO_RESOURCE", "CONFIG_TERMINAL", "CONFIG_TERMINAL_KIND",
            "CONFIG_MATCHING_RULE", "BUS_NOTIFICATIONS", "member_name", "terminal_variables",
-           "terminals_and_icons_xml", "ls_manifest_xml", "build_ecu_fmu3"]
+           "terminals_and_icons_xml", "ls_manifest_xml", "build_ecu_fmu3", "network_terminal_element",
+           "xml_bytes"]
 
 TERMINAL = "CAN"
 TERMINAL_KIND = "org.fmi-ls-bus.network-terminal"
@@ -82,9 +81,19 @@ def terminal_variables(first_vr: int, terminal: str = TERMINAL) -> tuple[Variabl
     )
 
 
-def _xml(root: ET.Element) -> bytes:
+def xml_bytes(root: ET.Element) -> bytes:
     ET.indent(root)
     return ET.tostring(root, encoding="utf-8", xml_declaration=True)
+
+
+def network_terminal_element(parent: ET.Element, terminal: str) -> ET.Element:
+    """A network terminal (Tx_Data, Tx_Clock, Rx_Data, Rx_Clock of `terminal`) under parent."""
+    t = ET.SubElement(parent, "Terminal", {"name": terminal, "terminalKind": TERMINAL_KIND,
+                                           "matchingRule": MATCHING_RULE})
+    for member in MEMBERS:
+        ET.SubElement(t, "TerminalMemberVariable", {"variableName": member_name(member, terminal),
+                                                    "memberName": member, "variableKind": "signal"})
+    return t
 
 
 def terminals_and_icons_xml(terminal: str = TERMINAL, *, configuration: bool = False) -> bytes:
@@ -92,26 +101,24 @@ def terminals_and_icons_xml(terminal: str = TERMINAL, *, configuration: bool = F
     with its member BusNotifications (variable <terminal>.BusNotifications)."""
     root = ET.Element("fmiTerminalsAndIcons", {"fmiVersion": "3.0"})
     terminals = ET.SubElement(root, "Terminals")
-    t = ET.SubElement(terminals, "Terminal", {"name": terminal, "terminalKind": TERMINAL_KIND,
-                                              "matchingRule": MATCHING_RULE})
-    for member in MEMBERS:
-        ET.SubElement(t, "TerminalMemberVariable", {"variableName": member_name(member, terminal),
-                                                    "memberName": member, "variableKind": "signal"})
+    t = network_terminal_element(terminals, terminal)
     if configuration:
         c = ET.SubElement(t, "Terminal", {"name": CONFIG_TERMINAL, "terminalKind": CONFIG_TERMINAL_KIND,
                                           "matchingRule": CONFIG_MATCHING_RULE})
         ET.SubElement(c, "TerminalMemberVariable", {"variableName": member_name(BUS_NOTIFICATIONS, terminal),
                                                     "memberName": BUS_NOTIFICATIONS,
                                                     "variableKind": "signal"})
-    return _xml(root)
+    return xml_bytes(root)
 
 
-def ls_manifest_xml(description: str = "CAN network terminal of FMI-LS-BUS 1.0 (no bus simulation)") -> bytes:
+def ls_manifest_xml(description: str = "CAN network terminal of FMI-LS-BUS 1.0 (no bus simulation)", *,
+                    bus_simulation: bool = False) -> bytes:
     ET.register_namespace("fmi-ls", LS_NS)
     root = ET.Element("fmiLayeredStandardManifest", {
         f"{{{LS_NS}}}fmi-ls-name": LS_NAME, f"{{{LS_NS}}}fmi-ls-version": LS_VERSION,
-        f"{{{LS_NS}}}fmi-ls-description": description, "isBusSimulationFMU": "false"})
-    return _xml(root)
+        f"{{{LS_NS}}}fmi-ls-description": description,
+        "isBusSimulationFMU": "true" if bus_simulation else "false"})
+    return xml_bytes(root)
 
 
 def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *,
@@ -122,7 +129,7 @@ def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *
     file's bytes, carried as resources/KEY_RESOURCE (the FMU file is then 0600).
     vehicle: the start value of the parameter `vehicle` (1..the scenario's vehicles)."""
     from ..scenario import parse_scenario, slot_count
-    from .fmi3_build import build_fmu3
+    from .fmi3_build import build_shaped_fmu3
     from .system import rx_alarm_slots
 
     sc = parse_scenario(scenario_toml, SCENARIO_RESOURCE)
@@ -130,20 +137,15 @@ def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *
     if isinstance(vehicle, bool) or not isinstance(vehicle, int) or not 1 <= vehicle <= len(sc.vehicles):
         raise ValueError(f"vehicle must be in 1..{len(sc.vehicles)}, got {vehicle!r}")
     digest = hashlib.sha256(scenario_toml.encode("utf-8")).hexdigest()
-    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, f"fmu-setm-ecu3:{digest}:{n_slots}:{n_alarms}:{vehicle}")) + "}"
     extra = {TERMINALS_PATH: terminals_and_icons_xml(configuration=True), MANIFEST_PATH: ls_manifest_xml(),
              f"resources/{SCENARIO_RESOURCE}": scenario_toml.encode("utf-8")}
     if key_file is not None:
         extra[f"resources/{KEY_RESOURCE}"] = bytes(key_file)
-    out_dir = Path(out_dir)
-    with tempfile.TemporaryDirectory(prefix="fmu_setm_ecu3_") as tmp:
-        stub = Path(tmp) / "model.py"
-        stub.write_text(f'"""The FMI 3.0 ECU FMU\'s model: {_SLAVE_MODULE}, shaped for its scenario."""\n'
-                        f"from {_SLAVE_MODULE} import model_class\n\n"
-                        f"Model = model_class(n_slots={n_slots}, n_alarm_slots={n_alarms}, vehicle={vehicle})\n",
-                        encoding="utf-8")
-        path = build_fmu3(stub, out_dir / f"{model_name}.fmu", model_name=model_name,
-                          instantiation_token=token, extra_files=extra)
+    path = build_shaped_fmu3(Path(out_dir) / f"{model_name}.fmu", _SLAVE_MODULE,
+                             {"n_slots": n_slots, "n_alarm_slots": n_alarms, "vehicle": vehicle},
+                             model_name=model_name, extra_files=extra,
+                             token_key=f"fmu-setm-ecu3:{digest}:{n_slots}:{n_alarms}:{vehicle}",
+                             doc="The FMI 3.0 ECU FMU's model, shaped for its scenario")
     if key_file is not None:
         os.chmod(path, KEY_RESOURCE_MODE)
     return path
