@@ -24,6 +24,7 @@ from can_bus.interfaces.simbus import IFS_BITS  # noqa: E402
 from can_bus.timing import fd_frame_bits, frame_duration_s  # noqa: E402
 from fmu_setm.fmi import lsbus_bus_fmu, lsbus_fmu  # noqa: E402
 from fmu_setm.fmi.fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED  # noqa: E402
+from fmi3_support import Log, extracted  # noqa: E402
 
 N = 3
 BITRATE = 500_000
@@ -45,18 +46,8 @@ def eof(duration_s):
 def fmu(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("bus3")
     path = lsbus_bus_fmu.build_bus_fmu3(tmp, N)
-    unzipped = fmpy.extract(str(path), str(tmp / "unzipped"))
-    md = fmpy.read_model_description(str(path))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped, md, vr = extracted(path, tmp / "unzipped")
     return path, unzipped, md, vr
-
-
-class Log(list):
-    def __call__(self, env, status, category, message):
-        self.append((status, message.decode()))
-
-    def text(self):
-        return "\n".join(m for _, m in self)
 
 
 def get_intervals(slave, vrs):
@@ -355,9 +346,7 @@ def ecu(tmp_path_factory):
     text, source = scenario_text("paper")
     tmp = tmp_path_factory.mktemp("ecu3_for_bus")
     path = lsbus_fmu.build_ecu_fmu3(tmp, text)
-    unzipped = fmpy.extract(str(path), str(tmp / "unzipped"))
-    md = fmpy.read_model_description(str(path))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped, md, vr = extracted(path, tmp / "unzipped")
     return unzipped, md, vr, parse_scenario(text, source)
 
 

@@ -22,6 +22,7 @@ from can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
 from fmu_setm.fmi import lsbus_fmu  # noqa: E402
 from fmu_setm.fmi.fmi3_build import known_fmpy_false_positive  # noqa: E402
 from fmu_setm.scenario import initial_position, initial_velocity, parse_scenario, scenario_text  # noqa: E402
+from fmi3_support import Log, extracted  # noqa: E402
 
 VEHICLE = 1
 NEIGHBOUR = 2   # vehicle 1's first neighbour slot in the paper scenario
@@ -38,18 +39,8 @@ def fmu(tmp_path_factory, scenario):
     text, _ = scenario
     tmp = tmp_path_factory.mktemp("ecu3")
     path = lsbus_fmu.build_ecu_fmu3(tmp, text)
-    unzipped = fmpy.extract(str(path), str(tmp / "unzipped"))
-    md = fmpy.read_model_description(str(path))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped, md, vr = extracted(path, tmp / "unzipped")
     return path, unzipped, md, vr
-
-
-class Log(list):
-    def __call__(self, env, status, category, message):
-        self.append((status, message.decode()))
-
-    def text(self):
-        return "\n".join(m for _, m in self)
 
 
 def started(fmu, scenario, name="ECU_1"):
@@ -263,9 +254,7 @@ def test_under_secoc_the_terminal_carries_can_fd_frames(tmp_path, scenario):
     assert "\n[security]" not in text
     secoc = text + '\n[security]\nmode = "secoc"          # keys derived from the seed (tests only)\n'
     path = lsbus_fmu.build_ecu_fmu3(tmp_path, secoc)
-    unzipped = fmpy.extract(str(path), str(tmp_path / "unzipped"))
-    md = fmpy.read_model_description(str(path))
-    vr = {v.name: v.valueReference for v in md.modelVariables}
+    unzipped, md, vr = extracted(path, tmp_path / "unzipped")
     slave, log, vr = started((path, unzipped, md, vr), (secoc, parse_scenario(secoc, "secoc")))
     event, *_ = slave.doStep(0.0, 0.001)
     assert event, log.text()

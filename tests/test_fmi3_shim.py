@@ -13,6 +13,7 @@ fmpy = pytest.importorskip("fmpy")
 from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 from fmpy.fmi3 import FMU3Model, FMU3Slave  # noqa: E402
+from fmi3_support import Log  # noqa: E402
 
 # An echo: y follows u; bytes received on rx (clock rx_clock, set in Event Mode) are sent
 # back on tx (clock tx_clock) by the next DoStep, which then asks for event handling.
@@ -68,14 +69,6 @@ def fmu(tmp_path_factory):
                       instantiation_token="{6f1c2a3e-0c7d-4e55-9a51-fmusetm00001}")
     unzipped = fmpy.extract(str(path), str(tmp / "unzipped"))
     return path, unzipped
-
-
-class Log(list):
-    def __call__(self, env, status, category, message):
-        self.append((status, message.decode()))
-
-    def text(self):
-        return "\n".join(m for _, m in self)
 
 
 def make(fmu, name="echo", event_mode_used=True):

@@ -79,6 +79,15 @@ def rx_alarm_code(kind) -> int:
     return RX_ALARM_KINDS.index(kind) + 1 if kind in RX_ALARM_KINDS else 0
 
 
+def rx_alarm_slot_values(new, n_slots: int, t_s: float) -> list[tuple[int, int, float]]:
+    """The n_slots receiver-alarm outputs (frame id, kind code, time [s]) for the alarms
+    `new` (t_s_or_None, frame_id, kind) raised in the step ending at t_s: the first
+    n_slots of them, zeros in the other slots. A receiver called without a time stamps
+    None: raised at t_s."""
+    values = [(int(fid), rx_alarm_code(kind), t_s if t is None else float(t)) for t, fid, kind in new[:n_slots]]
+    return values + [(0, 0, 0.0)] * (n_slots - len(values))
+
+
 def rx_alarm_kind(code: int) -> str:
     """The kind rx_alarm_code gave `code` ("other" for 0 and anything else)."""
     return RX_ALARM_KINDS[code - 1] if 1 <= code <= len(RX_ALARM_KINDS) else "other"

@@ -98,6 +98,23 @@ class EcuStats:
     degraded_events: int = 0        # events fired because the held command left the safety window
 
 
+def apply_distrust_mask(ecu, mask: int, previous: int, t_s: float) -> int:
+    """A bus's distrust bitmask on ecu (bit j-1: vehicle j; an exported ECU's input
+    `distrusted`): the neighbours whose bit turned on since `previous` are distrusted
+    (an intrusion alarm on the bus), those whose bit turned off trusted again. Returns
+    mask, the next call's previous."""
+    changed = mask ^ previous
+    if changed:
+        for j in ecu.neighbour_ids:
+            bit = 1 << (j - 1)
+            if changed & bit:
+                if mask & bit:
+                    ecu.distrust(j, t_s, "intrusion alarm on the bus")
+                else:
+                    ecu.trust(j, t_s)
+    return mask
+
+
 class Ecu:
     def __init__(self, vehicle: int, law: VehicleLaw, trigger: Trigger, bus: can.BusABC,
                  initial_neighbours: dict[int, NeighbourEstimate], codec: FrameCodec,

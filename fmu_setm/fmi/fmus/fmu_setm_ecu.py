@@ -44,10 +44,10 @@ from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.faults import FaultPlan
 from fmu_setm.fmi.slave import ScenarioSlave
-from fmu_setm.fmi.system import (RX_ALARM_COUNT, frame_bytes, rx_alarm_code, rx_alarm_names, rx_alarm_slots,
+from fmu_setm.fmi.system import (RX_ALARM_COUNT, frame_bytes, rx_alarm_names, rx_alarm_slot_values, rx_alarm_slots,
                                  slot_variables)
 from models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
-from fmu_setm.nodes.ecu import Ecu
+from fmu_setm.nodes.ecu import Ecu, apply_distrust_mask
 from fmu_setm.nodes.ids import detector_from_scenario
 from fmu_setm.nodes.sensors import SENSORS as _SENSORS
 from fmu_setm.scenario import neighbour_slots, slot_count
@@ -291,32 +291,14 @@ class FmuSetmEcu(ScenarioSlave):
         if len(new) > len(outputs):
             self.log(f"t={t_s!r}: {len(new)} receiver alarms in one step, {len(outputs)} outputs: the bus "
                      f"lists the first {len(outputs)}", Fmi2Status.warning)
-        for k, (fid, kind, time) in enumerate(outputs):
-            if k < len(new):
-                t_alarm, frame_id, what = new[k]
-                setattr(self, fid, int32(frame_id))
-                setattr(self, kind, rx_alarm_code(what))
-                # a receiver called without a time stamps None: raised now
-                setattr(self, time, t_s if t_alarm is None else float(t_alarm))
-            else:
-                setattr(self, fid, 0)
-                setattr(self, kind, 0)
-                setattr(self, time, 0.0)
+        for names, values in zip(outputs, rx_alarm_slot_values(new, len(outputs), t_s)):
+            for name, value in zip(names, values):
+                setattr(self, name, int32(value) if isinstance(value, int) else value)
 
     def _apply_distrust(self, t_s):
         """The bus's intrusion alarms: distrust (trust again) the neighbours it names."""
-        mask = int(self.distrusted) & 0xFFFFFFFFFFFFFFFF
-        changed = mask ^ self._distrusted
-        if not changed:
-            return
-        self._distrusted = mask
-        for j in self._ecu.neighbour_ids:
-            bit = 1 << (j - 1)
-            if changed & bit:
-                if mask & bit:
-                    self._ecu.distrust(j, t_s, "intrusion alarm on the bus")
-                else:
-                    self._ecu.trust(j, t_s)
+        self._distrusted = apply_distrust_mask(self._ecu, int(self.distrusted) & 0xFFFFFFFFFFFFFFFF,
+                                               self._distrusted, t_s)
 
     def _add_slot(self, slot, causality, what):
         for name, kind, text in slot_variables(slot, what):

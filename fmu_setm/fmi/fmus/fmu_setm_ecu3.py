@@ -44,7 +44,7 @@ from can_bus.interfaces.lsbus import LsBusCanBus
 from fmu_setm.fmi.fmi3_slave import EVENT, Fmi3Error, Fmi3Slave, Variable
 from fmu_setm.fmi.lsbus_fmu import (BUS_NOTIFICATIONS, KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE,
                                     TERMINAL, member_name, terminal_variables)
-from fmu_setm.fmi.system import RX_ALARM_COUNT, rx_alarm_code, rx_alarm_names, rx_alarm_slots
+from fmu_setm.fmi.system import RX_ALARM_COUNT, rx_alarm_names, rx_alarm_slot_values, rx_alarm_slots
 
 # the 32-bit integer outputs wrap as the FMI 2.0 ECU's do
 _INT32_SPAN = 1 << 32
@@ -372,31 +372,14 @@ class EcuFmi3(Fmi3Slave):
         if len(new) > n_out:
             self.log(f"t={t_s!r}: {len(new)} receiver alarms in one step, {n_out} outputs: the first "
                      f"{n_out} are put out", "logStatusWarning", 1)
-        for m in range(1, n_out + 1):
-            fid, kind, time = rx_alarm_names(m)
-            if m <= len(new):
-                t_alarm, frame_id, what = new[m - 1]
-                self._put(fid, int32(frame_id))
-                self._put(kind, rx_alarm_code(what))
-                self._put(time, t_s if t_alarm is None else float(t_alarm))
-            else:
-                self._put(fid, 0)
-                self._put(kind, 0)
-                self._put(time, 0.0)
+        for m, values in enumerate(rx_alarm_slot_values(new, n_out, t_s), start=1):
+            for name, value in zip(rx_alarm_names(m), values):
+                self._put(name, int32(value) if isinstance(value, int) else value)
 
     def _apply_distrust(self, t_s):
-        mask = int(self._get("distrusted")) & 0xFFFFFFFF
-        changed = mask ^ self.distrusted_mask
-        if not changed:
-            return
-        self.distrusted_mask = mask
-        for j in self.ecu.neighbour_ids:
-            bit = 1 << (j - 1)
-            if changed & bit:
-                if mask & bit:
-                    self.ecu.distrust(j, t_s, "intrusion alarm on the bus")
-                else:
-                    self.ecu.trust(j, t_s)
+        from fmu_setm.nodes.ecu import apply_distrust_mask
+        self.distrusted_mask = apply_distrust_mask(self.ecu, int(self._get("distrusted")) & 0xFFFFFFFF,
+                                                   self.distrusted_mask, t_s)
 
 
 class _EcuBus(LsBusCanBus):
