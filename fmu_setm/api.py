@@ -107,8 +107,9 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     as the command line gives it, works too); summary["bus"]["log_epoch_s"] records it.
     progress(done, total) follows the simulation steps, figures_progress(done, total)
     the figures (called after each one). on_summary(summary): called once the summary is
-    known, before the figures are drawn (a command line prints its table there instead
-    of after the figures); summary.json is written after the figures, with their list."""
+    known, while the figures are drawn in other processes (summary["figures_in_background"]:
+    how many; 0 when they are drawn after it, in this one); summary.json is written after
+    the figures, with their list."""
     epoch_s = _log_epoch_s(log_epoch_s)
     sc = scenario_with(scenario, bitrate_bps)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc)
@@ -123,17 +124,30 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     fmu_dir = _plant_fmu_dir(fmu_dir, out)
     result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec,
                           progress=progress, realtime=realtime, log_epoch_s=epoch_s)
-    summary = summarize(result)
-    summary["realtime_speed"] = realtime
-    summary["trace"] = {"file": "trace.csv", "every_s": every * sc.step_s,
-                        "rows": write_trace(result, out / "trace.csv", every)}
-    if on_summary is not None:
-        on_summary(summary)
+    job = None
     if figures:
-        from .results.plots import write_figures  # matplotlib only when there is something to draw
-        summary["figures"] = write_figures(result, out, progress=figures_progress)
-    else:
-        summary["figures"] = []
+        # matplotlib only when there is something to draw; the figures are drawn by
+        # other processes while this one summarises (None: one core, drawn after it)
+        from .results.plots import start_figures, write_figures
+        job = start_figures(result, out)
+    try:
+        summary = summarize(result)
+        summary["realtime_speed"] = realtime
+        summary["trace"] = {"file": "trace.csv", "every_s": every * sc.step_s,
+                            "rows": write_trace(result, out / "trace.csv", every)}
+        summary["figures_in_background"] = job.workers if job is not None else 0
+        if on_summary is not None:
+            on_summary(summary)
+        if job is not None:
+            summary["figures"] = job.wait(progress=figures_progress)
+        elif figures:
+            summary["figures"] = write_figures(result, out, progress=figures_progress)
+        else:
+            summary["figures"] = []
+    finally:
+        if job is not None:
+            job.close()
+    del summary["figures_in_background"]
     _write_summary(out, summary)
     return summary
 

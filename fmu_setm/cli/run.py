@@ -47,10 +47,13 @@ def main(args) -> int:
               "kernel's clock, so their spacing is not the simulated timing (--realtime paces the run)",
               file=sys.stderr)
     def table(summary):
-        # the table as soon as the numbers are known; the figures are drawn after it
+        # the table as soon as the numbers are known, while the figures are drawn
         print(report(summary), flush=True)
         if not args.no_figures:
-            print(f"\nwriting the figures into {out}/ ...", flush=True)
+            workers = summary["figures_in_background"]
+            print(f"\nwriting the figures into {out}/ "
+                  + (f"(in the background, {workers} processes, since the run ended) ..." if workers else "..."),
+                  flush=True)
 
     s = api.run(sc, out, bus=args.bus, trace_every_s=every, figures=not args.no_figures,
                 progress=ProgressBar(f"run {sc.name}"), realtime=args.realtime, log_epoch_s=args.log_epoch,
