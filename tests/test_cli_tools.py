@@ -78,6 +78,53 @@ def test_bench_reports_wall_time_floor_and_ratio(short_toml):
     assert any("plant FMU" in k for k in r["profile_share_pct"])
     # a fresh interpreter to the first step: more than starting Python, less than a run
     assert 0.05 < r["startup_s"] < 60.0
+    # per vehicle-step, and the target's budget: 1 ms / 15 / 4 vehicles
+    assert r["us_per_vehicle_step"] == pytest.approx(1e6 * r["wall_s"] / (4 * 300))
+    assert r["floor_us_per_vehicle_step"] == pytest.approx(1e6 * r["floor_wall_s"] / (4 * 300))
+    assert r["target_us_per_vehicle_step"] == pytest.approx(1000.0 / 15 / 4)
+    assert r["lean_step_us"] > 0
+    assert r["floor_plus_lean_real_time_factor"] == pytest.approx(
+        1000.0 / ((r["floor_us_per_vehicle_step"] + r["lean_step_us"]) * 4))
+    text = cli("bench", short_toml, "--profile-s", "0")
+    assert "the leanest non-firing ECU step" in text.stdout and "15 x real time allows 16.7 us" in text.stdout
+
+
+@pytest.mark.parametrize("vehicle", [0, 1, 3])
+def test_the_lean_step_computes_the_z2_and_the_decision_of_the_law(vehicle):
+    """The bench's lower bound is honest only if it computes what the ECU needs: z2 as
+    law.errors gives it, and the switched rule's decision, over states inside the speed
+    map's edges (spacing near and past its bounds, the clip and the clamp engaged)."""
+    import random
+
+    from fmu_setm.control.trigger import switched_fires
+    from fmu_setm.scenario import load_scenario
+    from fmu_setm.scenario.derive import build_law
+    from fmu_setm.sim.bench import lean_step
+    sc = load_scenario("paper")
+    law = build_law(sc, vehicle)
+    t = sc.trigger
+    step = lean_step(law, t.delta1, t.delta2, t.eps)
+    rng = random.Random(vehicle)
+    (xlo, xhi), (ylo, yhi) = law.bounds.vx_mps, law.bounds.vy_mps
+    fired = set()
+    for _ in range(2000):
+        px, py = rng.uniform(-40, 40), rng.uniform(-5, 5)
+        vx, vy = rng.uniform(xlo + 0.1, xhi - 0.1), rng.uniform(ylo + 0.1, yhi - 0.1)
+        # neighbours from 4 m (inside the spacing bound) to 22 m (outside) away
+        neigh = [(px + rng.uniform(-22, 22), py + rng.uniform(-4, 4)) for _ in law.neighbours]
+        p_ref, v_ref = rng.uniform(-40, 40), rng.uniform(xlo, xhi)
+        err = law.errors((px, py), (vx, vy), neigh, (p_ref, 0.0), (v_ref, 0.0))
+        # the z2 of the last event: near this one (holds) or far from it (fires)
+        scale = rng.choice((1e-4, 1e-2, 1.0)) * max(abs(err.z2[0]) + abs(err.z2[1]), 1e-3)
+        event = (err.z2[0] + rng.uniform(-scale, scale), err.z2[1] + rng.uniform(-scale, scale))
+        fires, z2x, z2y = step(px, py, vx, vy, neigh, p_ref, v_ref, event)
+        assert (z2x, z2y) == pytest.approx(err.z2, rel=1e-12, abs=1e-12)
+        e2 = (event[0] - err.z2[0]) ** 2 + (event[1] - err.z2[1]) ** 2
+        z2n2 = err.z2[0] ** 2 + err.z2[1] ** 2
+        if abs(e2 - z2n2 * t.delta1) > 1e-9 and abs(e2 - z2n2 * t.delta2) > 1e-9:
+            assert fires == switched_fires(e2, z2n2, t.delta1, t.delta2, t.eps)
+        fired.add(fires)
+    assert fired == {True, False}
 
 
 def test_bench_vehicles_prints_the_cost_per_vehicle_step_of_each_size():

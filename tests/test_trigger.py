@@ -45,3 +45,25 @@ def test_periodic_and_fixed_modes():
 def test_unknown_mode_is_refused():
     with pytest.raises(ValueError, match="trigger.mode"):
         Trigger(TriggerConfig(mode="sometimes"))
+
+
+@pytest.mark.parametrize("mode", ["switched", "mixed"])
+def test_the_trigger_decides_as_the_rule_functions_at_and_around_every_threshold(mode):
+    """Trigger.fires is the rule written out (it runs every vehicle-step): the same
+    decision as switched_fires / mixed_fires, on and next to both thresholds and on both
+    sides of eps."""
+    import random
+    mu = 0.005
+    t = Trigger(TriggerConfig(mode=mode, delta1=D1, delta2=D2, eps=EPS, mu=mu))
+    rng = random.Random(7)
+    decisions = set()
+    for _ in range(20000):
+        z2n2 = rng.choice((EPS * EPS, rng.uniform(0, 2) * EPS * EPS, rng.uniform(0, 1), 0.0))
+        sigma = D1 if z2n2 >= EPS * EPS else D2
+        base = sigma * z2n2 + (mu * mu if mode == "mixed" else 0.0)
+        e2 = rng.choice((base, base * (1 + 1e-15), base * (1 - 1e-15), rng.uniform(0, 2) * base, 0.0))
+        want = (switched_fires(e2, z2n2, D1, D2, EPS) if mode == "switched"
+                else mixed_fires(e2, z2n2, D1, D2, EPS, mu))
+        assert t.fires(e2, z2n2, 0.0) == want, (e2, z2n2)
+        decisions.add(want)
+    assert decisions == {True, False}

@@ -52,6 +52,10 @@ def main(args) -> int:
     print(f"  full co-simulation (FMUs + ECUs + bus): {r['wall_s']:8.2f} s wall, {r['real_time_factor']:6.2f} x real time")
     print(f"  floor (plant FMUs through fmpy only):   {r['floor_wall_s']:8.2f} s wall, {r['floor_real_time_factor']:6.2f} x real time")
     print(f"  ratio full / floor: {r['ratio_to_floor']:.2f}")
+    print(f"  per vehicle-step: full {r['us_per_vehicle_step']:.1f} us, floor {r['floor_us_per_vehicle_step']:.1f} us, "
+          f"the leanest non-firing ECU step (z1, z2, trigger test, nothing else) {r['lean_step_us']:.1f} us")
+    print(f"  {r['target_real_time_factor']:g} x real time allows {r['target_us_per_vehicle_step']:.1f} us per vehicle-step; "
+          f"the floor plus the leanest step alone give {r['floor_plus_lean_real_time_factor']:.1f} x")
     if r["startup_s"] is not None:
         print(f"  start-up (python to the first simulated step, plant FMU built): {r['startup_s']:.2f} s")
     for master, wall in r["exported_wall_s"].items():

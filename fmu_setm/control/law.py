@@ -91,6 +91,13 @@ class VehicleLaw:
         self._speed_map = tuple(cm.extension(lo, hi) for lo, hi in (b.vx_mps, b.vy_mps))
         self._zone_v = tuple(self.safety.zone_share * (hi - lo) for lo, hi in (b.vx_mps, b.vy_mps))
         self._zone_d = self.safety.zone_share * (dhi - dlo)
+        g, m = self.gains, b.margin_mps
+        (xlo, xhi), (ylo, yhi) = b.vx_mps, b.vy_mps
+        self._errors_constants = (
+            self.pinning, self.offset_m[0], self.offset_m[1], g.kd_per_s, g.k1_per_s,
+            g.max_relative_speed_mps, dlo, dhi, dlo + 1e-3, dhi - 1e-3, m, xlo, xhi, ylo, yhi,
+            xlo + m, xhi - m, ylo + m, yhi - m, self._speed_map[0], self._speed_map[1],
+            self._zone_v[0], self._zone_v[1], self.safety.spacing_margin_m, self._zone_d)
         self.filter_engaged = 0   # events at which the safety filter changed the command
         self.last_f_hat = (0.0, 0.0)   # the drift estimate of the last command [m/s^2]
 
@@ -106,40 +113,52 @@ class VehicleLaw:
     def errors(self, p, v, neigh_p, p_ref, v_ref) -> Errors:
         """p, v: own position/velocity; neigh_p: neighbour positions (estimates) in the
         order of self.neighbours; p_ref, v_ref: reference (x, y) position and velocity."""
-        g, b = self.gains, self.bounds
+        # this runs at every step of every vehicle: constraint_map's clamp_inside,
+        # safe_unconstrained and extended_at and _clip are written out here, the same
+        # operations in the same order (tests/test_law_errors.py holds the two forms
+        # to the same bits), and the constants come from one tuple
+        (pin, ox, oy, kd, k1, dv, dlo, dhi, d_in_lo, d_in_hi, m, xlo, xhi, ylo, yhi,
+         xs_lo, xs_hi, ys_lo, ys_hi, mx, my, zx, zy, s_margin, zone_d) = self._errors_constants
         px, py = p
-        ox, oy = self.offset_m
-        z1x = self.pinning * ((px - ox) - p_ref[0])
-        z1y = self.pinning * ((py - oy) - p_ref[1])
+        z1x = pin * ((px - ox) - p_ref[0])
+        z1y = pin * ((py - oy) - p_ref[1])
         bx = by = 0.0
-        kd = g.kd_per_s
-        dlo, dhi = b.spacing_m
         spacing_margin = math.inf
+        hypot, log = math.hypot, math.log
         for (w, dox, doy, sd_star, inv_gd_star), q in zip(self._edges, neigh_p):
             rx, ry = px - q[0], py - q[1]
             z1x += w * (rx - dox)
             z1y += w * (ry - doy)
-            d = math.hypot(rx, ry)
+            d = hypot(rx, ry)
             if d - dlo < spacing_margin:
                 spacing_margin = d - dlo
             if dhi - d < spacing_margin:
                 spacing_margin = dhi - d
             if kd and d > 0.0:  # coincident positions (a bad sensor sample) have no direction
-                r = (cm.safe_unconstrained(d, dlo, dhi, 1e-3) - sd_star) * inv_gd_star
+                dc = d_in_lo if d < d_in_lo else d_in_hi if d > d_in_hi else d
+                r = (log((dc - dlo) / (dhi - dc)) - sd_star) * inv_gd_star
                 bx += w * r * rx / d
                 by += w * r * ry / d
-        m = b.margin_mps
-        dv = g.max_relative_speed_mps
-        (xlo, xhi), (ylo, yhi) = b.vx_mps, b.vy_mps
         vx, vy = v
-        vsx = cm.clamp_inside(v_ref[0] + _clip(-g.k1_per_s * z1x - kd * bx, dv), xlo, xhi, m)
-        vsy = cm.clamp_inside(v_ref[1] + _clip(-g.k1_per_s * z1y - kd * by, dv), ylo, yhi, m)
-        mx, my = self._speed_map
-        z2x = cm.extended_at(vx, mx) - math.log((vsx - xlo) / (xhi - vsx))
-        z2y = cm.extended_at(vy, my) - math.log((vsy - ylo) / (yhi - vsy))
-        zx, zy = self._zone_v
-        headroom = min((min(vx - xlo, xhi - vx) - m) / zx, (min(vy - ylo, yhi - vy) - m) / zy,
-                       (spacing_margin - self.safety.spacing_margin_m) / self._zone_d, 1.0)
+        ux = -k1 * z1x - kd * bx
+        ux = dv if ux > dv else -dv if ux < -dv else ux
+        vsx = v_ref[0] + ux
+        vsx = xs_lo if vsx < xs_lo else xs_hi if vsx > xs_hi else vsx
+        uy = -k1 * z1y - kd * by
+        uy = dv if uy > dv else -dv if uy < -dv else uy
+        vsy = v_ref[1] + uy
+        vsy = ys_lo if vsy < ys_lo else ys_hi if vsy > ys_hi else vsy
+        # the speed map continued linearly past its edges a, b (constraint_map.extended_at)
+        lo, hi, a, b, s_a, g_a, s_b, g_b = mx
+        sx = s_a + g_a * (vx - a) if vx < a else s_b + g_b * (vx - b) if vx > b else log((vx - lo) / (hi - vx))
+        lo, hi, a, b, s_a, g_a, s_b, g_b = my
+        sy = s_a + g_a * (vy - a) if vy < a else s_b + g_b * (vy - b) if vy > b else log((vy - lo) / (hi - vy))
+        z2x = sx - log((vsx - xlo) / (xhi - vsx))
+        z2y = sy - log((vsy - ylo) / (yhi - vsy))
+        hx = (min(vx - xlo, xhi - vx) - m) / zx
+        hy = (min(vy - ylo, yhi - vy) - m) / zy
+        hd = (spacing_margin - s_margin) / zone_d
+        headroom = min(hx, hy, hd, 1.0)
         return Errors((z1x, z1y), (vsx, vsy), (z2x, z2y), headroom)
 
     # ---- adaptation: with current data, every adapt_period_s ---------------------------

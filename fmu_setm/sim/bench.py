@@ -4,6 +4,7 @@ with no controller and no bus, measured in the same process, the same run."""
 from __future__ import annotations
 
 import cProfile
+import math
 import dataclasses
 import pstats
 import tempfile
@@ -136,6 +137,81 @@ def exported_runs(spec, sc: Scenario) -> dict[str, float]:
     return out
 
 
+def lean_step(law, delta1: float, delta2: float, eps: float):
+    """The least a vehicle's step can compute when its ECU does not fire, written as one
+    function of plain floats: z1 with its neighbours and the spacing term, the virtual
+    velocity clipped and kept inside the speed bounds, z2 through the speed map, the
+    switched rule's test. Nothing else (no frames, no estimates, no adaptation, no
+    headroom, no record), so its cost is a lower bound on what any pure-Python ECU of
+    this law pays per vehicle-step. For states inside the map's edges (where the map is
+    the log) it returns law.errors' z2 (tests/test_cli_tools.py holds it to that):
+    f(px, py, vx, vy, neigh_p, p_ref_x, v_ref_x, z2_event) -> (fires, z2x, z2y)."""
+    g, b = law.gains, law.bounds
+    pin, (ox, oy) = law.pinning, law.offset_m
+    edges = tuple(law._edges)
+    k1, kd, dv, m = g.k1_per_s, g.kd_per_s, g.max_relative_speed_mps, b.margin_mps
+    (xlo, xhi), (ylo, yhi), (dlo, dhi) = b.vx_mps, b.vy_mps, b.spacing_m
+    xin_lo, xin_hi, yin_lo, yin_hi = xlo + m, xhi - m, ylo + m, yhi - m
+    d_in_lo, d_in_hi = dlo + 1e-3, dhi - 1e-3
+    log, hypot = math.log, math.hypot
+    eps2 = eps * eps
+
+    def step(px, py, vx, vy, neigh_p, p_ref_x, v_ref_x, z2_event):
+        z1x = pin * ((px - ox) - p_ref_x)
+        z1y = pin * ((py - oy) - 0.0)
+        bx = by = 0.0
+        for (w, dox, doy, sd_star, inv_gd), q in zip(edges, neigh_p):
+            rx, ry = px - q[0], py - q[1]
+            z1x += w * (rx - dox)
+            z1y += w * (ry - doy)
+            d = dc = hypot(rx, ry)
+            if dc < d_in_lo:
+                dc = d_in_lo
+            elif dc > d_in_hi:
+                dc = d_in_hi
+            r = (log((dc - dlo) / (dhi - dc)) - sd_star) * inv_gd
+            bx += w * r * rx / d
+            by += w * r * ry / d
+        ux = -k1 * z1x - kd * bx
+        uy = -k1 * z1y - kd * by
+        ux = dv if ux > dv else -dv if ux < -dv else ux
+        uy = dv if uy > dv else -dv if uy < -dv else uy
+        vsx = v_ref_x + ux
+        vsx = xin_lo if vsx < xin_lo else xin_hi if vsx > xin_hi else vsx
+        vsy = 0.0 + uy
+        vsy = yin_lo if vsy < yin_lo else yin_hi if vsy > yin_hi else vsy
+        z2x = log((vx - xlo) / (xhi - vx)) - log((vsx - xlo) / (xhi - vsx))
+        z2y = log((vy - ylo) / (yhi - vy)) - log((vsy - ylo) / (yhi - vsy))
+        ex, ey = z2_event[0] - z2x, z2_event[1] - z2y
+        z2n2 = z2x * z2x + z2y * z2y
+        return ex * ex + ey * ey >= (delta1 if z2n2 >= eps2 else delta2) * z2n2, z2x, z2y
+
+    return step
+
+
+def lean_step_us(sc: Scenario, calls: int = 200_000) -> float:
+    """Microseconds per call of lean_step for the scenario's second vehicle (two
+    neighbours where the formation has them) at its start, z2 off its event value."""
+    from ..scenario.derive import build_law
+    i = 1 if len(sc.vehicles) > 1 else 0
+    law = build_law(sc, i)
+    t = sc.trigger
+    step = lean_step(law, t.delta1, t.delta2, t.eps)
+    v = sc.vehicles[i]
+    px, py = v.offset_m
+    neigh_p = [tuple(sc.vehicles[n.index].offset_m) for n in law.neighbours]
+    vx = 0.5 * (law.bounds.vx_mps[0] + law.bounds.vx_mps[1])
+    event = (0.01, -0.01)
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        step(px, py, vx, 0.0, neigh_p, 0.0, vx, event)
+    return 1e6 * (time.perf_counter() - t0) / calls
+
+
+# the issue's target: the paper scenario at this many times real time
+TARGET_REAL_TIME_FACTOR = 15.0
+
+
 def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_from=None, spec=None) -> dict:
     """exported_from: the scenario's spec (name or TOML path), to also time the exported
     system under external masters against the in-process run. spec: the scenario's name
@@ -146,6 +222,9 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_fro
         full, floor = best_of(sc, fmu_dir, fmu_path, repeat)
         shares, top = profile_run(sc, fmu_dir, profile_s) if profile_s > 0 else ({}, [])
         start = startup_s(spec, fmu_dir, Path(tmp) / "startup") if spec is not None else None
+    lean_us = lean_step_us(sc)
+    vehicle_steps = len(sc.vehicles) * sc.n_steps
+    floor_us = 1e6 * floor / vehicle_steps
     exported = exported_runs(exported_from, sc) if exported_from is not None else {}
     return {
         "scenario": sc.name,
@@ -157,6 +236,14 @@ def bench(sc: Scenario, *, repeat: int = 1, profile_s: float = 5.0, exported_fro
         "floor_wall_s": floor,
         "floor_real_time_factor": sc.duration_s / floor,
         "ratio_to_floor": full / floor,
+        "us_per_vehicle_step": 1e6 * full / vehicle_steps,
+        "floor_us_per_vehicle_step": floor_us,
+        "lean_step_us": lean_us,
+        # the target's budget per vehicle-step, and the best factor the floor plus the
+        # leanest non-firing step allow (nothing else of a run counted)
+        "target_real_time_factor": TARGET_REAL_TIME_FACTOR,
+        "target_us_per_vehicle_step": 1e6 * sc.step_s / (TARGET_REAL_TIME_FACTOR * len(sc.vehicles)),
+        "floor_plus_lean_real_time_factor": 1e6 * sc.step_s / ((floor_us + lean_us) * len(sc.vehicles)),
         "profile_share_pct": shares,
         "profile_top": [{"tottime_s": tt, "function": f, "calls": nc} for tt, f, nc in top],
         "repeat": repeat,
