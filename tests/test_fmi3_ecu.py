@@ -266,3 +266,71 @@ def test_under_secoc_the_terminal_carries_can_fd_frames(tmp_path, scenario):
     assert all(isinstance(op, lsbus_can.CanFdTransmit) and len(op.data) == 16 for op in ops), ops
     slave.terminate()
     slave.freeInstance()
+
+
+def test_with_early_return_the_ecu_samples_on_its_grid_and_takes_frames_between_at_their_times(fmu, scenario):
+    """earlyReturnAllowed: DoStep(t, h) at a grid point samples and returns at t (its frames
+    are sent at t); the importer steps it on to a frame's delivery time, delivers it there,
+    and the ECU reads it at its next sample stamped with that time; steps that start off
+    the grid, or on a grid point already sampled, only advance."""
+    path, unzipped, md, vr = fmu
+    _, sc = scenario
+    dt = sc.step_s
+    assert md.coSimulation.mightReturnEarlyFromDoStep
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="ECU_early")
+    slave.instantiate(eventModeUsed=True, earlyReturnAllowed=True, logMessage=Log())
+    slave.enterInitializationMode(startTime=0.0)
+    slave.setInt32([vr["vehicle"]], [VEHICLE])
+    slave.exitInitializationMode()
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    (x, y), (vx, vy) = initial_position(sc, 0), initial_velocity(sc, 0)
+    slave.setFloat64([vr[n] for n in ("x_m", "y_m", "vx_mps", "vy_mps")], [x, y, vx, vy])
+    event, terminate, early, last_s = slave.doStep(0.0, dt)
+    assert (event, terminate, early, last_s) == (True, False, True, 0.0)   # sampled at 0, frames due
+    clocks, buffer = take_tx(slave, vr)
+    assert clocks[0] and len(lsbus_can.decode(buffer).operations) == 2
+    # on from 0 (already sampled) to a delivery 0.37 dt later: no second sample
+    event, _, early, last_s = slave.doStep(0.0, 0.37 * dt)
+    assert (event, early, last_s) == (False, False, pytest.approx(0.37 * dt))
+    assert slave.getInt32([vr["updates"]]) == [1] and slave.getInt32([vr["frames_sent"]]) == [2]
+    rx_event(slave, vr, neighbour_frame(x_m=9.75))
+    assert slave.getFloat64([vr["last_rx_time_s"]]) == [pytest.approx(0.37 * dt, abs=1e-15)]
+    event, _, early, last_s = slave.doStep(0.37 * dt, 0.63 * dt)   # off the grid: advances
+    assert (early, last_s) == (False, pytest.approx(dt))
+    assert slave.getFloat64([vr["estimate1_time_s"]])[0] == 0.0   # not read before the next sample
+    event, _, early, last_s = slave.doStep(dt, dt)
+    assert (early, last_s) == (True, dt)                            # the sample at dt
+    assert slave.getFloat64([vr["estimate1_time_s"]])[0] == pytest.approx(0.37 * dt, abs=1e-15)
+    slave.freeInstance()
+
+
+def test_binary_inputs_of_the_wrong_kind_are_fmi3_errors(fmu, scenario):
+    """Misuse of the terminal's Binary variables through fmpy: setting an output
+    (Tx_Data), a Binary to a non-Binary variable's reference, and Rx_Data outside Event
+    Mode are fmi3Error with a log line; a buffer of another bus (not LS-BUS CAN
+    operations) is counted as malformed and never fatal."""
+    slave, log, vr = started(fmu, scenario)
+    _, sc = scenario
+    dt = sc.step_s
+    slave.doStep(0.0, dt)
+    for call, why in ((lambda: slave.setBinary([vr["CAN.Tx_Data"]], [b"\x10"]), "output"),
+                      (lambda: slave.setBinary([vr["x_m"]], [b"\x00" * 8]), "not a Binary"),
+                      (lambda: slave.setBinary([vr["CAN.Rx_Data"]], [neighbour_frame()]), "Rx_Data can only be set")):
+        with pytest.raises(FMICallException):
+            call()
+        assert why in log.text(), why
+    slave.enterEventMode()
+    slave.setClock([vr["CAN.Rx_Clock"]], [True])
+    # an LS-BUS Ethernet-like opcode, and a length that claims more than the buffer holds
+    foreign = (0x0100).to_bytes(4, "little") + (12).to_bytes(4, "little") + b"\xaa" * 4
+    oversize = (0x10).to_bytes(4, "little") + (4096).to_bytes(4, "little") + b"\x00" * 8
+    slave.setBinary([vr["CAN.Rx_Data"]], [foreign + oversize])
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    assert slave.getInt32([vr["lsbus_decode_errors"]])[0] >= 1
+    assert slave.getInt32([vr["frames_received"]]) == [0]
+    event, terminate, *_ = slave.doStep(dt, dt)
+    assert not terminate
+    slave.freeInstance()

@@ -1,27 +1,18 @@
 """fmi.master3.simulate_fmi3_system: the FMI 3.0 system of `export(..., fmi=3)` (ECU_1..4 on
-the LS-BUS bus FMU CAN.fmu, the FMI 2.0 plant) against the FMI 2.0 system of the same
-export run by fmi.master (Gauss-Seidel), paper scenario, 2 s.
+the LS-BUS bus FMU CAN.fmu, the FMI 2.0 plant, the actuator gateway in the master) against
+the FMI 2.0 system of the same export run by fmi.master (Gauss-Seidel).
 
-Measured (paper, 2 s, step 1 ms; 2001 samples each):
-- frames delivered: FMI 2.0 598 (0x081..0x084: 105, 72, 63, 59; 0x101..0x104 the same),
-  FMI 3.0 614 (111, 73, 64, 59; the same for 0x101..): the same ids, at most +6 per id
-  (+2.7 % in all);
-- the first 320 frames are identical (id, data, delivery time to < 1e-6 s: the same
-  candump lines); the first frame of every id at the same time (< 1e-6 s); from
-  t = 0.745 s the ECUs' event triggers part (the FMI 3.0 ECU stamps a frame with its
-  receive time, the macro step's end, the FMI 2.0 ECU sees its delivery time), and then
-  the matched n-th frames of an id lie -87 ms .. +81 ms apart;
-- the plants identical (< 1e-9) up to t = 0.746 s (AV1 departs at 0.747 s, one step
-  after the first differing frame; AV2 at 1.055 s, AV4 at 1.750 s, AV3 at 1.842 s); over
-  the 2 s at most 0.044 m in x, 0.0017 m in y, 0.121 m/s in vx, 0.0128 m/s in vy (all AV1
-  but vy, AV3), forces up to 5106 N apart for a while (a command applied at another step);
-- every ECU's frames_sent is the count of its frames delivered (222, 146, 128, 118),
-  frames_received the count of the others' (392, 468, 486, 496);
-- no speed or spacing bound broken.
+Measured (`python3 /tmp/cmp3.py` style runs, bus.log lines compared as text, plants with
+numpy): the paper scenario over its whole 50 s, 3968 frames, the two bus.log files the
+same lines (id, data, time to the microsecond) and every plant output the same float
+(max difference 0.0); also SecOC (16-byte CAN FD frames, the gateway checking the MACs
+with the FMUs' keys; 1.5 s, 482 frames) and a dead ECU (fault-ecu-dead, AV3 silent from
+0.6 s, its actuator in the gateway's safe state from 1.6 s; 3 s, 734 frames). The ECUs
+sample on the grid and return early there, so each takes every frame at its own
+delivery time, as the FMI 2.0 ECU sees it. Here: 2 s of the paper and the two stresses.
 """
 
 import shutil
-from collections import Counter
 
 import numpy as np
 import pytest
@@ -37,22 +28,52 @@ from fmu_setm.errors import InputError  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
 from fmu_setm.fmi.master import simulate_system  # noqa: E402
 from fmu_setm.fmi.master3 import simulate_fmi3_system  # noqa: E402
-from fmu_setm.scenario import load_scenario  # noqa: E402
+from fmu_setm.scenario import builtin_path, load_scenario  # noqa: E402
 
 STOP_S = 2.0
 N = 4
 PLANTS = [f"AV{i}" for i in range(1, N + 1)]
 
 
-@pytest.fixture(scope="module")
-def runs(tmp_path_factory):
-    out = tmp_path_factory.mktemp("fmi3_master")
-    res = export("paper", out / "exp", fmi=3)
+def _both(out, scenario, stop_s):
+    res = export(scenario, out / "exp", fmi=3)
     log2, log3 = out / "fmi2.log", out / "fmi3.log"
-    r2 = simulate_system(res.ssp, stop_time_s=STOP_S, parameters={"CAN.log_path": str(log2)})
-    r3 = simulate_fmi3_system(out / "exp" / "fmi3", STOP_S, log_path=log3)
+    r2 = simulate_system(res.ssp, stop_time_s=stop_s, parameters={"CAN.log_path": str(log2)})
+    r3 = simulate_fmi3_system(out / "exp" / "fmi3", stop_s, log_path=log3)
     f2 = [(m.timestamp - DEFAULT_LOG_EPOCH_S, m.arbitration_id, bytes(m.data)) for m in read_log(log2)]
     return dict(out=out, fmi3=out / "exp" / "fmi3", r2=r2, r3=r3, f2=f2, log2=log2, log3=log3)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    return _both(tmp_path_factory.mktemp("fmi3_master"), "paper", STOP_S)
+
+
+def _scenario_file(folder, builtin, duration_s, extra="", replace=()):
+    text = builtin_path(builtin).read_text()
+    old = next(line for line in text.splitlines() if line.startswith("duration_s = "))
+    text = text.replace(old, f"duration_s = {duration_s}")
+    for a, b in replace:
+        assert a in text
+        text = text.replace(a, b)
+    path = folder / f"{builtin}-short.toml"
+    path.write_text(text + extra)
+    return path
+
+
+STRESSES = {
+    # SecOC: 16-byte CAN FD frames with BRS, the gateway checks each command's MAC
+    "secoc": ("paper", 1.5, '\n[security]\nmode = "secoc"\n', ()),
+    # AV3's ECU dies at 0.6 s: its actuator times out (1 s) into the safe stop
+    "dead ECU": ("fault-ecu-dead", 3.0, "", (("from_s = 10.0", "from_s = 0.6"),)),
+}
+
+
+@pytest.fixture(scope="module", params=list(STRESSES))
+def stressed(request, tmp_path_factory):
+    builtin, duration_s, extra, replace = STRESSES[request.param]
+    out = tmp_path_factory.mktemp("fmi3_stress")
+    return request.param, _both(out, str(_scenario_file(out, builtin, duration_s, extra, replace)), duration_s)
 
 
 def test_result_has_every_plant_output_and_ecu_counter(runs):
@@ -71,28 +92,45 @@ def test_the_log_is_the_frames_in_the_fmi2_bus_log_format(runs):
     logged = [(m.timestamp - DEFAULT_LOG_EPOCH_S, m.arbitration_id, bytes(m.data)) for m in read_log(runs["log3"])]
     assert [f[1:] for f in logged] == [f[1:] for f in f3]
     assert max(abs(a[0] - b[0]) for a, b in zip(logged, f3)) < 1e-6
-    # the same stamping as the FMI 2.0 bus FMU's bus.log: the same lines (measured: the first 320)
-    lines2 = runs["log2"].read_text().splitlines()
-    lines3 = runs["log3"].read_text().splitlines()
-    assert lines3[:300] == lines2[:300]
 
 
-def test_frames_match_the_fmi2_system(runs):
+def _same_system(r):
+    """The FMI 3.0 run is the FMI 2.0 run: the bus.log files line for line (every frame,
+    in order, at the same microsecond), every plant output the same float."""
+    lines2 = r["log2"].read_text().splitlines()
+    lines3 = r["log3"].read_text().splitlines()
+    assert len(lines3) == len(lines2) > 100
+    first = next((k for k, (a, b) in enumerate(zip(lines2, lines3)) if a != b), None)
+    assert first is None, (first, lines2[first], lines3[first])
+    r2, r3 = r["r2"], r["r3"]
+    for p in PLANTS:
+        for name in ("x_m", "y_m", "vx_mps", "vy_mps", "force_x_n", "force_y_n"):
+            assert np.array_equal(r3[f"{p}.{name}"], r2[f"{p}.{name}"]), (p, name)
+
+
+def test_frames_and_plants_are_the_fmi2_systems(runs):
+    _same_system(runs)
+    # and the frames' times are the bus's (< 1 us from the FMI 2.0 log's)
     f2, f3 = runs["f2"], runs["r3"]["frames"]
-    c2, c3 = Counter(f[1] for f in f2), Counter(f[1] for f in f3)
-    assert set(c3) == set(c2)
-    for fid, n2 in c2.items():   # measured: at most +6 (0x081: 111 vs 105)
-        assert abs(c3[fid] - n2) <= max(3, 0.1 * n2), (hex(fid), n2, c3[fid])
-    assert abs(len(f3) - len(f2)) <= 0.05 * len(f2)   # measured 614 vs 598
-    h = load_scenario("paper").step_s
-    for fid in c2:   # measured: the same time (< 1e-6 s)
-        first2 = min(t for t, i, _ in f2 if i == fid)
-        first3 = min(t for t, i, _ in f3 if i == fid)
-        assert abs(first3 - first2) < h, hex(fid)
-        assert abs(first3 - first2) < 1e-6, hex(fid)
-    # measured: the first 320 frames identical, then the triggers part (t = 0.745 s)
-    for a, b in zip(f2[:300], f3[:300]):
-        assert a[1:] == b[1:] and abs(a[0] - b[0]) < 1e-6, (a, b)
+    assert max(abs(a[0] - b[0]) for a, b in zip(f2, f3)) < 1e-6
+
+
+def test_stressed_systems_are_the_fmi2_systems(stressed):
+    name, r = stressed
+    _same_system(r)
+    r2, r3 = r["r2"], r["r3"]
+    if name == "secoc":
+        assert any(len(data) == 16 for _, _, data in r3["frames"])   # secured PDUs, CAN FD
+        assert r3["gateway.AV1_safe_state"].max() == 0
+    else:
+        # the dead ECU's actuator goes to its safe state 1 s after its last command,
+        # in both systems at the same step, and the others' never
+        safe = r3["gateway.AV3_safe_state"]
+        assert safe[-1] == 1 and np.array_equal(safe, r2["CAN.AV3_safe_state"])
+        t_on = r3["t_s"][np.argmax(safe > 0)]
+        assert 1.55 <= t_on <= 1.65, t_on
+        for k in (1, 2, 4):
+            assert r3[f"gateway.AV{k}_safe_state"].max() == 0
 
 
 def test_ecu_counters_are_the_frames_delivered(runs):
@@ -103,16 +141,6 @@ def test_ecu_counters_are_the_frames_delivered(runs):
         sent = int(r3[f"ECU_{k}.frames_sent"][-1])
         assert 0 <= sent - own <= 2, (k, sent, own)   # measured: equal
         assert int(r3[f"ECU_{k}.frames_received"][-1]) == len(f3) - own
-
-
-def test_plants_match_the_fmi2_system(runs):
-    r2, r3 = runs["r2"], runs["r3"]
-    early = r2.t_s <= 0.74
-    for p in PLANTS:
-        for name, tol in (("x_m", 0.2), ("y_m", 0.02), ("vx_mps", 0.5), ("vy_mps", 0.05)):
-            d = np.abs(r3[f"{p}.{name}"] - r2[f"{p}.{name}"])
-            assert d[early].max() < 1e-9, (p, name)   # measured: identical up to 0.746 s
-            assert d.max() < tol, (p, name, d.max())  # measured: 0.044, 0.0017, 0.121, 0.0128
 
 
 def test_no_constraint_violation(runs):
@@ -141,3 +169,28 @@ def test_missing_fmu_is_an_input_error(runs, tmp_path, missing):
 def test_missing_folder_is_an_input_error(tmp_path):
     with pytest.raises(InputError, match="no such folder"):
         simulate_fmi3_system(tmp_path / "nowhere", 0.01)
+
+
+@pytest.mark.parametrize("fmu,variable", [("ECU_2.fmu", "CAN.Rx_Data"), ("CAN.fmu", "Node3.Tx_Data")])
+def test_a_terminal_of_another_mime_type_is_not_connected(runs, tmp_path, fmu, variable):
+    """A Binary terminal variable that does not declare the LS-BUS CAN mime type (another
+    bus, or raw bytes) is an input error naming the FMU and the variable, before any step."""
+    import zipfile
+    copy = tmp_path / "fmi3"
+    shutil.copytree(runs["fmi3"], copy)
+    src = copy / fmu
+    with zipfile.ZipFile(src) as z:
+        items = {i.filename: z.read(i.filename) for i in z.infolist()}
+    md = items["modelDescription.xml"].decode()
+    start = md.index(f'name="{variable}"')
+    at = md.index("mimeType=", start)
+    # the attribute's value runs to its closing quote (the value holds &quot; escapes, no quote)
+    q1 = md.index('"', at)
+    q2 = md.index('"', q1 + 1)
+    items["modelDescription.xml"] = (md[:q1 + 1] + "application/octet-stream" + md[q2:]).encode()
+    src.unlink()
+    with zipfile.ZipFile(src, "w") as z:
+        for name, data in items.items():
+            z.writestr(name, data)
+    with pytest.raises(InputError, match=f"{variable}.*application/octet-stream.*FMI-LS-BUS CAN"):
+        simulate_fmi3_system(copy, 0.01)

@@ -150,6 +150,7 @@ def model_description(cls: type[Fmi3Slave], *, model_name: str, model_identifier
         "modelIdentifier": model_identifier, "canHandleVariableCommunicationStepSize": "true",
         "hasEventMode": "true", "canGetAndSetFMUState": "false", "canSerializeFMUState": "false",
         "providesIntermediateUpdate": "false", "canReturnEarlyAfterIntermediateUpdate": "false",
+        "mightReturnEarlyFromDoStep": "true" if cls.MIGHT_RETURN_EARLY else "false",
     })
     categories = ET.SubElement(root, "LogCategories")
     for name in LOG_CATEGORIES:

@@ -83,6 +83,9 @@ class Fmi3Slave:
 
     VARIABLES: tuple[Variable, ...] = ()
     DESCRIPTION = ""
+    # mightReturnEarlyFromDoStep: do_step may return before t + h when the importer
+    # allowed it (earlyReturnAllowed)
+    MIGHT_RETURN_EARLY = False
 
     def __init__(self, *, instance_name="", resource_dir="", logging_on=False,
                  event_mode_used=False, early_return_allowed=False):

@@ -3,36 +3,37 @@ ECU_1..N.fmu (FMI 3.0, one FMI-LS-BUS CAN terminal each), CAN.fmu (the LS-BUS bu
 simulation, terminals Node1..NodeN, countdown Tx clocks) and FmuSetmVehiclePlant.fmu (the
 FMI 2.0 plant, one instance per vehicle, hosted by fmi.host as the FMI 2.0 master does).
 
-The wiring is fmi.system's, except for the actuator: the FMI 3.0 system has no actuator
-gateway (in the FMI 2.0 system the bus FMU decodes the command frames into the plants'
-forces), so each plant takes the force_x_cmd_n / force_y_cmd_n outputs of its own ECU
-directly (the force of the last actuator frame it sent, as decoded). The ECU's sensors
-and sensors_valid come from its plant, its radar{k}_* inputs from the plant of its k-th
-neighbour slot (scenario.neighbour_slots), `distrusted` stays 0 (no detector in the bus).
+The wiring is fmi.system's: each ECU's sensors and sensors_valid come from its plant, its
+radar{k}_* inputs from the plant of its k-th neighbour slot (scenario.neighbour_slots),
+`distrusted` stays 0 (no detector in this system). The actuators are the package's
+actuator gateway (nodes.gateway.Gateway, the scenario's command timeout and safe stop,
+its end-to-end or SecOC check), a listener on the bus hosted by this master as the FMI 2.0
+bus FMU hosts it: it takes every frame the bus delivers and sets the plants' forces.
 
-The macro step is the scenario's step_s; the cycle reproduces the FMI 2.0 master's
-Gauss-Seidel order (ECUs, plants, bus) step for step:
+The macro step h is the scenario's step_s. The cycle reproduces the FMI 2.0 master's
+Gauss-Seidel order (ECUs, plants, bus) and its times, frame for frame:
 
-    at T (ECUs and plants at T, the bus at T - h):
-      1. ECUs: Event Mode at T; Tx_Clock / Tx_Data: the frames of their DoStep(T - h, h),
-         which ran the ECU at T - h (an ECU FMU evaluates its step at its start).
-      2. Bus (at T - h, Event Mode): Rx_Clock / Rx_Data: those frames queue at T - h, as
-         the FMI 2.0 bus queues the frames the ECUs sent at the start of its step;
-         UpdateDiscreteStates, GetIntervalDecimal(Tx clocks), Step Mode.
-      3. Bus: steps T - h -> T, to each delivery it announces (a countdown clock; the
-         FMUs can handle variable communication step sizes; 1e-12 s past it, so no
-         rounding leaves the frame on the wire, logged at the announced time): there Event
-         Mode, the due Tx clocks set, every node's Tx_Data read (the frames delivered,
-         logged at that time), UpdateDiscreteStates, GetIntervalDecimal, Step Mode. A
-         delivery at T itself is taken at T (the bus stays in Event Mode for step 2).
-      4. ECUs (still in Event Mode at T): Rx_Clock / Rx_Data: every frame delivered in
-         (T - h, T]; UpdateDiscreteStates; Step Mode. The ECU stamps them with T
-         (its receive time; the FMI 2.0 ECU sees each frame's own delivery time).
-      5. ECUs: inputs from the plants' outputs at T; DoStep(T, h).
-         Plants: forces = the ECU's force outputs from before this DoStep (computed at
-         T - h: the FMI 2.0 plant at T takes the command delivered by T); DoStep(T, h).
+    at T (every FMU at T):
+      1. the plants' outputs at T: recorded, the ECUs' sensors and radar;
+      2. ECUs: DoStep(T, h), instantiated with earlyReturnAllowed: each samples at T and
+         returns early at T; one that sent has eventHandlingNeeded: Event Mode,
+         Tx_Clock / Tx_Data, UpdateDiscreteStates, Step Mode;
+      3. plants: the gateway's forces (the commands it accepted by T), DoStep(T, h);
+      4. the bus (Event Mode at T): Rx_Clock / Rx_Data of each sender: its frames queue
+         at T; UpdateDiscreteStates, GetIntervalDecimal (the Tx clocks), Step Mode; then
+         to each delivery it announces in (T, T + h] (a countdown clock; stepped 1e-12 s
+         past it, so no rounding leaves the frame on the wire; logged at the announced
+         time): Event Mode, the due Tx clocks set, every node's Tx_Data read; each node
+         with a buffer (the frame, or the sender's Confirm) is stepped to that instant
+         and takes it there: Event Mode, Rx_Clock / Rx_Data, UpdateDiscreteStates, Step
+         Mode, so the ECU stamps each frame with its own delivery time, as the FMI 2.0 ECU
+         sees it; a delivery at T + h leaves the bus in Event Mode for the next instant;
+      5. ECUs: on to T + h (a DoStep off their grid only advances);
+      6. the gateway takes the frames delivered in (T, T + h] at T + h, in delivery order,
+         and checks its timeouts at T + h, with the plants' outputs at T + h as the
+         actuators' own sensors.
 
-Only the bus has events off the macro grid; ECUs and plants step at the grid.
+Only the bus and the ECUs' Rx events are off the macro grid; the ECUs sample on it.
 """
 
 from __future__ import annotations
@@ -61,10 +62,11 @@ def _fmi3(stack, path: Path, tmp: Path, instance: str):
     md = read_model_description(str(path))
     if md.fmiVersion != "3.0":
         raise InputError(str(path), f"must be an FMI 3.0 FMU (it is FMI {md.fmiVersion})")
+    check_can_terminals(path)
     unzipped = extract(str(path), str(tmp / instance))
     s = FMU3Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
                   instanceName=instance)
-    s.instantiate(eventModeUsed=True, logMessage=lambda *a: None)
+    s.instantiate(eventModeUsed=True, earlyReturnAllowed=True, logMessage=lambda *a: None)
 
     def close():
         try:
@@ -74,6 +76,25 @@ def _fmi3(stack, path: Path, tmp: Path, instance: str):
         s.freeInstance()
     stack.callback(close)
     return s, {v.name: v.valueReference for v in md.modelVariables}
+
+
+def check_can_terminals(path) -> None:
+    """Every Binary variable of a terminal (Tx_Data, Rx_Data) must carry LS-BUS CAN
+    operations (its mimeType, read from the model description, which fmpy does not
+    keep): a terminal of another bus, or of no declared type, is not connected."""
+    import xml.etree.ElementTree as ET
+
+    from can_bus.lsbus_can import MIME_TYPE
+    with zipfile.ZipFile(path) as z:
+        root = ET.fromstring(z.read("modelDescription.xml"))
+    for v in root.iter("Binary"):
+        name = v.get("name", "")
+        if name.rsplit(".", 1)[-1] in ("Tx_Data", "Rx_Data"):
+            mime = v.get("mimeType")
+            if mime != MIME_TYPE:
+                raise InputError(f"{path}: {name}", f"its mimeType is {mime!r}, not the FMI-LS-BUS CAN "
+                                                    f"type {MIME_TYPE!r}: only CAN terminals are connected "
+                                                    "here; export the system again with fmu-setm export --fmi 3")
 
 
 def _scenario(ecu_fmu: Path):
@@ -87,6 +108,28 @@ def _scenario(ecu_fmu: Path):
             raise InputError(str(ecu_fmu), f"carries no resources/{SCENARIO_RESOURCE}: not an ECU FMU "
                                            "of fmu-setm export --fmi 3") from None
     return parse_scenario(text, SCENARIO_RESOURCE)
+
+
+def _keyed_scenario(sc, ecu_fmu: Path, tmp: Path):
+    """The scenario with its SecOC key file as the ECU FMUs carry it (the gateway checks
+    the actuator frames with the same keys); the scenario itself otherwise."""
+    import dataclasses
+    import os
+
+    from .lsbus_fmu import KEY_RESOURCE
+    sec = sc.security
+    if sec.mode != "secoc" or not str(sec.key_file):
+        return sc
+    with zipfile.ZipFile(ecu_fmu) as z:
+        try:
+            key = z.read(f"resources/{KEY_RESOURCE}")
+        except KeyError:
+            raise InputError(str(ecu_fmu), f"the scenario uses SecOC with a key file, the FMU carries no "
+                                           f"resources/{KEY_RESOURCE}: export again") from None
+    path = tmp / "gateway_keys"
+    path.write_bytes(key)
+    os.chmod(path, 0o600)
+    return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(path)))
 
 
 def _frames(buffers: list[bytes], t_s: float) -> list[tuple[float, int, bytes, object]]:
@@ -108,7 +151,8 @@ def _frames(buffers: list[bytes], t_s: float) -> list[tuple[float, int, bytes, o
 def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict:
     """Run the FMI 3.0 system in fmi3_dir (DIR/fmi3 of an export with fmi=3) from 0 to
     stop_time_s at the scenario's step. Returns {"t_s": (n+1,), "AV1.x_m": (n+1,) ... every
-    plant output, "ECU_1.frames_sent", "ECU_1.frames_received" ...: (n+1,) arrays,
+    plant output, "ECU_1.frames_sent", "ECU_1.frames_received" ..., "gateway.AV1_safe_state"
+    ... (1 once the gateway holds that actuator in its safe state): (n+1,) arrays,
     "frames": [(time_s, id, data)] every frame the bus delivered, at the delivery time it
     announced}. log_path: those frames also as a candump -l log, stamped as the FMI 2.0 bus
     FMU stamps bus.log (nodes.monitor.Monitor, log_epoch_s = can_bus.log.DEFAULT_LOG_EPOCH_S)."""
@@ -118,11 +162,16 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict
     from can_bus.log import DEFAULT_LOG_EPOCH_S
     from models.plant import OUTPUT_NAMES
 
+    from can_bus.codec import FrameCodec
+
+    from ..nodes.gateway import Gateway
     from ..nodes.monitor import Monitor
+    from ..nodes.security import protection_of
     from ..nodes.sensors import SENSOR_NAMES
     from ..scenario import neighbour_slots, plant_start_values
     from .export import fmi3_ecu_name
     from .fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED
+    from .fmus.fmu_setm_can_bus import safe_state_name
     from .system import RADAR, plant_component
 
     root = Path(fmi3_dir)
@@ -200,6 +249,18 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict
 
         frames: list[tuple[float, int, bytes]] = []
         state = {"next": None}
+        # the actuators: the gateway's accepted commands, the plants' force inputs (0 N
+        # until a command arrives, as the FMI 2.0 bus FMU's force outputs start)
+        forces = [[0.0, 0.0] for _ in range(n_veh)]
+        sensed: list = []
+
+        def apply(i, fx_n, fy_n):
+            forces[i] = [float(fx_n), float(fy_n)]
+
+        codec = FrameCodec()
+        keyed = _keyed_scenario(sc, ecu1, tmp)
+        gateway = Gateway.from_scenario(keyed, apply, codec=codec, sense=lambda: sensed,
+                                        protection=protection_of(keyed, codec))
 
         def intervals(t_s):
             values, qualifiers = (fmi3Float64 * n_veh)(), (fmi3IntervalQualifier * n_veh)()
@@ -212,19 +273,21 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict
             elif q != INTERVAL_UNCHANGED:
                 raise SimulationError(f"CAN at t = {t_s:g} s", f"unexpected interval qualifier {q}")
 
-        def deliver(t_s, held):
+        def deliver(t_s, messages):
+            """The bus's delivery at t_s: every node's Tx buffer (in one call, so the bus
+            settles once and every node gets the same frames); the frames logged and kept
+            in `messages` for the gateway."""
             bus.setClock(tx_clocks, [True] * n_veh)
-            # in one call: the bus settles once, so every node gets the same frames
             buffers = [bytes(b or b"") for b in bus.getBinary(tx_data)]
-            for idx, b in enumerate(buffers):
-                held[idx].append(b)
             for time_s, fid, data, op in _frames(buffers, t_s):
                 frames.append((time_s, fid, data))
+                fd = type(op).__name__ == "CanFdTransmit"
+                msg = can.Message(arbitration_id=fid, data=data, timestamp=time_s, is_extended_id=bool(op.ide),
+                                  is_fd=fd, bitrate_switch=bool(getattr(op, "brs", False)))
+                messages.append(msg)
                 if monitor is not None:
-                    fd = type(op).__name__ == "CanFdTransmit"
-                    monitor.on_frame(can.Message(arbitration_id=fid, data=data, timestamp=time_s,
-                                                 is_extended_id=bool(op.ide), is_fd=fd,
-                                                 bitrate_switch=bool(getattr(op, "brs", False))), time_s)
+                    monitor.on_frame(msg, time_s)
+            return buffers
 
         def record(rows, t_s, plant_values):
             row = {"t_s": t_s}
@@ -234,82 +297,106 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict
             for k, e in enumerate(ecus, start=1):
                 for name, v in zip(ECU_OUTPUTS, e.getInt32(count_vrs)):
                     row[f"{fmi3_ecu_name(k)}.{name}"] = v
+            for i, safe in enumerate(gateway.safe, start=1):
+                row[f"gateway.{safe_state_name(i)}"] = 1 if safe else 0
             rows.append(row)
 
         rows: list[dict] = []
-        held = [[] for _ in range(n_veh)]
         bus_in_event = True        # after initialisation, in Event Mode at 0
         t_bus = 0.0
+        ecu_t = [0.0] * n_veh
+        for e in ecus:   # out of initialisation into Event Mode at 0: nothing to take there
+            e.updateDiscreteStates()
+            e.enterStepMode()
+        delivered: list = []       # can.Message of the step, for the gateway at its end
+        plant_values = read_plants()
+        T = 0.0
         try:
             for step in range(n_steps + 1):
                 T = step * h
-                if step > 0:
-                    # 1. the ECUs' frames of their step at T - h
-                    sent = []
-                    for e in ecus:
-                        e.enterEventMode()
-                        sent.append(e.getBinary([evr["CAN.Tx_Data"]])[0]
-                                    if e.getClock([evr["CAN.Tx_Clock"]])[0] else None)
-                    # 2. the bus, at T - h (its own time line: t_bus), queues them
-                    if not bus_in_event:
-                        bus.enterEventMode()
-                    for k, buffer in enumerate(sent, start=1):
-                        if buffer is not None:
-                            bus.setClock([bvr[f"Node{k}.Rx_Clock"]], [True])
-                            bus.setBinary([bvr[f"Node{k}.Rx_Data"]], [buffer])
-                    bus.updateDiscreteStates()
-                    intervals(t_bus)
-                    bus.enterStepMode()
-                    # 3. the bus to T, event by event
-                    bus_in_event = False
-                    while state["next"] is not None and state["next"] <= T + _EPS_S:
-                        announced = state["next"]
-                        # a hair past the end of frame: the bus FMU delivers a frame whose end
-                        # is <= its time, and t_bus + (announced - t_bus) can round below it
-                        t_ev = max(announced + _PAST_S, t_bus)
-                        if t_ev > t_bus:
-                            bus.doStep(t_bus, t_ev - t_bus)
-                            t_bus = t_ev
-                        bus.enterEventMode()
-                        deliver(announced, held)
-                        if announced >= T - _EPS_S:
-                            bus_in_event = True   # step 2 of the next instant goes on from here
-                            break
-                        bus.updateDiscreteStates()
-                        intervals(t_bus)
-                        bus.enterStepMode()
-                    if not bus_in_event and T > t_bus:
-                        bus.doStep(t_bus, T - t_bus)
-                        t_bus = T
-                # 4. the ECUs take the frames delivered in (T - h, T]
-                for idx, e in enumerate(ecus):
-                    buffer = b"".join(held[idx])
-                    held[idx] = []
-                    if buffer:
-                        e.setClock([evr["CAN.Rx_Clock"]], [True])
-                        e.setBinary([evr["CAN.Rx_Data"]], [buffer])
-                    e.updateDiscreteStates()
-                    e.enterStepMode()
-                if step == 0:
-                    bus.updateDiscreteStates()
-                    intervals(0.0)
-                plant_values = read_plants()
                 record(rows, T, plant_values)
                 if step == n_steps:
                     break
-                # 5. ECUs at T with the plants' outputs at T; plants with the commands of T - h
-                forces = []
+                T1 = (step + 1) * h
+                # 1.-2. the ECUs sample at T with the plants' outputs at T
+                sent = []
                 for i, e in enumerate(ecus):
                     own = plant_values[i]
-                    forces.append(e.getFloat64(force_vrs))
                     e.setFloat64(sensor_vrs, [float(own[s]) for s in SENSOR_NAMES])
                     e.setBoolean([evr["sensors_valid"]], [bool(own["sensors_valid"])])
                     for k, j in enumerate(slots[i]):
                         e.setFloat64(radar_vrs[k], [float(plant_values[j][q]) for q in RADAR])
-                    e.doStep(T, h)
-                for p, f in zip(plants, forces):
-                    p["force"](list(f))
+                    event, _, early, last = e.doStep(T, h)
+                    if not early or abs(last - T) > _EPS_S:
+                        raise SimulationError(f"{fmi3_ecu_name(i + 1)} at t = {T:g} s",
+                                              "did not return at its sample instant (earlyReturn): "
+                                              "not an ECU FMU of this package's export --fmi 3")
+                    buffer = None
+                    if event:
+                        e.enterEventMode()
+                        if e.getClock([evr["CAN.Tx_Clock"]])[0]:
+                            buffer = e.getBinary([evr["CAN.Tx_Data"]])[0]
+                        e.updateDiscreteStates()
+                        e.enterStepMode()
+                    sent.append(buffer)
+                    ecu_t[i] = T
+                # 3. the plants, with the commands the gateway accepted by T
+                for i, p in enumerate(plants):
+                    p["force"](forces[i])
                     p["step"](T, h)
+                # 4. the bus queues the frames at T, then delivers to T + h
+                if not bus_in_event:
+                    bus.enterEventMode()
+                for k, buffer in enumerate(sent, start=1):
+                    if buffer is not None:
+                        bus.setClock([bvr[f"Node{k}.Rx_Clock"]], [True])
+                        bus.setBinary([bvr[f"Node{k}.Rx_Data"]], [buffer])
+                bus.updateDiscreteStates()
+                intervals(t_bus)
+                bus.enterStepMode()
+                bus_in_event = False
+                while state["next"] is not None and state["next"] <= T1 + _EPS_S:
+                    announced = state["next"]
+                    # a hair past the end of frame: the bus FMU delivers a frame whose end
+                    # is <= its time, and t_bus + (announced - t_bus) can round below it
+                    t_ev = max(announced + _PAST_S, t_bus)
+                    if t_ev > t_bus:
+                        bus.doStep(t_bus, t_ev - t_bus)
+                        t_bus = t_ev
+                    bus.enterEventMode()
+                    at = min(announced, T1)
+                    for idx, buffer in enumerate(deliver(announced, delivered)):
+                        if buffer:
+                            e = ecus[idx]
+                            if at > ecu_t[idx]:
+                                e.doStep(ecu_t[idx], at - ecu_t[idx])
+                                ecu_t[idx] = at
+                            e.enterEventMode()
+                            e.setClock([evr["CAN.Rx_Clock"]], [True])
+                            e.setBinary([evr["CAN.Rx_Data"]], [buffer])
+                            e.updateDiscreteStates()
+                            e.enterStepMode()
+                    if announced >= T1 - _EPS_S:
+                        bus_in_event = True   # step 4 of the next instant goes on from here
+                        break
+                    bus.updateDiscreteStates()
+                    intervals(t_bus)
+                    bus.enterStepMode()
+                if not bus_in_event and T1 > t_bus:
+                    bus.doStep(t_bus, T1 - t_bus)
+                    t_bus = T1
+                # 5. the ECUs on to T + h
+                for idx, e in enumerate(ecus):
+                    if T1 > ecu_t[idx]:
+                        e.doStep(ecu_t[idx], T1 - ecu_t[idx])
+                    ecu_t[idx] = T1
+                # 6. the gateway at T + h
+                plant_values = read_plants()
+                sensed[:] = [[float(v[name]) for name in OUTPUT_NAMES] for v in plant_values]
+                for msg in delivered:
+                    gateway.on_frame(msg, T1)
+                delivered.clear()
+                gateway.check_timeouts(T1)
         except (InputError, SimulationError):
             raise
         except Exception as err:   # an FMU refused a call (fmpy's FMICallException)

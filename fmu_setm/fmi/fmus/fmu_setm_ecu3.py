@@ -7,10 +7,15 @@ of each neighbour slot, `distrusted`; the command and diagnostics out. The ECU l
 the same Ecu object, unchanged; only its bus differs: an LsBusCanBus
 (can_bus.interfaces.lsbus) instead of the Integer-word frame slots.
 
-    DoStep(t, h): the ECU reads the frames delivered by t (recv), evaluates its trigger
-                  at t with the sensors as they are at t, and sends (send -> Tx buffer);
-                  with a Tx buffer pending, CAN.Tx_Clock ticks and DoStep returns
-                  eventHandlingNeeded.
+    DoStep(t, h): at a grid point of the scenario's step (t = k step_s, the first DoStep
+                  from it) the ECU reads the frames delivered by t (recv), evaluates its
+                  trigger at t with the sensors as they are at t, and sends (send -> Tx
+                  buffer); with a Tx buffer pending, CAN.Tx_Clock ticks and DoStep
+                  returns eventHandlingNeeded. Instantiated with earlyReturnAllowed, that
+                  DoStep returns early at t itself (earlyReturn, lastSuccessfulTime = t):
+                  the frames are sent at the sample instant, and the importer steps the
+                  ECU on through the frames' delivery times (Event Mode at each, Rx) to
+                  the next grid point. A DoStep that starts off the grid only advances.
     Event Mode:   GetClock(CAN.Tx_Clock) true once, GetBinary(CAN.Tx_Data) the buffer
                   (taken from the bus at the first read of the event);
                   SetClock(CAN.Rx_Clock) then SetBinary(CAN.Rx_Data): the buffer is
@@ -48,6 +53,8 @@ from fmu_setm.fmi.system import RX_ALARM_COUNT, rx_alarm_names, rx_alarm_slot_va
 
 # the 32-bit integer outputs wrap as the FMI 2.0 ECU's do
 _INT32_SPAN = 1 << 32
+# a DoStep that starts this close to a grid point of the scenario's step starts on it
+GRID_TOLERANCE_S = 1e-9
 
 SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),
            ("vx_mps", "longitudinal speed sensor"), ("vy_mps", "lateral speed sensor"))
@@ -133,6 +140,8 @@ def variables(n_slots: int, n_alarm_slots: int, vehicle: int = 1) -> tuple[Varia
 class EcuFmi3(Fmi3Slave):
     """One vehicle's ECU with an FMI-LS-BUS CAN terminal. Subclassed by model_class."""
 
+    MIGHT_RETURN_EARLY = True   # at a sample instant, with earlyReturnAllowed (do_step)
+
     DESCRIPTION = ("Vehicle ECU: state-constrained formation control with a switched event-triggered "
                    "mechanism; CAN through one FMI-LS-BUS terminal")
     N_SLOTS = 0
@@ -155,6 +164,9 @@ class EcuFmi3(Fmi3Slave):
         self.bus = None
         self._rx_set = False
         self._tx_taken = False
+        self.step_s = float(sc.step_s)
+        self.start_time_s = 0.0
+        self.sampled_k = -1
 
     # ---- helpers ---------------------------------------------------------------------
 
@@ -179,6 +191,10 @@ class EcuFmi3(Fmi3Slave):
         return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(bundled)))
 
     # ---- hooks -------------------------------------------------------------------------
+
+    def enter_initialization_mode(self, tolerance, start_time_s, stop_time_s):
+        self.start_time_s = float(start_time_s)
+        self.sampled_k = -1
 
     def exit_initialization_mode(self):
         from fmu_setm.faults import FaultPlan
@@ -216,12 +232,23 @@ class EcuFmi3(Fmi3Slave):
         if self.bus is None:
             raise Fmi3Error("fmi3DoStep: the ECU is not initialised (fmi3ExitInitializationMode first)")
         t_s = current_time_s
-        self._ecu_step(t_s)
-        if self.bus.tx_clock_due():
-            self.activate_clock(self.tx_clock_vr)
+        # the ECU is a periodic task of the scenario's step: it samples at the first
+        # DoStep that starts on a grid point it has not sampled; a DoStep that starts
+        # between two (after an Rx event at a frame's own delivery time) only advances
+        k = round((t_s - self.start_time_s) / self.step_s)
+        sample = k > self.sampled_k and abs(t_s - (self.start_time_s + k * self.step_s)) <= GRID_TOLERANCE_S
+        if sample:
+            self.sampled_k = k
+            self._ecu_step(t_s)
+            if self.bus.tx_clock_due():
+                self.activate_clock(self.tx_clock_vr)
         stats = self.bus.stats()
         self._put("frames_sent", int32(stats["frames_sent"]))
         self._put("frames_awaiting", int32(stats["awaiting"]))
+        if sample and self.early_return_allowed:
+            # back at the sample instant: its frames are sent at t, and the importer can
+            # hand over frames delivered before the next sample at their own times
+            return False, False, True, t_s
         return False, False, False, current_time_s + step_size_s
 
     def update_discrete_states(self):
