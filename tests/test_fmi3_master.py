@@ -194,3 +194,24 @@ def test_a_terminal_of_another_mime_type_is_not_connected(runs, tmp_path, fmu, v
             z.writestr(name, data)
     with pytest.raises(InputError, match=f"{variable}.*application/octet-stream.*FMI-LS-BUS CAN"):
         simulate_fmi3_system(copy, 0.01)
+
+
+def test_cosim_runs_the_fmi3_folder_and_writes_the_fmi2_bus_log(runs, tmp_path):
+    import subprocess
+    import sys
+    log = tmp_path / "fmi3-bus.log"
+    proc = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(runs["fmi3"]), "--stop-time", "0.3",
+                           "--log", str(log)], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "300 steps to t = 0.3 s (FMI 3.0, FMI-LS-BUS CAN)" in proc.stdout
+    lines = log.read_text().splitlines()
+    assert f"frames on the bus: {len(lines)}, logged in {log}" in proc.stdout
+    # the first 0.3 s of the FMI 2.0 system's bus.log, line for line
+    lines2 = [ln for ln in runs["log2"].read_text().splitlines()
+              if float(ln[1:ln.index(")")]) - DEFAULT_LOG_EPOCH_S <= 0.3 + 1e-9]
+    assert lines == lines2 and len(lines) > 50
+    for args, word in ((["--order", "jacobi"], "--order"), (["--stop-time", "nan"], "--stop-time"),
+                       (["--log", str(tmp_path / "no" / "bus.log")], "--log")):
+        bad = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(runs["fmi3"]), *args],
+                             capture_output=True, text=True, timeout=120)
+        assert bad.returncode == 2 and word in bad.stderr and "Traceback" not in bad.stderr, bad.stderr

@@ -1,4 +1,5 @@
-"""fmu-setm cosim SYSTEM.ssp: run an exported system with this package's master."""
+"""fmu-setm cosim SYSTEM.ssp | DIR/fmi3: run an exported system with this package's master
+(the FMI 2.0 system of its .ssp, or the FMI 3.0 / FMI-LS-BUS system of export --fmi 3)."""
 
 from __future__ import annotations
 
@@ -19,11 +20,14 @@ MAX_STEPS = 10_000_000
 
 
 def add_parser(sub):
-    p = sub.add_parser("cosim", help="run an exported system (.ssp) with this package's FMI master")
-    p.add_argument("ssp", type=Path, help="the .ssp that `fmu-setm export` wrote")
+    p = sub.add_parser("cosim", help="run an exported system (.ssp, or the fmi3 folder of --fmi 3) "
+                                     "with this package's FMI master")
+    p.add_argument("ssp", type=Path, help="the .ssp that `fmu-setm export` wrote, or its fmi3 folder "
+                                          "(export --fmi 3: FMI 3.0 ECUs on the FMI-LS-BUS bus FMU)")
     p.add_argument("--stop-time", type=float, metavar="S", help="stop time in s (default: the SSD's)")
-    p.add_argument("--order", choices=ORDERS, default=ORDERS[0],
-                   help="gauss-seidel: the in-process master's step; jacobi: as fmpy's SSP master and libcosim")
+    p.add_argument("--order", choices=ORDERS, default=None,
+                   help="gauss-seidel (default): the in-process master's step; jacobi: as fmpy's SSP master "
+                        "and libcosim (.ssp only)")
     p.add_argument("--log", type=Path, metavar="FILE", help="the bus FMU's candump log (default: bus.log here)")
     p.set_defaults(func=main)
 
@@ -53,6 +57,9 @@ def _read(ssp: Path):
 
 
 def main(args) -> int:
+    if args.ssp.is_dir():
+        return _fmi3_main(args)
+    args.order = args.order or ORDERS[0]
     if not args.ssp.is_file():
         raise InputError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
@@ -79,4 +86,28 @@ def main(args) -> int:
     print(f"{args.ssp}: {steps} steps to t = {t_end:g} s ({args.order})")
     print("control updates per ECU: " + ", ".join(str(u) for u in updates))
     print(f"frames on the bus: {frames}; bus load {100 * busy / t_end:.2f} % mean")
+    return 0
+
+
+def _fmi3_main(args) -> int:
+    """The FMI 3.0 system: the ECUs' frames through the LS-BUS bus FMU, bus.log as the FMI
+    2.0 bus FMU writes it."""
+    from fmu_setm.fmi.master3 import simulate_fmi3_system
+    if args.order is not None:
+        raise InputError("--order", "the FMI 3.0 system has one order (the LS-BUS event order of "
+                                    "fmi.master3); leave --order out, or give the .ssp")
+    if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
+        raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
+    log = args.log or Path("bus.log")
+    check_log(log)
+    res = simulate_fmi3_system(args.ssp, args.stop_time, log_path=log,
+                               progress=signals.checked(ProgressBar("cosim fmi3")))
+    t = res["t_s"]
+    steps = len(t) - 1
+    ecus = sorted({k.split(".")[0] for k in res if k.startswith("ECU_")}, key=lambda n: int(n.split("_")[1]))
+    print(f"{args.ssp}: {steps} steps to t = {t[-1]:g} s (FMI 3.0, FMI-LS-BUS CAN)")
+    print("frames sent per ECU: " + ", ".join(str(int(res[f"{e}.frames_sent"][-1])) for e in ecus))
+    safe = [k.split(".")[1].split("_")[0] for k in res if k.startswith("gateway.") and res[k][-1]]
+    print(f"frames on the bus: {len(res['frames'])}, logged in {log}"
+          + (f"; actuators in their safe state: {', '.join(safe)}" if safe else ""))
     return 0

@@ -38,6 +38,7 @@ Only the bus and the ECUs' Rx events are off the macro grid; the ECUs sample on 
 
 from __future__ import annotations
 
+import math
 import tempfile
 import zipfile
 from contextlib import ExitStack
@@ -148,14 +149,15 @@ def _frames(buffers: list[bytes], t_s: float) -> list[tuple[float, int, bytes, o
     return out
 
 
-def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict:
+def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path=None, progress=None) -> dict:
     """Run the FMI 3.0 system in fmi3_dir (DIR/fmi3 of an export with fmi=3) from 0 to
     stop_time_s at the scenario's step. Returns {"t_s": (n+1,), "AV1.x_m": (n+1,) ... every
     plant output, "ECU_1.frames_sent", "ECU_1.frames_received" ..., "gateway.AV1_safe_state"
     ... (1 once the gateway holds that actuator in its safe state): (n+1,) arrays,
     "frames": [(time_s, id, data)] every frame the bus delivered, at the delivery time it
     announced}. log_path: those frames also as a candump -l log, stamped as the FMI 2.0 bus
-    FMU stamps bus.log (nodes.monitor.Monitor, log_epoch_s = can_bus.log.DEFAULT_LOG_EPOCH_S)."""
+    FMU stamps bus.log (nodes.monitor.Monitor, log_epoch_s = can_bus.log.DEFAULT_LOG_EPOCH_S).
+    stop_time_s None: the scenario's duration. progress(done, total): after every step."""
     import can
     from fmpy.fmi3 import fmi3Float64, fmi3IntervalQualifier, fmi3ValueReference
 
@@ -189,9 +191,9 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict
             raise InputError(str(root / f"{fmi3_ecu_name(k)}.fmu"),
                              f"missing: the scenario has {n_veh} vehicles, one ECU FMU each")
     h = float(sc.step_s)
-    stop = float(stop_time_s)
-    if not stop > 0:
-        raise InputError("stop_time_s", f"must be > 0 (got {stop_time_s!r})")
+    stop = float(sc.duration_s if stop_time_s is None else stop_time_s)
+    if not (stop > 0 and math.isfinite(stop)):
+        raise InputError("stop_time_s", f"must be a number of seconds > 0 (got {stop_time_s!r})")
     n_steps = int(round(stop / h))
     monitor = Monitor(str(log_path), keep=False, log_epoch_s=DEFAULT_LOG_EPOCH_S) if log_path else None
 
@@ -397,6 +399,8 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float, *, log_path=None) -> dict
                     gateway.on_frame(msg, T1)
                 delivered.clear()
                 gateway.check_timeouts(T1)
+                if progress is not None:
+                    progress(step + 1, n_steps)
         except (InputError, SimulationError):
             raise
         except Exception as err:   # an FMU refused a call (fmpy's FMICallException)
