@@ -218,3 +218,35 @@ def test_model_exchange_is_refused_with_a_message(fmu):
     with pytest.raises(Exception, match="Failed to instantiate"):
         model.instantiate(logMessage=log)
     assert "Co-Simulation only" in log.text()
+
+
+def test_set_binary_with_wrong_arguments_is_fmi3_error_not_a_crash(fmu):
+    """fmi3SetBinary called as a careless C importer might: NULL sizes or values, a
+    count that does not match, a size no buffer has. Each is fmi3Error with a log line,
+    nothing is read from the pointers, and the instance goes on."""
+    import ctypes
+
+    from fmpy.fmi3 import fmi3Binary, fmi3ValueReference
+    slave, log = initialized(fmu)
+    slave.enterEventMode()
+    slave.setClock([RX_CLOCK], [True])
+    f = slave.dll.fmi3SetBinary
+    vrs = (fmi3ValueReference * 1)(RX)
+    data = b"\x01\x02\x03"
+    values = (fmi3Binary * 1)(ctypes.cast(ctypes.c_char_p(data), fmi3Binary))
+    sizes = (ctypes.c_size_t * 1)(len(data))
+    huge = (ctypes.c_size_t * 1)(1 << 40)
+    for args, text in (((vrs, 1, None, values, 1), "must not be NULL"),
+                       ((vrs, 1, sizes, None, 1), "must not be NULL"),
+                       ((vrs, 1, sizes, values, 2), "nValues != nValueReferences"),
+                       ((vrs, 1, huge, values, 1), "is over the")):
+        assert f(slave.component, *args) == 3, text   # fmi3Error
+        assert text in log.text(), text
+    assert f(slave.component, vrs, 1, sizes, values, 1) == 0   # and a right call works after
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    event, *_ = slave.doStep(0.0, 0.1)
+    assert event
+    slave.enterEventMode()
+    assert slave.getClock([TX_CLOCK]) == [True] and slave.getBinary([TX]) == [data]
+    slave.freeInstance()

@@ -23,6 +23,10 @@
 
 #include "fmi3Functions.h"
 
+/* The largest Binary value a caller may set (64 MiB): far above any LS-BUS operation
+   buffer of a step, far below a size that is a wrong argument. */
+#define MAX_BINARY_BYTES (64 * 1024 * 1024)
+
 typedef struct {
     PyObject *model;       /* the Model instance */
     PyObject *module_name; /* its key in sys.modules, removed at fmi3FreeInstance */
@@ -359,6 +363,18 @@ fmi3Status fmi3SetBinary(fmi3Instance instance, const fmi3ValueReference vr[], s
     if (nValues != nvr) {
         log_fmt(s, fmi3Error, "fmi3SetBinary: nValues != nValueReferences");
         END(status);
+    }
+    if (nvr > 0 && (vr == NULL || valueSizes == NULL || values == NULL)) {
+        log_fmt(s, fmi3Error, "fmi3SetBinary: valueReferences, valueSizes and values must not be NULL");
+        END(status);
+    }
+    for (size_t i = 0; i < nvr; i++) {
+        /* a size no bus operation buffer has: a wrong argument, not bytes to read */
+        if (valueSizes[i] > MAX_BINARY_BYTES) {
+            log_fmt(s, fmi3Error, "fmi3SetBinary: valueSizes[%zu] = %zu is over the %d bytes "
+                    "a Binary of this FMU may hold", i, valueSizes[i], MAX_BINARY_BYTES);
+            END(status);
+        }
     }
     /* The bytes are copied: the importer may reuse its buffer after the call. */
     PyObject *list = PyList_New((Py_ssize_t)nvr);
