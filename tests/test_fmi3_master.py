@@ -215,3 +215,12 @@ def test_cosim_runs_the_fmi3_folder_and_writes_the_fmi2_bus_log(runs, tmp_path):
         bad = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(runs["fmi3"]), *args],
                              capture_output=True, text=True, timeout=120)
         assert bad.returncode == 2 and word in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+
+
+def test_a_fault_campaign_on_the_bus_is_refused_not_run_without_it(tmp_path):
+    """The FMI 3.0 bus FMU plays no loss, corruption or attack: a scenario with one is an
+    input error naming the kind, before any step, not a run that looks like one with it."""
+    toml = _scenario_file(tmp_path, "fault-loss20", 0.2)
+    export(str(toml), tmp_path / "exp", fmi=3, cross_check=False)
+    with pytest.raises(InputError, match=r"\[\[faults\]\].*kind loss acts on the bus.*fmu-setm cosim"):
+        simulate_fmi3_system(tmp_path / "exp" / "fmi3", 0.01)

@@ -185,6 +185,13 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
             raise InputError(str(p), "missing: the FMI 3.0 system needs ECU_<n>.fmu, CAN.fmu and "
                                      "FmuSetmVehiclePlant.fmu (fmu-setm export --fmi 3)")
     sc = _scenario(ecu1)
+    on_the_bus = sorted({f.kind for f in sc.faults if f.kind != "silent"})
+    if on_the_bus:
+        # the FMI 2.0 bus FMU plays them; this system's bus FMU does not: a run without
+        # them would look like one with them
+        raise InputError("[[faults]]", f"kind {', '.join(on_the_bus)} acts on the bus, which the FMI 3.0 "
+                                       "system does not model (only an ECU's own fault, kind silent): "
+                                       "run the FMI 2.0 system (fmu-setm cosim DIR/<scenario>.ssp) or fmu-setm run")
     n_veh = len(sc.vehicles)
     for k in range(1, n_veh + 1):
         if not (root / f"{fmi3_ecu_name(k)}.fmu").is_file():
