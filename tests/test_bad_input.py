@@ -297,7 +297,7 @@ CASES = [
     # cosim
     ("cosim-no-ssp", ["cosim"], (2,), "ssp"),
     ("cosim-missing", ["cosim", "{dir}/nope.ssp"], (2,), "no such file"),
-    ("cosim-folder", ["cosim", "{folder}"], (2,), "no such file"),
+    ("cosim-folder", ["cosim", "{folder}"], (2,), "not the fmi3 folder of `fmu-setm export --fmi 3`"),
     ("cosim-not-zip", ["cosim", "{not.ssp}"], (2,), "not a readable SSP"),
     ("cosim-no-ssd", ["cosim", "{empty.ssp}"], (2,), "not a readable SSP"),
     ("cosim-text-file", ["cosim", "{short.toml}"], (2,), "not a readable SSP"),

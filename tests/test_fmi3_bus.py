@@ -434,3 +434,28 @@ def test_ecu_to_bus_to_ecu(fmu, ecu):
         e.terminate()
         e.freeInstance()
     bus.close()
+
+
+def test_a_tx_clock_ticked_before_its_delivery_is_announced_again(fmu):
+    """An importer that ticks the countdown Tx clocks early (at one of its own grid points,
+    before the end of frame the bus announced, as fmu_manipulation_toolbox's container
+    does once): nothing is delivered yet, and the clocks that ticked get the rest of the
+    interval as a new one (fmi3IntervalChanged), not fmi3IntervalUnchanged, which would
+    leave the importer with no interval to count down; the frame then goes at its time."""
+    bus = Importer(fmu)
+    bus.event()
+    data = bytes(range(8))
+    _, intervals, qualifiers = bus.event({2: [classic(0x0A0, data)]})
+    assert qualifiers == [INTERVAL_CHANGED] * N
+    due = bus.next_s
+    early = 0.5 * due
+    assert not bus.step_to(early)
+    tx, intervals, qualifiers = bus.event(tick=True)
+    assert tx == {k: () for k in NODES}                       # not at its end of frame yet
+    assert qualifiers == [INTERVAL_CHANGED] * N               # announced again ...
+    assert intervals == [pytest.approx(due - early, abs=1e-12)] * N   # ... for the rest of it
+    assert bus.next_s == pytest.approx(due, abs=1e-12)
+    tx, _, _ = bus.tick()
+    assert list(tx[2]) == [ls.Confirm(0x0A0)] and list(tx[1]) == list(tx[3]) == [classic(0x0A0, data)]
+    assert bus.int32("frames_delivered") == 1
+    bus.close()

@@ -93,6 +93,9 @@ def _fmi3_main(args) -> int:
     """The FMI 3.0 system: the ECUs' frames through the LS-BUS bus FMU, bus.log as the FMI
     2.0 bus FMU writes it."""
     from fmu_setm.fmi.master3 import simulate_fmi3_system
+    if not (args.ssp / "CAN.fmu").is_file() and not (args.ssp / "ECU_1.fmu").is_file():
+        raise InputError(str(args.ssp), "a folder, but not the fmi3 folder of `fmu-setm export --fmi 3` "
+                                        "(no ECU_1.fmu, no CAN.fmu in it): give DIR/<scenario>.ssp or DIR/fmi3")
     if args.order is not None:
         raise InputError("--order", "the FMI 3.0 system has one order (the LS-BUS event order of "
                                     "fmi.master3); leave --order out, or give the .ssp")

@@ -12,8 +12,8 @@ arbitration, exact stuffed frame length by can_bus.timing, delivery at end of fr
                       CanFdTransmit for each frame of another node.
                       After UpdateDiscreteStates, fmi3GetIntervalDecimal(NodeK.Tx_Clock) is the
                       time from t to the next end of frame (fmi3IntervalChanged once per new
-                      announcement, then fmi3IntervalUnchanged; fmi3IntervalNotYetKnown with
-                      nothing pending).
+                      announcement, and again for a clock that ticked before it, then
+                      fmi3IntervalUnchanged; fmi3IntervalNotYetKnown with nothing pending).
     DoStep(t, h):     only time moves; eventHandlingNeeded when an announced delivery falls
                       in (t, t + h].
 """
@@ -192,6 +192,10 @@ class BusFmi3(Fmi3Slave):
         if nxt != self._announced_s:
             self._announced_s = nxt
             self._changed = set(range(self.N_NODES)) if nxt is not None else set()
+        elif nxt is not None:
+            # a Tx clock that ticked in this event used its interval up, even one set before
+            # the frame was due (nothing delivered yet): its next interval is a new one
+            self._changed |= {i for i, vr in enumerate(self.tx_clock_vr) if self.values[vr]}
         return super().update_discrete_states()
 
     def enter_step_mode(self):
