@@ -180,10 +180,10 @@ def test_figure_progress_is_reported_after_each_figure(tmp_path, fmu_dir):
 
 
 def test_the_summary_is_known_before_the_figures_and_written_after_them(tmp_path, fmu_dir):
-    """api.run hands the summary to on_summary before any figure is drawn (the command
-    line prints its table there, not after seconds of drawing) and writes summary.json
-    only after the last figure, with their list: a summary.json on disk means a whole
-    result."""
+    """api.run hands the summary to on_summary while the figures are being drawn (the
+    command line prints its table there, not after seconds of drawing; the figures'
+    progress is reported only after it) and writes summary.json only after the last
+    figure, with their list: a summary.json on disk means a whole result."""
     seen = {}
 
     def on_summary(s):
@@ -195,7 +195,9 @@ def test_the_summary_is_known_before_the_figures_and_written_after_them(tmp_path
         seen.setdefault("first_figure_after_summary", "vehicles" in seen)
 
     s = api.run(_short("paper", 0.3), tmp_path, fmu_dir=fmu_dir, on_summary=on_summary, figures_progress=progress)
-    assert seen["figures_on_disk"] == [] and seen["summary_on_disk"] is False and seen["vehicles"] == 4
+    # drawn by other processes meanwhile: some may be on disk already, never summary.json
+    assert set(seen["figures_on_disk"]) <= set(FIGURES)
+    assert seen["summary_on_disk"] is False and seen["vehicles"] == 4
     assert seen["first_figure_after_summary"] is True
     assert len(s["figures"]) == len(FIGURES) and (tmp_path / "summary.json").exists()
 

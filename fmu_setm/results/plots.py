@@ -266,9 +266,10 @@ class FigureJob:
             except BrokenProcessPool:
                 raise RuntimeError("a process drawing the figures died (killed, or out of memory); "
                                    "the figures are incomplete: run again, or with --no-figures") from None
-            written.update(names)
-            if progress is not None:
-                progress(len(written), len(FIGURES))
+            for name in names:   # progress counts figures, as write_figures' does
+                written.add(name)
+                if progress is not None:
+                    progress(len(written), len(FIGURES))
         self.close()
         return [name for name in FIGURES if name in written]
 
