@@ -125,22 +125,25 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec,
                           progress=progress, realtime=realtime, log_epoch_s=epoch_s)
     job = None
-    if figures:
-        # matplotlib only when there is something to draw; the figures are drawn by
-        # other processes while this one summarises (None: one core, drawn after it)
-        from .results.plots import start_figures, write_figures
-        job = start_figures(result, out)
     try:
         summary = summarize(result)
         summary["realtime_speed"] = realtime
         summary["trace"] = {"file": "trace.csv", "every_s": every * sc.step_s,
                             "rows": write_trace(result, out / "trace.csv", every)}
+        if figures:
+            # the figures are drawn by other processes while the summary is shown (None:
+            # one core, drawn after it, in this one). Started after the summary is made,
+            # and matplotlib imported in the workers only: the table comes as soon as
+            # without figures
+            from .results.figure_job import start_figures
+            job = start_figures(result, out)
         summary["figures_in_background"] = job.workers if job is not None else 0
         if on_summary is not None:
             on_summary(summary)
         if job is not None:
             summary["figures"] = job.wait(progress=figures_progress)
         elif figures:
+            from .results.plots import write_figures
             summary["figures"] = write_figures(result, out, progress=figures_progress)
         else:
             summary["figures"] = []

@@ -36,7 +36,7 @@ PLANTS = [f"AV{i}" for i in range(1, N + 1)]
 
 
 def _both(out, scenario, stop_s):
-    res = export(scenario, out / "exp", fmi=3)
+    res = export(scenario, out / "exp", fmi=3, cross_check=False)
     log2, log3 = out / "fmi2.log", out / "fmi3.log"
     r2 = simulate_system(res.ssp, stop_time_s=stop_s, parameters={"CAN.log_path": str(log2)})
     r3 = simulate_fmi3_system(out / "exp" / "fmi3", stop_s, log_path=log3)

@@ -1,4 +1,4 @@
-"""The figures drawn in the background (plots.start_figures): the same files as drawn in
+"""The figures drawn in the background (results.figure_job.start_figures): the same files as drawn in
 this process, a figure that fails raises in wait(), a drawing process that dies is an
 error and not a hang, and `fmu-setm run` says where the figures are drawn."""
 
@@ -12,7 +12,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from test_plots import synthetic_record  # noqa: E402
 
 from fmu_setm.results import plots  # noqa: E402
-from fmu_setm.results.plots import FIGURES, start_figures, write_figures  # noqa: E402
+from fmu_setm.results.figure_job import FIGURE_NAMES, start_figures  # noqa: E402
+from fmu_setm.results.plots import FIGURES, write_figures  # noqa: E402
 
 pytestmark = pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(),
                                 reason="background figures need fork")
@@ -38,6 +39,13 @@ def test_background_figures_are_the_files_drawn_in_process(record, tmp_path):
     assert [d for d, _ in seen] == sorted(d for d, _ in seen)
     for name in FIGURES:
         assert (background / name).read_bytes() == (serial / name).read_bytes(), name
+
+
+def test_the_job_knows_every_figure_and_drawing_job_of_plots():
+    # figure_job imports no matplotlib, so it keeps its own list of them
+    assert FIGURE_NAMES == tuple(FIGURES)
+    from fmu_setm.results.figure_job import COST_ORDER
+    assert sorted(COST_ORDER) == sorted(plots._DRAWERS)
 
 
 def test_one_core_draws_in_this_process(record, tmp_path):

@@ -15,12 +15,6 @@ ECU's RBF weights).
 
 from __future__ import annotations
 
-import ctypes
-import multiprocessing
-import os
-import signal
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -219,7 +213,8 @@ def _event_times(r: RunResult, times: dict, i: int) -> np.ndarray:
 
 def write_figures(r: RunResult, out_dir: Path, progress=None) -> list[str]:
     """Every figure of FIGURES into out_dir, in this process; returns the names written,
-    in that order. progress(done, total), if given, is called after each figure."""
+    in that order. progress(done, total), if given, is called after each figure.
+    (results.figure_job draws them in worker processes instead.)"""
     out_dir = Path(out_dir)
     ctx = _context(r)
     written = []
@@ -235,70 +230,6 @@ def write_figures(r: RunResult, out_dir: Path, progress=None) -> list[str]:
     return written
 
 
-class FigureJob:
-    """The figures drawn by worker processes while the caller goes on (the summary, the
-    table): `start_figures` begins, `wait()` returns what write_figures would, `close()`
-    stops what has not started. A figure that fails raises in wait(), with its error."""
-
-    def __init__(self, r: RunResult, out_dir: Path, workers: int):
-        global _FORKED_CONTEXT, _PARENT_PID
-        self.workers = workers
-        self.out_dir = Path(out_dir)
-        # the workers are forked: they find the record here, none of it is pickled
-        _FORKED_CONTEXT = _context(r)
-        _PARENT_PID = os.getpid()
-        self._pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"),
-                                         initializer=_worker_signals)
-        try:
-            # the slowest first, so the two ends of the queue finish together
-            self._futures = [self._pool.submit(_draw_in_worker, which, self.out_dir) for which in _COST_ORDER]
-        except BaseException:
-            self.close()
-            raise
-        finally:
-            _FORKED_CONTEXT = None
-
-    def wait(self, progress=None) -> list[str]:
-        written = set()
-        for future in as_completed(self._futures):
-            try:
-                names = future.result()
-            except BrokenProcessPool:
-                raise RuntimeError("a process drawing the figures died (killed, or out of memory); "
-                                   "the figures are incomplete: run again, or with --no-figures") from None
-            for name in names:   # progress counts figures, as write_figures' does
-                written.add(name)
-                if progress is not None:
-                    progress(len(written), len(FIGURES))
-        self.close()
-        return [name for name in FIGURES if name in written]
-
-    def close(self) -> None:
-        """Stop the workers: at once if figures are still being drawn (an error, Ctrl-C),
-        so no process goes on writing into the folder, or waits for work, after this one."""
-        unfinished = any(not f.done() for f in self._futures)
-        # (Python 3.11's executor has no public way to stop a task under way)
-        workers = list(getattr(self._pool, "_processes", {}).values()) if unfinished else []
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        for process in workers:
-            process.terminate()
-        for process in workers:
-            process.join(5.0)
-
-
-def start_figures(r: RunResult, out_dir: Path, workers: int | None = None) -> FigureJob | None:
-    """The figures of write_figures, drawn by `workers` processes in the background
-    (default: one per usable core, at most one per figure group); None where that cannot
-    be (one core, no fork on this system, or a daemonic process): call write_figures then."""
-    if workers is None:
-        workers = min(len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1,
-                      len(_COST_ORDER))
-    if (workers < 2 or "fork" not in multiprocessing.get_all_start_methods()
-            or multiprocessing.current_process().daemon):   # (a daemon, e.g. a pool's worker, may not fork)
-        return None
-    return FigureJob(r, out_dir, workers)
-
-
 def _context(r: RunResult) -> SimpleNamespace:
     n = len(r.scenario.vehicles)
     return SimpleNamespace(r=r, styles=curve_styles(n), times=frame_times(r),
@@ -309,38 +240,6 @@ def _context(r: RunResult) -> SimpleNamespace:
 def _save(fig, path: Path) -> None:
     fig.savefig(path, dpi=DPI, pil_kwargs={"compress_level": PNG_COMPRESSION})
     plt.close(fig)
-
-
-_FORKED_CONTEXT = None
-_PARENT_PID = None   # the process that forks the workers, set before it does
-_PR_SET_PDEATHSIG = 1
-
-
-def _worker_signals() -> None:
-    # a worker dies of Ctrl-C like any program; the parent's handler (fmu_setm.signals)
-    # would only note it, and the worker would draw on
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_DFL)
-    # and of its parent's end, however it ends (SIGKILL included): an orphan would wait
-    # for work for ever, holding the parent's stdout open (Linux: PR_SET_PDEATHSIG)
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != _PARENT_PID:   # the parent ended before the call above
-        os._exit(1)
-
-
-def _draw_in_worker(which: str, out_dir: Path) -> list[str]:
-    names = []
-
-    def save(fig, name):
-        _save(fig, out_dir / name)
-        names.append(name)
-
-    _DRAWERS[which](_FORKED_CONTEXT, save)
-    return names
 
 
 def _fig1_tracking(r, styles, height, save):
@@ -757,5 +656,3 @@ _DRAWERS = {
     "fig6": lambda c, save: _fig6_margins(c.r, c.styles, c.height, save),
 }
 _DRAW_ORDER = ("fig1", "fig1c", "fig2", "fig3", "fig4", "fig5", "fig6")
-# slowest first, as measured on the paper scenario (fig. 4 about a third of the time)
-_COST_ORDER = ("fig4", "fig6", "fig1", "fig3", "fig2", "fig5", "fig1c")
