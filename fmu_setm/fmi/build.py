@@ -44,6 +44,28 @@ KEY_RESOURCE = "fmu_setm_keys.json"
 # the mode of that copy in the build folder, and so in the FMU's zip (can_bus.keys)
 KEY_RESOURCE_MODE = 0o600
 
+
+def with_bundled_keys(sc, key_path) -> tuple[object, str | None]:
+    """(sc, problem): sc with [security].key_file at key_path, the copy of the scenario's
+    key file an FMU carries (KEY_RESOURCE), so the keys never depend on the importer's
+    working directory; a problem line when the scenario names a key file and key_path is
+    no file. A scenario without a key file (keys derived from its seed, or no SecOC) is as
+    it is."""
+    import dataclasses
+    sec = sc.security
+    if sec.mode != "secoc" or not str(sec.key_file):
+        return sc, None
+    key_path = Path(key_path)
+    if not key_path.is_file():
+        return sc, (f"scenario: security.key_file: the FMU carries no key file in its resources "
+                    f"({KEY_RESOURCE}); export the scenario again with its key file in place")
+    try:
+        # a master's unzip (zipfile, fmpy) drops the mode the FMU's zip records for it
+        os.chmod(key_path, KEY_RESOURCE_MODE)
+    except OSError:
+        pass   # a read-only extraction: its folder's own permissions are what protects it
+    return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(key_path))), None
+
 _MODELS_DIR = Path(models.__file__).resolve().parent
 _SCRIPTS_DIR = Path(__file__).resolve().parent / "fmus"
 _SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "fmi2_status_shim.c"

@@ -114,23 +114,15 @@ def _scenario(ecu_fmu: Path):
 def _keyed_scenario(sc, ecu_fmu: Path, tmp: Path):
     """The scenario with its SecOC key file as the ECU FMUs carry it (the gateway checks
     the actuator frames with the same keys); the scenario itself otherwise."""
-    import dataclasses
-    import os
-
-    from .lsbus_fmu import KEY_RESOURCE
-    sec = sc.security
-    if sec.mode != "secoc" or not str(sec.key_file):
-        return sc
-    with zipfile.ZipFile(ecu_fmu) as z:
-        try:
-            key = z.read(f"resources/{KEY_RESOURCE}")
-        except KeyError:
-            raise InputError(str(ecu_fmu), f"the scenario uses SecOC with a key file, the FMU carries no "
-                                           f"resources/{KEY_RESOURCE}: export again") from None
+    from .build import KEY_RESOURCE, with_bundled_keys
     path = tmp / "gateway_keys"
-    path.write_bytes(key)
-    os.chmod(path, 0o600)
-    return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(path)))
+    with zipfile.ZipFile(ecu_fmu) as z:
+        if f"resources/{KEY_RESOURCE}" in z.namelist():
+            path.write_bytes(z.read(f"resources/{KEY_RESOURCE}"))
+    keyed, problem = with_bundled_keys(sc, path)
+    if problem:
+        raise InputError(str(ecu_fmu), problem)
+    return keyed
 
 
 def _frames(buffers: list[bytes], t_s: float) -> list[tuple[float, int, bytes, object]]:

@@ -4,8 +4,6 @@ with the copy of its SecOC key file that export put there."""
 
 from __future__ import annotations
 
-import dataclasses
-import os
 from pathlib import Path
 
 from pythonfmu.default_experiment import DefaultExperiment
@@ -13,7 +11,7 @@ from pythonfmu.default_experiment import DefaultExperiment
 from models.fmi_slave import GuardedSlave
 
 from ..scenario import parse_scenario
-from .build import KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE
+from .build import KEY_RESOURCE, SCENARIO_RESOURCE, with_bundled_keys
 
 
 class ScenarioSlave(GuardedSlave):
@@ -27,20 +25,5 @@ class ScenarioSlave(GuardedSlave):
         return sc
 
     def _with_bundled_keys(self, sc):
-        """(sc, problem): sc with [security].key_file at the copy in this FMU's resources
-        (KEY_RESOURCE), so the keys never depend on the master's working directory; a
-        problem line when the scenario names a key file the FMU does not carry. A
-        scenario without a key file (keys derived from its seed, or no SecOC) is as it is."""
-        sec = sc.security
-        if sec.mode != "secoc" or not str(sec.key_file):
-            return sc, None
-        bundled = Path(self.resources) / KEY_RESOURCE
-        if not bundled.is_file():
-            return sc, (f"scenario: security.key_file: the FMU carries no key file in its resources "
-                        f"({KEY_RESOURCE}); export the scenario again with its key file in place")
-        try:
-            # a master's unzip (zipfile, fmpy) drops the mode the FMU's zip records for it
-            os.chmod(bundled, KEY_RESOURCE_MODE)
-        except OSError:
-            pass   # a read-only extraction: its folder's own permissions are what protects it
-        return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(bundled))), None
+        """(sc, problem): build.with_bundled_keys with this FMU's resources' key file."""
+        return with_bundled_keys(sc, Path(self.resources) / KEY_RESOURCE)

@@ -4,8 +4,8 @@ with no controller and no bus, measured in the same process, the same run."""
 from __future__ import annotations
 
 import cProfile
-import math
 import dataclasses
+import math
 import pstats
 import tempfile
 import time

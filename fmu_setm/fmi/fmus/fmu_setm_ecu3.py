@@ -39,16 +39,15 @@ read at instantiation from the resources, as the FMI 2.0 ECU reads it.
 
 from __future__ import annotations
 
-import dataclasses
-import os
 from pathlib import Path
 
 from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from can_bus.interfaces.lsbus import LsBusCanBus
 from fmu_setm.fmi.fmi3_slave import EVENT, Fmi3Error, Fmi3Slave, Variable
-from fmu_setm.fmi.lsbus_fmu import (BUS_NOTIFICATIONS, KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE,
-                                    TERMINAL, member_name, terminal_variables)
+from fmu_setm.fmi.build import with_bundled_keys
+from fmu_setm.fmi.lsbus_fmu import (BUS_NOTIFICATIONS, KEY_RESOURCE, SCENARIO_RESOURCE, TERMINAL, member_name,
+                                    terminal_variables)
 from fmu_setm.fmi.system import RX_ALARM_COUNT, rx_alarm_names, rx_alarm_slot_values, rx_alarm_slots
 
 # the 32-bit integer outputs wrap as the FMI 2.0 ECU's do
@@ -177,18 +176,10 @@ class EcuFmi3(Fmi3Slave):
         self.values[self.vr[name]] = value
 
     def _keyed_scenario(self, sc):
-        sec = sc.security
-        if sec.mode != "secoc" or not str(sec.key_file):
-            return sc
-        bundled = Path(self.resource_dir) / KEY_RESOURCE
-        if not bundled.is_file():
-            raise Fmi3Error(f"scenario: security.key_file: the FMU carries no key file in its resources "
-                            f"({KEY_RESOURCE})")
-        try:
-            os.chmod(bundled, KEY_RESOURCE_MODE)
-        except OSError:
-            pass
-        return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(bundled)))
+        sc, problem = with_bundled_keys(sc, Path(self.resource_dir) / KEY_RESOURCE)
+        if problem:
+            raise Fmi3Error(problem)
+        return sc
 
     # ---- hooks -------------------------------------------------------------------------
 
