@@ -49,9 +49,8 @@ def test_unknown_mode_is_refused():
 
 @pytest.mark.parametrize("mode", ["switched", "mixed"])
 def test_the_trigger_decides_as_the_rule_functions_at_and_around_every_threshold(mode):
-    """Trigger.fires is the rule written out (it runs every vehicle-step): the same
-    decision as switched_fires / mixed_fires, on and next to both thresholds and on both
-    sides of eps."""
+    """Trigger.fires, the rule chosen once per instance: the same decision as
+    switched_fires / mixed_fires, on and next to both thresholds and on both sides of eps."""
     import random
     mu = 0.005
     t = Trigger(TriggerConfig(mode=mode, delta1=D1, delta2=D2, eps=EPS, mu=mu))

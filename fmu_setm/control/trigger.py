@@ -68,13 +68,10 @@ class Trigger:
         self.mode = cfg.mode
         c = cfg
         # the rule is chosen once: fires() runs every step of every vehicle
-        # (switched_fires and mixed_fires written out, eps^2 and mu^2 taken once: the
-        # same numbers, without two calls per vehicle-step; tests/test_trigger.py)
-        d1, d2, eps2, mu2 = c.delta1, c.delta2, c.eps * c.eps, c.mu * c.mu
         if c.mode == "switched":
-            self.fires = lambda e2, z2, since: e2 >= (d1 if z2 >= eps2 else d2) * z2
+            self.fires = lambda e2, z2, since: switched_fires(e2, z2, c.delta1, c.delta2, c.eps)
         elif c.mode == "mixed":
-            self.fires = lambda e2, z2, since: e2 >= (d1 if z2 >= eps2 else d2) * z2 + mu2
+            self.fires = lambda e2, z2, since: mixed_fires(e2, z2, c.delta1, c.delta2, c.eps, c.mu)
         elif c.mode == "fixed":
             self.fires = lambda e2, z2, since: fixed_fires(e2, z2, c.fixed_delta)
         else:

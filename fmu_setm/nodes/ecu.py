@@ -263,8 +263,7 @@ class Ecu:
             # the rule, or a bound being approached: the relative rule alone may hold a
             # command while z2 barely changes on the way to a bound
             fire = (self.trigger.fires(e2, z2n2, since)
-                    # (approach_fires is False outside every bound's zone, headroom >= 1)
-                    or (err.headroom < 1.0 and approach_fires(err.headroom, self._headroom_best)))
+                    or approach_fires(err.headroom, self._headroom_best))
         self.last_trigger = (e2, z2n2)
         if err.headroom > self._headroom_best:
             self._headroom_best = err.headroom
