@@ -135,6 +135,43 @@ def acceleration_window(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg:
     return out
 
 
+def window_may_bind(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg: float, f_hat,
+                    cfg: SafetyConfig) -> bool:
+    """False when acceleration_window cannot narrow any acceleration the actuator can
+    give (every bound far, for that actuator): the gateway's filter runs every step, and
+    most steps of a run are far from every bound. Conservative: True whenever unsure."""
+    lam = cfg.speed_rate_per_s
+    m = bounds.margin_mps
+    reach = []
+    for axis, (lo, hi) in enumerate((bounds.vx_mps, bounds.vy_mps)):
+        a_max = max(capability_mps2(limits, mass_kg, axis, 1.0), capability_mps2(limits, mass_kg, axis, -1.0)) \
+            + abs(f_hat[axis])
+        if lam * ((hi - m) - v[axis]) < a_max or lam * (v[axis] - (lo + m)) < a_max:
+            return True
+        reach.append(a_max)
+    a_any = math.hypot(reach[0], reach[1])   # |n.a| for any direction n
+    # the share along n is taken on n's larger component, at least 1/sqrt(2) of it
+    a_share = cfg.braking_share * math.sqrt(0.5) * min(
+        capability_mps2(limits, mass_kg, 0, 1.0), capability_mps2(limits, mass_kg, 0, -1.0),
+        capability_mps2(limits, mass_kg, 1, 1.0))
+    dlo, dhi = bounds.spacing_m
+    ls, sm = cfg.spacing_rate_per_s, cfg.spacing_margin_m
+    for q, w in zip(neigh_p, neigh_v):
+        rx, ry = p[0] - q[0], p[1] - q[1]
+        d = math.hypot(rx, ry)
+        if d == 0.0:
+            return True
+        closing = -(rx * (v[0] - w[0]) + ry * (v[1] - w[1])) / d
+        for c, gap in ((closing, d - (dlo + sm)), (-closing, (dhi - sm) - d)):
+            if gap <= 0.0:
+                return True
+            # _needed's demand, with the smallest share the window could use along any n
+            c_max = math.sqrt(2.0 * a_share * gap)
+            if c > c_max or ls * (c - c_max) > -a_any:
+                return True
+    return False
+
+
 def actuator_window(limits: Limits, mass_kg: float, f_hat) -> list[tuple[float, float]]:
     """[(lo, hi)] per axis: the accelerations [m/s^2] the actuator can give, with the
     drift the network estimates."""

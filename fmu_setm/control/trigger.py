@@ -1,7 +1,18 @@
 """Event-triggering rules. Each answers one question per step: fire now?
 
-e = z2(t_k) - z2(t) is the measurement error since the last event t_k; norms are over
-both axes, so one event updates the whole (longitudinal, lateral) command.
+The paper's rules (switched, and the fixed and mixed variants kept for comparison) watch
+e = z2(t_k) - z2(t), the measurement error since the last event t_k, against |z2|; norms
+are over both axes, so one event updates the whole (longitudinal, lateral) command.
+
+The dynamic rule (DynamicRule, docs/method.md "Communication that pays") watches what a
+held command costs the vehicle instead: per axis the change since t_k of the
+acceleration the law would command, K2 z2 / Gamma_v(v) plus the reference's
+acceleration [m/s^2], against a relative share of that acceleration plus an absolute
+tolerance, with Girard's internal variable eta (IEEE TAC 60(7), 2015, in its Euler
+form for the sampled loop) that lets the error borrow from the slack it left before.
+In acceleration units both axes weigh what they do to the vehicle: the lateral speed
+map is 3.7 times steeper than the longitudinal one at cruise, and on z2 it made the
+lateral gusts fire 73 % of the events.
 """
 
 from __future__ import annotations
@@ -9,18 +20,32 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-MODES = ("switched", "mixed", "fixed", "periodic")
+MODES = ("dynamic", "switched", "mixed", "fixed", "periodic")
+# the rules that watch z2 as the paper does (the approach floor, approach_fires, is theirs)
+PAPER_MODES = ("switched", "mixed", "fixed")
+# how an ECU's state frames go out (nodes.ecu.Ecu states=, [trigger] states)
+STATE_POLICIES = ("on-drift", "with-events")
 
 
 @dataclass(frozen=True)
 class TriggerConfig:
-    mode: str = "switched"   # switched (the paper), mixed, fixed, periodic
+    mode: str = "dynamic"    # dynamic (this package's), switched (the paper), mixed, fixed, periodic
     delta1: float = 0.01     # threshold while |z2| >= eps (transient)
     delta2: float = 0.5      # threshold while |z2| < eps (near steady state)
     eps: float = 0.05        # switching level on |z2| (z2 is dimensionless)
     mu: float = 0.005        # absolute term of the mixed rule (dimensionless, like z2)
     fixed_delta: float = 0.01  # the one threshold of the fixed rule
     period_s: float = 0.001  # period of the periodic rule
+    # the dynamic rule (DynamicRule): absolute tolerance on the held command's
+    # acceleration error [m/s^2], relative share of the commanded acceleration, eta's
+    # decay rate [1/s] and its weight theta
+    accel_tol_mps2: float = 0.15
+    dyn_sigma: float = 0.05
+    dyn_lambda_per_s: float = 1.0
+    dyn_theta: float = 1.0
+    # no event-triggered rule fires again within this time of its last event [s]; 0: no
+    # minimum (the paper's rule as published). The periodic rule has its period
+    min_inter_event_s: float = 0.02
 
 
 def switched_sigma(z2_norm2: float, delta1: float, delta2: float, eps: float) -> float:
@@ -58,8 +83,49 @@ def approach_fires(headroom: float, best_since_event: float, floor: float = 0.02
     return best_since_event > 0.0 or headroom <= best_since_event - 0.05
 
 
+def dynamic_slack(e_norm2: float, zeta_norm2: float, sigma: float, tol2: float) -> float:
+    """The static slack of the dynamic rule, sigma |zeta|^2 + tol^2 - |e|^2 [(m/s^2)^2]:
+    positive while the held command is within its tolerance."""
+    return sigma * zeta_norm2 + tol2 - e_norm2
+
+
+def dynamic_eta_next(eta: float, slack: float, lambda_per_s: float, step_s: float) -> float:
+    """eta after one step of eta' = -lambda eta + slack (Euler), never below 0."""
+    nxt = eta + step_s * (slack - lambda_per_s * eta)
+    return nxt if nxt > 0.0 else 0.0
+
+
+def dynamic_fires(eta: float, slack: float, theta: float) -> bool:
+    """Girard's rule: fire when eta + theta * slack < 0."""
+    return eta + theta * slack < 0.0
+
+
+class DynamicRule:
+    """The dynamic rule's state: eta, carried across events (Girard: it is not reset)."""
+
+    __slots__ = ("sigma", "tol2", "lam", "theta", "eta")
+
+    def __init__(self, cfg: TriggerConfig):
+        self.sigma = cfg.dyn_sigma
+        self.tol2 = cfg.accel_tol_mps2 * cfg.accel_tol_mps2
+        self.lam = cfg.dyn_lambda_per_s
+        self.theta = cfg.dyn_theta
+        self.eta = 0.0
+
+    def step(self, e_norm2: float, zeta_norm2: float, step_s: float, allowed: bool) -> tuple[bool, float]:
+        """One step: (fire now, the |e|^2 at which it would fire now). allowed: the
+        minimum inter-event time has passed (else it never fires, eta still moves)."""
+        slack = dynamic_slack(e_norm2, zeta_norm2, self.sigma, self.tol2)
+        fire = allowed and dynamic_fires(self.eta, slack, self.theta)
+        # the error at which eta + theta slack = 0: what fig4 draws as the threshold
+        threshold2 = self.sigma * zeta_norm2 + self.tol2 + self.eta / self.theta
+        self.eta = dynamic_eta_next(self.eta, slack, self.lam, step_s)
+        return fire, threshold2
+
+
 class Trigger:
-    """Holds the configuration and the time of the last event; stateless otherwise."""
+    """Holds the configuration and the time of the last event; stateless otherwise (the
+    dynamic rule's eta lives in DynamicRule)."""
 
     def __init__(self, cfg: TriggerConfig):
         if cfg.mode not in MODES:
@@ -68,7 +134,11 @@ class Trigger:
         self.mode = cfg.mode
         c = cfg
         # the rule is chosen once: fires() runs every step of every vehicle
-        if c.mode == "switched":
+        self.dynamic = DynamicRule(c) if c.mode == "dynamic" else None
+        if c.mode == "dynamic":
+            # the dynamic rule decides in DynamicRule.step (it needs eta); never here
+            self.fires = lambda e2, z2, since: False
+        elif c.mode == "switched":
             self.fires = lambda e2, z2, since: switched_fires(e2, z2, c.delta1, c.delta2, c.eps)
         elif c.mode == "mixed":
             self.fires = lambda e2, z2, since: mixed_fires(e2, z2, c.delta1, c.delta2, c.eps, c.mu)
@@ -88,7 +158,9 @@ class Trigger:
         import numpy as np
         c = self.cfg
         z = np.asarray(z2_norm2, dtype=float)
-        if c.mode in ("switched", "mixed"):
+        if c.mode == "dynamic":
+            out = np.full_like(z, c.dyn_sigma)
+        elif c.mode in ("switched", "mixed"):
             out = np.where(z >= c.eps * c.eps, c.delta1, c.delta2)
         elif c.mode == "fixed":
             out = np.full_like(z, c.fixed_delta)
@@ -97,6 +169,10 @@ class Trigger:
         return out if out.ndim else float(out)
 
     def threshold2(self, z2_norm2):
-        """|e|^2 at which the rule fires now (NaN for the periodic rule)."""
+        """|e|^2 at which the rule fires now (NaN for the periodic rule). For the dynamic
+        rule the ECU records that threshold itself (DynamicRule.step) in place of
+        |z2|^2, so it comes back as it is."""
+        if self.cfg.mode == "dynamic":
+            return z2_norm2
         floor = self.cfg.mu ** 2 if self.cfg.mode == "mixed" else 0.0
         return self.sigma(z2_norm2) * z2_norm2 + floor

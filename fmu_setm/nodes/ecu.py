@@ -36,11 +36,14 @@ from can_bus.protection import Protection, make_protection
 from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 
 from ..control.law import Errors, VehicleLaw
-from ..control.trigger import Trigger, approach_fires
+from ..control.trigger import PAPER_MODES, STATE_POLICIES, Trigger, approach_fires
 from ..scenario import (build_law, initial_position, initial_velocity, neighbours_of, reference_profile,
                         trigger_config)
 
 
+# a received correction larger than this many drift thresholds is taken at once, not
+# faded in: the prediction was wrong, not drifting
+BLEND_LIMIT_DRIFTS = 4.0
 # degraded mode: the time constant of the tracked acceleration of a sensed neighbour [s]
 TRACK_TAU_S = 0.05
 # degraded mode: how far the held command's acceleration may lie outside the safety
@@ -50,16 +53,25 @@ DEGRADED_TOLERANCE_MPS2 = 0.2
 
 @dataclass
 class NeighbourEstimate:
-    """The last state frame of a neighbour: (t_s, x_m, y_m, vx_mps, vy_mps)."""
+    """The last state frame of a neighbour: (t_s, x_m, y_m, vx_mps, vy_mps), predicted
+    at constant velocity. blend: (dx_m, dy_m, tau_s) the correction this frame made to
+    the previous prediction, faded out linearly over tau_s from t_s (a frame moves the
+    estimate continuously, so it does not by itself make the receiver fire)."""
     t_s: float
     x_m: float
     y_m: float
     vx_mps: float
     vy_mps: float
+    blend: tuple[float, float, float] | None = None
 
     def position_at(self, t_s: float) -> tuple[float, float]:
         h = t_s - self.t_s
-        return self.x_m + self.vx_mps * h, self.y_m + self.vy_mps * h
+        x, y = self.x_m + self.vx_mps * h, self.y_m + self.vy_mps * h
+        b = self.blend
+        if b is not None and h < b[2]:
+            w = 1.0 - h / b[2] if h > 0.0 else 1.0
+            return x + w * b[0], y + w * b[1]
+        return x, y
 
 
 def initial_estimates(sc, i: int) -> dict[int, NeighbourEstimate]:
@@ -96,6 +108,9 @@ class EcuStats:
     degraded_steps: int = 0         # steps with a silent or distrusted neighbour
     sensed_steps: int = 0           # of those, steps with a neighbour taken from own sensors
     degraded_events: int = 0        # events fired because the held command left the safety window
+    drift_states: int = 0           # state frames sent because neighbours' prediction drifted
+    heartbeats: int = 0             # state frames sent because none went out for max_silence_s
+    deferred: int = 0               # steps at which a rule fired within min_inter_event_s (held)
 
 
 def apply_distrust_mask(ecu, mask: int, previous: int, t_s: float) -> int:
@@ -119,10 +134,16 @@ class Ecu:
     def __init__(self, vehicle: int, law: VehicleLaw, trigger: Trigger, bus: can.BusABC,
                  initial_neighbours: dict[int, NeighbourEstimate], codec: FrameCodec,
                  reference, state_timeout_s: float = 1.0, max_silence_s: float = 0.0,
-                 bus_time_is_simulation: bool = True, protection: Protection | None = None):
+                 bus_time_is_simulation: bool = True, protection: Protection | None = None,
+                 states: str = "with-events", state_drift_m: float = 0.015, estimate_blend_s: float = 0.0):
         """vehicle: 1-based number (frame ids); initial_neighbours: what each neighbour's
         ECU knows at t = 0 (the formation's start-up exchange), keyed by 1-based number;
-        protection: how frames are protected (can_bus.protection; default e2e)."""
+        protection: how frames are protected (can_bus.protection; default e2e).
+        states: "with-events" (a state frame with every command, the paper's reading) or
+        "on-drift" (a state frame when the constant-velocity prediction the neighbours
+        make of this vehicle is state_drift_m off, plus the heartbeat);
+        estimate_blend_s: a received state frame's correction of a neighbour's
+        prediction is faded in over this time (0: at once)."""
         self.vehicle = vehicle
         self.law = law
         self.trigger = trigger
@@ -141,6 +162,24 @@ class Ecu:
         # sampled when this ECU reads it.
         self.bus_time_is_simulation = bus_time_is_simulation
         self.max_silence_s = max_silence_s
+        if states not in STATE_POLICIES:
+            raise ValueError(f"trigger.states: unknown policy {states!r}; use one of {', '.join(STATE_POLICIES)}")
+        self.states_on_drift = states == "on-drift"
+        self.state_drift_m = state_drift_m
+        self.estimate_blend_s = estimate_blend_s
+        # what the neighbours predict of this vehicle: its last state frame as they
+        # decode it, (t_s, x_m, y_m, vx_mps, vy_mps)
+        self._told: tuple[float, float, float, float, float] | None = None
+        self.min_inter_event_s = trigger.cfg.min_inter_event_s if trigger.mode != "periodic" else 0.0
+        self._rule = trigger.dynamic
+        k2 = law.gains.k2_per_s
+        b = law.bounds
+        # the dynamic rule's accelerations: the reference's plus K2 z2 / Gamma_v(v), per
+        # axis (the feedback part of the law's command, control.law.VehicleLaw.law_accel)
+        self._zeta_consts = (k2, b.vx_mps, b.vy_mps)
+        self._zeta_event = (0.0, 0.0)
+        self._last_t_s: float | None = None
+        self._paper_floor = trigger.mode in PAPER_MODES
         self._state_ids = {state_frame_id(j): j for j in self.neighbour_ids}
         self._act_id = actuator_frame_id(vehicle)
         self._state_id = state_frame_id(vehicle)
@@ -177,10 +216,12 @@ class Ecu:
         from .security import protection_of
         i = vehicle - 1
         codec = codec or FrameCodec()
+        t = sc.trigger
         return cls(vehicle, build_law(sc, i), Trigger(trigger_config(sc)), bus, initial_estimates(sc, i),
                    codec, reference if reference is not None else reference_profile(sc), sc.bus.state_timeout_s,
-                   sc.trigger.max_silence_s, bus_time_is_simulation=bus_time_is_simulation,
-                   protection=protection if protection is not None else protection_of(sc, codec))
+                   t.max_silence_s, bus_time_is_simulation=bus_time_is_simulation,
+                   protection=protection if protection is not None else protection_of(sc, codec),
+                   states=t.states, state_drift_m=t.state_drift_m, estimate_blend_s=t.estimate_blend_s)
 
     def receive(self, t_s: float, own_x_m: float) -> None:
         """Drain the bus of frames already delivered; keep neighbours' state frames."""
@@ -197,8 +238,16 @@ class Ecu:
                 continue  # refused; or from a neighbour whose frames may be forged
             v = dec.values
             t_frame = msg.timestamp if self.bus_time_is_simulation else t_s
-            self.estimates[j] = NeighbourEstimate(t_frame, unwrap_x(v["x_wrapped_m"], own_x_m),
-                                                  v["y_m"], v["vx_mps"], v["vy_mps"])
+            new = NeighbourEstimate(t_frame, unwrap_x(v["x_wrapped_m"], own_x_m), v["y_m"], v["vx_mps"], v["vy_mps"])
+            tau = self.estimate_blend_s
+            if tau > 0.0 and j not in self._silent:
+                # fade the correction in: the old prediction at the frame's time, less the new
+                ox, oy = self.estimates[j].position_at(t_frame)
+                dx, dy = ox - new.x_m, oy - new.y_m
+                # a correction larger than a few drift thresholds is no drift: take it at once
+                if dx * dx + dy * dy <= (BLEND_LIMIT_DRIFTS * self.state_drift_m) ** 2:
+                    new.blend = (dx, dy, tau)
+            self.estimates[j] = new
             if j in self._silent:
                 self._silent.discard(j)
                 self._update_degraded(j)
@@ -253,18 +302,41 @@ class Ecu:
             law.adapt(v, z2, self._adapt_period_s)
             self._next_adapt_s += self._adapt_period_s
         since = t_s - self.t_event_s
-        z2n2 = z2[0] * z2[0] + z2[1] * z2[1]
-        if self.z2_event is None:
-            fire = True
-            e2 = 0.0
+        h = 0.0 if self._last_t_s is None else t_s - self._last_t_s
+        self._last_t_s = t_s
+        allowed = since >= self.min_inter_event_s - 1e-9
+        rule = self._rule
+        if rule is not None:
+            # the dynamic rule on the commanded acceleration [m/s^2] per axis
+            k2, (xlo, xhi), (ylo, yhi) = self._zeta_consts
+            zeta = (ref_a - k2 * z2[0] / law._gain_v(vx_mps, xlo, xhi), -k2 * z2[1] / law._gain_v(vy_mps, ylo, yhi))
+            zn2 = zeta[0] * zeta[0] + zeta[1] * zeta[1]
+            if self.z2_event is None:
+                fire, e2, thr2 = True, 0.0, rule.tol2
+            else:
+                ex, ey = self._zeta_event[0] - zeta[0], self._zeta_event[1] - zeta[1]
+                e2 = ex * ex + ey * ey
+                fire, thr2 = rule.step(e2, zn2, h, True)
+                if fire and not allowed:
+                    fire = False
+                    self.stats.deferred += 1
+            self.last_trigger = (e2, thr2)
         else:
-            ex, ey = self.z2_event[0] - z2[0], self.z2_event[1] - z2[1]
-            e2 = ex * ex + ey * ey
-            # the rule, or a bound being approached: the relative rule alone may hold a
-            # command while z2 barely changes on the way to a bound
-            fire = (self.trigger.fires(e2, z2n2, since)
-                    or approach_fires(err.headroom, self._headroom_best))
-        self.last_trigger = (e2, z2n2)
+            z2n2 = z2[0] * z2[0] + z2[1] * z2[1]
+            if self.z2_event is None:
+                fire = True
+                e2 = 0.0
+            else:
+                ex, ey = self.z2_event[0] - z2[0], self.z2_event[1] - z2[1]
+                e2 = ex * ex + ey * ey
+                # the rule, or (the paper's rules) a bound being approached: the relative
+                # rule alone may hold a command while z2 barely changes on the way to a bound
+                fire = (self.trigger.fires(e2, z2n2, since)
+                        or (self._paper_floor and approach_fires(err.headroom, self._headroom_best)))
+                if fire and not allowed:
+                    fire = False
+                    self.stats.deferred += 1
+            self.last_trigger = (e2, z2n2)
         if err.headroom > self._headroom_best:
             self._headroom_best = err.headroom
         if t_s >= self._next_silence_check_s:
@@ -280,9 +352,7 @@ class Ecu:
                 if fire:
                     self.stats.degraded_events += 1
         if not fire:
-            if self.max_silence_s and t_s - self._state_sent_s >= self.max_silence_s:
-                # the heartbeat: neighbours must tell a calm vehicle from a dead one
-                self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
+            self._maybe_send_state(t_s, x_m, y_m, vx_mps, vy_mps)
             return False
         neigh_v = [(est[j].vx_mps, est[j].vy_mps) for j in self.neighbour_ids]
         if safe is None:
@@ -295,8 +365,13 @@ class Ecu:
         if not (math.isfinite(fx) and math.isfinite(fy)):
             raise FloatingPointError(f"vehicle {self.vehicle}: non-finite command at t={t_s:.3f} s")
         self._send(self._act_id, lambda c: self.codec.encode_actuator(self.vehicle, fx, fy, c), t_s)
-        self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
+        if self.states_on_drift:
+            self._maybe_send_state(t_s, x_m, y_m, vx_mps, vy_mps)
+        else:
+            self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
         self._held = (fx, fy)
+        if rule is not None:
+            self._zeta_event = zeta
         self.z2_event = z2
         self.t_event_s = t_s
         self._headroom_best = err.headroom
@@ -380,10 +455,41 @@ class Ecu:
         import numpy as np
         return np.sqrt(e2), np.sqrt(self.trigger.threshold2(z2n2)), self.trigger.sigma(z2n2)
 
+    def _maybe_send_state(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> None:
+        """A state frame when the neighbours' prediction of this vehicle has drifted
+        (states = "on-drift"), or as the heartbeat: neighbours must tell a calm vehicle
+        from a dead one."""
+        if self.states_on_drift:
+            told = self._told
+            if told is None:
+                # the start-up exchange: the neighbours start from this vehicle's state at t = 0
+                self._told = (t_s, x_m, y_m, vx_mps, vy_mps)
+                told = self._told
+            h = t_s - told[0]
+            dx = x_m - (told[1] + told[3] * h)
+            dy = y_m - (told[2] + told[4] * h)
+            if dx * dx + dy * dy >= self.state_drift_m * self.state_drift_m \
+                    and t_s - self._state_sent_s >= self.min_inter_event_s - 1e-9:
+                self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
+                self.stats.drift_states += 1
+                return
+        if self.max_silence_s and t_s - self._state_sent_s >= self.max_silence_s:
+            self._send_state(t_s, x_m, y_m, vx_mps, vy_mps)
+            self.stats.heartbeats += 1
+
     def _send_state(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> None:
-        self._send(self._state_id, lambda c: self.codec.encode_state(self.vehicle, x_m, y_m, vx_mps, vy_mps, c), t_s)
+        payload = []
+
+        def encode(c):
+            payload.append(self.codec.encode_state(self.vehicle, x_m, y_m, vx_mps, vy_mps, c))
+            return payload[0]
+        self._send(self._state_id, encode, t_s)
         self._state_sent_s = t_s
         self.stats.state_broadcasts += 1
+        if self.states_on_drift:
+            # the neighbours predict from what the frame carries, quantised as they decode it
+            v = self.codec.decode(self._state_id, payload[0]).values
+            self._told = (t_s, unwrap_x(v["x_wrapped_m"], x_m), v["y_m"], v["vx_mps"], v["vy_mps"])
 
     def announce(self, t_s: float, x_m: float, y_m: float, vx_mps: float, vy_mps: float) -> None:
         """A state broadcast outside any event: the start-up exchange of a split run."""

@@ -21,6 +21,16 @@ Two fault behaviours are decided here, once:
   (a gateway with no sensors, unit tests) the safe state is zero force; None as
   command_timeout_s disables it.
 
+The safety filter at the actuator (filter_held): every step, for every vehicle with a
+held command and not in its safe state, the held force is clipped into the safety
+filter's window (control.safety.acceleration_window) computed from the vehicle's own
+sensors: its position and speed, its neighbours' measured positions and speeds, and the
+drift it observes (measured acceleration less what the applied force gives). A held
+command therefore cannot carry a vehicle over a bound between two events, and the ECU
+need not fire to keep one: its events carry the formation law. Far from every bound
+(control.safety.window_may_bind) the held force passes untouched, so a run whose bounds
+never bind is what it was without the filter.
+
 An intrusion detector (nodes.ids) may distrust a vehicle's commands (distrust/trust):
 they are ignored meanwhile, so the actuator ends in its safe state rather than obey a
 forger.
@@ -35,8 +45,9 @@ from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from can_bus.protection import Protection, make_protection
 
-from ..control.safety import Limits, SafeStopConfig, SafetyConfig, safe_stop_accel, safe_stop_target_mps
-from .sensors import AX, AY, VX, VY, X, Y
+from ..control.safety import (Limits, SafeStopConfig, SafetyConfig, acceleration_window, safe_stop_accel,
+                              safe_stop_target_mps, window_may_bind)
+from .sensors import AX, AY, FX, FY, VX, VY, X, Y
 
 
 @dataclass(frozen=True)
@@ -110,6 +121,11 @@ class Gateway:
         self.trusts: list[tuple[float, int]] = []
         # (t_s, vehicle index) of every accepted command: what reached an actuator
         self.applied: list[tuple[float, int]] = []
+        # the last accepted force per vehicle [N], and what the filter puts at the plant
+        self.held: list[tuple[float, float] | None] = [None] * n_vehicles
+        self._out: list[tuple[float, float] | None] = [None] * n_vehicles
+        # steps at which the actuator's filter changed a held command, per vehicle
+        self.filtered_steps = [0] * n_vehicles
 
     @classmethod
     def from_scenario(cls, sc, apply: Callable[[int, float, float], None], *,
@@ -170,7 +186,9 @@ class Gateway:
             # checked all the same: the counter follows the stream for when it is trusted
             self.ignored_distrusted += 1
             return
-        self.apply(i, dec.values["force_x_n"], dec.values["force_y_n"])
+        force = (dec.values["force_x_n"], dec.values["force_y_n"])
+        self.held[i] = self._out[i] = force
+        self.apply(i, *force)
         self.last_command_s[i] = t_s
         self.applied.append((t_s, i))
         if self.safe[i]:
@@ -183,10 +201,13 @@ class Gateway:
 
     def check_timeouts(self, t_s: float) -> None:
         """Once per step: put the actuators whose ECU has been silent for longer than
-        command_timeout_s in the safe state, and give every actuator in it the safe
-        state's force for this step from its sensors."""
+        command_timeout_s in the safe state, give every actuator in it the safe state's
+        force for this step from its sensors, and every other one its held command
+        through the safety filter (filter_held)."""
         timeout = self.command_timeout_s
         if timeout is None:
+            if self.plans is not None:
+                self.filter_held(self.sense())
             return
         if t_s >= self._next_check_s:
             deadline = float("inf")
@@ -208,11 +229,43 @@ class Gateway:
                     deadline = min(deadline, last + timeout)
             # heard-from ECUs move their own deadline later only: the earliest one stands
             self._next_check_s = deadline
-        if self._n_safe and self.plans is not None:
-            self._hold_safe(t_s)
+        if self.plans is not None:
+            rows = self.sense()
+            if self._n_safe:
+                self._hold_safe(rows)
+            self.filter_held(rows)
 
-    def _hold_safe(self, t_s: float) -> None:
-        rows = self.sense()
+    def filter_held(self, rows) -> None:
+        """The safety filter at the actuator, for this step: every held command clipped
+        into the window its vehicle's own sensors give (rows: every vehicle's plant
+        outputs, models.plant.OUTPUT_NAMES order)."""
+        for i, held in enumerate(self.held):
+            if held is None or self.safe[i]:
+                continue
+            plan = self.plans[i]
+            o = rows[i]
+            m = plan.mass_kg
+            # the drift the actuator observes: its acceleration less what the applied force gives
+            f = (o[AX] - o[FX] / m, o[AY] - o[FY] / m)
+            p, v = (o[X], o[Y]), (o[VX], o[VY])
+            neigh = [rows[j] for j in plan.neighbours]
+            neigh_p = [(q[X], q[Y]) for q in neigh]
+            neigh_v = [(q[VX], q[VY]) for q in neigh]
+            out = held
+            if window_may_bind(p, v, neigh_p, neigh_v, plan.bounds, plan.limits, m, f, plan.safety):
+                a = (held[0] / m + f[0], held[1] / m + f[1])
+                (lo_x, hi_x), (lo_y, hi_y) = acceleration_window(p, v, neigh_p, neigh_v, plan.bounds, plan.limits, m,
+                                                                 f, plan.safety, list(a))
+                ax = min(max(a[0], lo_x), hi_x)
+                ay = min(max(a[1], lo_y), hi_y)
+                if ax != a[0] or ay != a[1]:
+                    out = (m * (ax - f[0]), m * (ay - f[1]))
+                    self.filtered_steps[i] += 1
+            if out != self._out[i]:
+                self._out[i] = out
+                self.apply(i, *out)
+
+    def _hold_safe(self, rows) -> None:
         for i, safe in enumerate(self.safe):
             if not safe:
                 continue
@@ -234,6 +287,7 @@ class Gateway:
         out = self.rx.stats()
         if self.drop:
             out["dropped_on_request"] = self.dropped_on_request
+
         if self.distrusts:
             out["ignored_distrusted"] = self.ignored_distrusted
         return out

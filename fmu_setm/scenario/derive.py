@@ -87,7 +87,9 @@ def build_laws(sc: Scenario) -> list[VehicleLaw]:
 def trigger_config(sc: Scenario) -> TriggerConfig:
     from ..control.trigger import TriggerConfig
     t = sc.trigger
-    return TriggerConfig(t.mode, t.delta1, t.delta2, t.eps, t.mu, t.fixed_delta, t.period_s)
+    return TriggerConfig(t.mode, t.delta1, t.delta2, t.eps, t.mu, t.fixed_delta, t.period_s,
+                         accel_tol_mps2=t.accel_tol_mps2, dyn_sigma=t.dyn_sigma, dyn_lambda_per_s=t.dyn_lambda_per_s,
+                         dyn_theta=t.dyn_theta, min_inter_event_s=t.min_inter_event_s)
 
 
 def plant_start_values(sc: Scenario, i: int) -> dict:

@@ -17,7 +17,7 @@ from models.plant import PlantParams
 
 from ..control.law import Bounds, Gains
 from ..control.rbf import RbfConfig
-from ..control.trigger import MODES, TriggerConfig
+from ..control.trigger import MODES, STATE_POLICIES, TriggerConfig
 from ..errors import InputError
 from .derive import initial_position, initial_velocity
 from .feasibility import check_feasible
@@ -282,6 +282,22 @@ class TriggerSection:
     mu: float = _TRIGGER.mu
     fixed_delta: float = _TRIGGER.fixed_delta
     period_s: float = _TRIGGER.period_s
+    # the dynamic rule (control.trigger.DynamicRule)
+    accel_tol_mps2: float = _TRIGGER.accel_tol_mps2
+    dyn_sigma: float = _TRIGGER.dyn_sigma
+    dyn_lambda_per_s: float = _TRIGGER.dyn_lambda_per_s
+    dyn_theta: float = _TRIGGER.dyn_theta
+    # no event-triggered rule fires again sooner than this after its event [s]; at least
+    # two steps (so never on consecutive steps), or 0: no minimum (the paper as published)
+    min_inter_event_s: float = _TRIGGER.min_inter_event_s
+    # state frames: "on-drift" (when the neighbours' constant-velocity prediction of the
+    # vehicle is state_drift_m off, plus the heartbeat) or "with-events" (one with every
+    # command, the paper's reading)
+    states: str = "on-drift"
+    state_drift_m: float = 0.015
+    # a received state's correction of the prediction is faded in over this time [s]
+    # (0: at once), so a neighbour's frame does not by itself make the receiver fire
+    estimate_blend_s: float = 0.2
     # heartbeat: a state broadcast at the latest after this long without one (0: never);
     # below [bus].state_timeout_s, so a calm neighbour is not taken for a dead one
     max_silence_s: float = 0.5
@@ -301,6 +317,16 @@ class TriggerSection:
         if not 0 < self.fixed_delta < 1:
             raise InputError("trigger.fixed_delta", "need 0 < fixed_delta < 1")
         _positive("trigger.period_s", self.period_s)
+        _positive("trigger.accel_tol_mps2", self.accel_tol_mps2)
+        _non_negative("trigger.dyn_sigma", self.dyn_sigma)
+        _positive("trigger.dyn_lambda_per_s", self.dyn_lambda_per_s)
+        _positive("trigger.dyn_theta", self.dyn_theta)
+        _non_negative("trigger.min_inter_event_s", self.min_inter_event_s, "0: no minimum")
+        if self.states not in STATE_POLICIES:
+            raise InputError("trigger.states", f"unknown policy {self.states!r}; use one of "
+                                               f"{', '.join(map(repr, STATE_POLICIES))}")
+        _positive("trigger.state_drift_m", self.state_drift_m)
+        _non_negative("trigger.estimate_blend_s", self.estimate_blend_s, "0: a frame is taken at once")
         _non_negative("trigger.max_silence_s", self.max_silence_s, "0 disables the heartbeat")
         _positive("trigger.baseline_period_s", self.baseline_period_s)
 
@@ -596,6 +622,17 @@ class Scenario:
         self.plant.validate()
         self.bus.validate()
         self.security.validate()
+        miet = self.trigger.min_inter_event_s
+        if 0 < miet < 2 * self.step_s - 1e-12:
+            raise InputError("trigger.min_inter_event_s", f"{miet:g} s is below two steps ({2 * self.step_s:g} s): "
+                             "an event could follow on the next step; give at least 2 x step_s, or 0 for none")
+        if self.trigger.mode == "periodic" and self.trigger.period_s < self.step_s - 1e-12:
+            raise InputError("trigger.period_s", f"{self.trigger.period_s:g} s is below the step "
+                             f"({self.step_s:g} s): the periodic rule fires at most once a step")
+        if self.trigger.estimate_blend_s >= self.bus.state_timeout_s:
+            raise InputError("trigger.estimate_blend_s", f"must be below bus.state_timeout_s "
+                             f"({self.bus.state_timeout_s:g} s): a correction faded in slower than a "
+                             "neighbour may stay silent is no estimate")
         if 0 < self.trigger.max_silence_s and self.trigger.max_silence_s >= self.bus.state_timeout_s:
             raise InputError("trigger.max_silence_s", f"the heartbeat ({self.trigger.max_silence_s:g} s) must be "
                              f"shorter than bus.state_timeout_s ({self.bus.state_timeout_s:g} s), or a calm "
