@@ -9,7 +9,8 @@ import pytest
 from fmu_setm.scenario import builtin_path, load_scenario, parse_scenario
 from fmu_setm.errors import SetmError
 
-PAPER = builtin_path("paper").read_text()
+# paper-dynamic: the paper's scenario with every [trigger] key of the dynamic rule written out
+PAPER = builtin_path("paper-dynamic").read_text()
 
 
 def edited(old: str, new: str, count: int = 1) -> str:
@@ -28,7 +29,21 @@ BAD = {
     "initial spacing outside": ("initial_deviation_m = [-2.5, 0.8]", "initial_deviation_m = [-8.0, 0.8]",
                                 "initial_deviation_m", "outside constraints.spacing_m"),
     "wrong type": ("duration_s = 50.0", 'duration_s = "long"', "duration_s", "must be a number"),
-    "unknown trigger mode": ('mode = "switched"', 'mode = "sometimes"', "trigger.mode", "unknown mode"),
+    "unknown trigger mode": ('mode = "dynamic"', 'mode = "sometimes"', "trigger.mode", "unknown mode"),
+    # the rules' parameters out of range (the dynamic rule, the state frames, the gains)
+    "negative gain": ("k2_per_s = 4.0", "k2_per_s = -4.0", "controller.k2_per_s", "must be > 0"),
+    "minimum inter-event time below two steps": ("min_inter_event_s = 0.02", "min_inter_event_s = 0.0015",
+                                                 "trigger.min_inter_event_s", "below two steps"),
+    "negative minimum inter-event time": ("min_inter_event_s = 0.02", "min_inter_event_s = -0.02",
+                                          "trigger.min_inter_event_s", "must be >= 0"),
+    "prediction threshold of 0": ("state_drift_m = 0.015", "state_drift_m = 0.0", "trigger.state_drift_m",
+                                  "must be > 0"),
+    "negative tolerance": ("accel_tol_mps2 = 0.15", "accel_tol_mps2 = -0.15", "trigger.accel_tol_mps2",
+                           "must be > 0"),
+    "theta of 0": ("dyn_theta = 1.0", "dyn_theta = 0.0", "trigger.dyn_theta", "must be > 0"),
+    "unknown state policy": ('states = "on-drift"', 'states = "sometimes"', "trigger.states", "unknown policy"),
+    "blend slower than the timeout": ("estimate_blend_s = 0.2", "estimate_blend_s = 2.0",
+                                      "trigger.estimate_blend_s", "below bus.state_timeout_s"),
     "reference crosses a speed bound": ("speeds_mps = [12.0, 12.0, 6.0]", "speeds_mps = [12.0, 12.0, 2.5]",
                                         "reference.speeds_mps[2]", "must lie inside constraints.vx_mps"),
     "heartbeat not below the timeout": ("period_s = 0.001", "period_s = 0.001\nmax_silence_s = 1.0",

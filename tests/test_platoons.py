@@ -1,6 +1,6 @@
 """Platoons up to 64 vehicles: the [formation] topologies, several pinned vehicles, the
-compact [layout], the DBC for 64 vehicles, the 64-vehicle export, and platoon64 settling
-within 20 s."""
+compact [layout], the DBC for 64 vehicles, the 64-vehicle export, platoon16 settling
+within 3 s and platoon64 within 20 s."""
 
 import dataclasses
 import subprocess
@@ -167,6 +167,25 @@ def test_bidirectional_with_vehicles_beside_is_platoon16s_graph():
     assert listens(sc)[2] == [1, 3, 5]
 
 
+def test_platoon16_is_two_laddered_lanes_with_every_vehicle_pinned_on_the_default_trigger():
+    from fmu_setm.scenario.model import TriggerSection
+    sc = load_scenario("platoon16")
+    assert len(sc.vehicles) == 16 and sorted({v.offset_m[1] for v in sc.vehicles}) == [0.0, 12.0]
+    f = sc.formation
+    assert (f.topology, f.lane_coupling, f.directed) == ("bidirectional", "beside", False)
+    assert f.pinned == list(range(1, 17))
+    # each lane of eight a chain, each vehicle linked to the one beside it
+    offsets = [tuple(v.offset_m) for v in sc.vehicles]
+    pairs = {tuple(sorted(e)) for e in f.edges}
+    lanes = lanes_of(offsets)
+    assert [len(lane) for lane in lanes] == [8, 8]
+    chains = {tuple(sorted(p)) for lane in lanes for p in zip(lane, lane[1:])}
+    beside = {tuple(sorted(p)) for p in zip(*lanes)}
+    assert pairs == chains | beside
+    # no [trigger]: the package's default rule and keys
+    assert sc.trigger == TriggerSection()
+
+
 def test_lanes_follow_the_offsets_of_explicit_vehicles():
     # three vehicles in a row given out of order, one beside: the front one is AV2
     offsets = [(12.0, 0.0), (24.0, 0.0), (0.0, 0.0), (24.0, 12.0)]
@@ -326,6 +345,22 @@ def test_a_64_vehicle_export_builds_wires_every_vehicle_and_runs_like_the_in_pro
     # start-up burst: 64 vehicles fire at once)
     assert {fid for _, fid, _ in frames} >= {actuator_frame_id(64), state_frame_id(1)}
     assert np.array_equal(gs["AV64.x_m"], ip.plant[:, 63, 0])
+
+
+@pytest.mark.slow
+def test_platoon16_settles_within_3_s_without_a_violation(tmp_path, fmu_dir):
+    """platoon16 whole (40 s, the deceleration too): with every vehicle pinned the
+    formation no longer waits for the ladder's slowest mode."""
+    from fmu_setm.results.summary import summarize
+    from fmu_setm.sim.run import run_scenario
+    sc = load_scenario("platoon16")
+    s = summarize(run_scenario(sc, tmp_path, fmu_dir=fmu_dir))
+    f = s["formation"]
+    assert f["settling_time_s"] is not None and f["settling_time_s"] < 3.0
+    assert f["max_error_after_settling_m"] < f["threshold_m"]
+    assert f["final_error_m"] < f["threshold_m"]
+    assert s["constraints"]["violations"] == 0
+    assert all(v["control_updates"] > 0 for v in s["vehicles"])
 
 
 @pytest.mark.slow

@@ -136,10 +136,13 @@ def acceleration_window(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg:
 
 
 def window_may_bind(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg: float, f_hat,
-                    cfg: SafetyConfig) -> bool:
+                    cfg: SafetyConfig, neigh_a=None) -> bool:
     """False when acceleration_window cannot narrow any acceleration the actuator can
     give (every bound far, for that actuator): the gateway's filter runs every step, and
-    most steps of a run are far from every bound. Conservative: True whenever unsure."""
+    most steps of a run are far from every bound. Conservative: True whenever unsure.
+    neigh_a: the neighbours' measured accelerations, as acceleration_window takes them
+    (their lanes-held form manages a gap with watched_decel_mps2, and a neighbour's own
+    acceleration on top)."""
     lam = cfg.speed_rate_per_s
     m = bounds.margin_mps
     reach = []
@@ -154,6 +157,11 @@ def window_may_bind(p, v, neigh_p, neigh_v, bounds, limits: Limits, mass_kg: flo
     a_share = cfg.braking_share * math.sqrt(0.5) * min(
         capability_mps2(limits, mass_kg, 0, 1.0), capability_mps2(limits, mass_kg, 0, -1.0),
         capability_mps2(limits, mass_kg, 1, 1.0))
+    if neigh_a is not None:
+        a_share = min(a_share, cfg.watched_decel_mps2)
+        a_share -= max((math.hypot(*a) for a in neigh_a if a is not None), default=0.0)
+        if a_share <= 0.0:
+            return True
     dlo, dhi = bounds.spacing_m
     ls, sm = cfg.spacing_rate_per_s, cfg.spacing_margin_m
     for q, w in zip(neigh_p, neigh_v):

@@ -29,7 +29,7 @@ STATE_POLICIES = ("on-drift", "with-events")
 
 @dataclass(frozen=True)
 class TriggerConfig:
-    mode: str = "dynamic"    # dynamic (this package's), switched (the paper), mixed, fixed, periodic
+    mode: str = "switched"   # switched (the paper), dynamic (this package's), mixed, fixed, periodic
     delta1: float = 0.01     # threshold while |z2| >= eps (transient)
     delta2: float = 0.5      # threshold while |z2| < eps (near steady state)
     eps: float = 0.05        # switching level on |z2| (z2 is dimensionless)
@@ -45,7 +45,7 @@ class TriggerConfig:
     dyn_theta: float = 1.0
     # no event-triggered rule fires again within this time of its last event [s]; 0: no
     # minimum (the paper's rule as published). The periodic rule has its period
-    min_inter_event_s: float = 0.02
+    min_inter_event_s: float = 0.0
 
 
 def switched_sigma(z2_norm2: float, delta1: float, delta2: float, eps: float) -> float:

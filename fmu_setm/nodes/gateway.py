@@ -78,12 +78,15 @@ class Gateway:
                  codec: FrameCodec | None = None, drop=(), command_timeout_s: float | None = None,
                  say: Callable[[str], None] | None = None, names=None,
                  sense: Callable[[], Sequence[Sequence[float]]] | None = None,
-                 plans: Sequence[SafeStopPlan] | None = None, protection: Protection | None = None):
+                 plans: Sequence[SafeStopPlan] | None = None, protection: Protection | None = None,
+                 filter_at_actuator: bool = False):
         """apply(i, force_x_n, force_y_n) sets vehicle i's (0-based) plant input; say
         receives one line per safe-state change; names: the vehicles' names. sense():
         the latest plant output rows of every vehicle (models.plant.OUTPUT_NAMES order,
         0-based), what each vehicle's own sensors measure of itself and its neighbours;
-        plans: per vehicle what its safe state needs (safe_stop_plans). Both or neither."""
+        plans: per vehicle what its safe state needs (safe_stop_plans). Both or neither.
+        filter_at_actuator: run the safety filter on every held command (filter_held),
+        where sense and plans are given."""
         if (sense is None) != (plans is None):
             raise ValueError("a safe state from sensors needs both sense and plans")
         # how frames are checked (can_bus.protection; default e2e)
@@ -121,6 +124,7 @@ class Gateway:
         self.trusts: list[tuple[float, int]] = []
         # (t_s, vehicle index) of every accepted command: what reached an actuator
         self.applied: list[tuple[float, int]] = []
+        self.filter_at_actuator = filter_at_actuator and self.plans is not None
         # the last accepted force per vehicle [N], and what the filter puts at the plant
         self.held: list[tuple[float, float] | None] = [None] * n_vehicles
         self._out: list[tuple[float, float] | None] = [None] * n_vehicles
@@ -142,7 +146,8 @@ class Gateway:
         return cls(len(sc.vehicles), apply, codec=codec, drop=drop, command_timeout_s=timeout, say=say,
                    names=[v.name for v in sc.vehicles], sense=sense,
                    plans=safe_stop_plans(sc) if sense is not None else None,
-                   protection=protection if protection is not None else protection_of(sc, codec))
+                   protection=protection if protection is not None else protection_of(sc, codec),
+                   filter_at_actuator=sc.constraints.at_actuator)
 
     def _dropped(self, frame_id: int, t_s: float) -> bool:
         if self.drop and any(fid == frame_id and lo <= t_s <= hi for fid, lo, hi in self.drop):
@@ -206,7 +211,7 @@ class Gateway:
         through the safety filter (filter_held)."""
         timeout = self.command_timeout_s
         if timeout is None:
-            if self.plans is not None:
+            if self.filter_at_actuator:
                 self.filter_held(self.sense())
             return
         if t_s >= self._next_check_s:
@@ -229,11 +234,12 @@ class Gateway:
                     deadline = min(deadline, last + timeout)
             # heard-from ECUs move their own deadline later only: the earliest one stands
             self._next_check_s = deadline
-        if self.plans is not None:
+        if self.plans is not None and (self._n_safe or self.filter_at_actuator):
             rows = self.sense()
             if self._n_safe:
                 self._hold_safe(rows)
-            self.filter_held(rows)
+            if self.filter_at_actuator:
+                self.filter_held(rows)
 
     def filter_held(self, rows) -> None:
         """The safety filter at the actuator, for this step: every held command clipped
@@ -251,11 +257,14 @@ class Gateway:
             neigh = [rows[j] for j in plan.neighbours]
             neigh_p = [(q[X], q[Y]) for q in neigh]
             neigh_v = [(q[VX], q[VY]) for q in neigh]
+            # the neighbours' accelerations as the sensors measure them: one ahead that
+            # brakes leaves less of the reserve (acceleration_window's neigh_a)
+            neigh_a = [(q[AX], q[AY]) for q in neigh]
             out = held
-            if window_may_bind(p, v, neigh_p, neigh_v, plan.bounds, plan.limits, m, f, plan.safety):
+            if window_may_bind(p, v, neigh_p, neigh_v, plan.bounds, plan.limits, m, f, plan.safety, neigh_a):
                 a = (held[0] / m + f[0], held[1] / m + f[1])
                 (lo_x, hi_x), (lo_y, hi_y) = acceleration_window(p, v, neigh_p, neigh_v, plan.bounds, plan.limits, m,
-                                                                 f, plan.safety, list(a))
+                                                                 f, plan.safety, list(a), neigh_a)
                 ax = min(max(a[0], lo_x), hi_x)
                 ay = min(max(a[1], lo_y), hi_y)
                 if ax != a[0] or ay != a[1]:

@@ -226,6 +226,9 @@ class ConstraintsConfig:
     vy_mps: list[float] = field(default_factory=lambda: list(_BOUNDS.vy_mps))
     spacing_m: list[float] = field(default_factory=lambda: list(_BOUNDS.spacing_m))
     margin_mps: float = _BOUNDS.margin_mps
+    # the safety filter also at the actuator, every step, from the vehicle's own sensors
+    # (nodes.gateway.Gateway.filter_held): a held command cannot cross a bound between events
+    at_actuator: bool = False
 
     def validate(self) -> None:
         _bounds("constraints.vx_mps", self.vx_mps)
@@ -293,11 +296,11 @@ class TriggerSection:
     # state frames: "on-drift" (when the neighbours' constant-velocity prediction of the
     # vehicle is state_drift_m off, plus the heartbeat) or "with-events" (one with every
     # command, the paper's reading)
-    states: str = "on-drift"
+    states: str = "with-events"
     state_drift_m: float = 0.015
     # a received state's correction of the prediction is faded in over this time [s]
     # (0: at once), so a neighbour's frame does not by itself make the receiver fire
-    estimate_blend_s: float = 0.2
+    estimate_blend_s: float = 0.0
     # heartbeat: a state broadcast at the latest after this long without one (0: never);
     # below [bus].state_timeout_s, so a calm neighbour is not taken for a dead one
     max_silence_s: float = 0.5
