@@ -169,6 +169,14 @@ class TriggerSettings(TypedDict):
     mu: float
     fixed_delta: float
     period_s: float
+    accel_tol_mps2: float         # the dynamic rule
+    dyn_sigma: float
+    dyn_lambda_per_s: float
+    dyn_theta: float
+    min_inter_event_s: float
+    states: str                   # "on-drift" | "with-events"
+    state_drift_m: float
+    estimate_blend_s: float
     max_silence_s: float
     baseline_period_s: float
 
