@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from can_bus.bus import open_bus
 from fmu_setm.scenario import load_scenario
 from fmu_setm.fmi.build import build_plant_fmu, ensure_plant_fmu
 
@@ -13,6 +14,16 @@ from fmu_setm.fmi.build import build_plant_fmu, ensure_plant_fmu
 # in the guest kernel costs half a minute of emulated CPU); rebuilt there if it is not
 # whole or was built from other sources
 PREBUILT_FMU_DIR = "FMU_SETM_TEST_FMU_DIR"
+
+
+@pytest.fixture
+def bus_pair():
+    """Two nodes on a fresh python-can virtual channel: (the one under test, a peer)."""
+    channel = f"test-{uuid.uuid4().hex[:8]}"
+    a, b = open_bus("virtual", channel), open_bus("virtual", channel)
+    yield a, b
+    a.shutdown()
+    b.shutdown()
 
 
 @pytest.fixture(scope="session")

@@ -5,12 +5,11 @@ paper-dynamic's rule and filter (under_the_dynamic_rule)."""
 
 import dataclasses
 import math
-import uuid
 
 import numpy as np
 import pytest
 
-from can_bus.bus import make_message, open_bus
+from can_bus.bus import make_message
 from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from can_bus.e2e import TxCounter
@@ -46,36 +45,30 @@ def test_a_calm_period_lets_the_dynamic_rule_wait_longer_than_the_static_one():
     rule = DynamicRule(cfg)
     h = 0.001
     for _ in range(2000):           # 2 s with no error: eta fills towards tol^2 / lambda
-        assert not rule.step(0.0, 0.0, h, True)[0]
+        assert not rule.step(0.0, 0.0, h)[0]
     assert rule.eta > 0.5 * cfg.accel_tol_mps2 ** 2
     fired_at = None
     for k in range(1, 5000):
         e = 0.2 * k * h             # the error grows at 0.2 m/s^2 per s
-        if rule.step(e * e, 0.0, h, True)[0]:
+        if rule.step(e * e, 0.0, h)[0]:
             fired_at = k * h
             break
     static_at = cfg.accel_tol_mps2 / 0.2
     assert fired_at is not None and fired_at > static_at * 1.1, (fired_at, static_at)
 
 
-def test_a_rule_held_back_by_the_minimum_inter_event_time_never_fires_inside_it():
+def test_the_dynamic_rule_decides_in_its_own_state_and_eta_moves_on_every_step():
+    """The ECU holds an event within the minimum inter-event time (the ECU test below);
+    the rule itself fires on a large error at once, and eta pays for it either way."""
     cfg = TriggerConfig(mode="dynamic", accel_tol_mps2=0.01)
     rule = DynamicRule(cfg)
-    assert not rule.step(1.0, 0.0, 0.001, False)[0]     # not allowed: holds however large
-    assert rule.step(1.0, 0.0, 0.001, True)[0]
+    rule.eta = 1e-4
+    assert rule.step(1.0, 0.0, 0.001)[0]
+    assert rule.eta == 0.0                                # drawn down by the error, floored at 0
     assert Trigger(cfg).fires(1.0, 1.0, 1.0) is False    # decided in DynamicRule, never here
 
 
 # ---- an ECU on a bus: state frames on drift, corrections faded in --------------------------
-
-@pytest.fixture
-def bus_pair():
-    channel = f"test-{uuid.uuid4().hex[:8]}"
-    a, b = open_bus("virtual", channel), open_bus("virtual", channel)
-    yield a, b
-    a.shutdown()
-    b.shutdown()
-
 
 def _drain(bus):
     out = []

@@ -109,3 +109,11 @@ def test_scenario_show_prints_the_builtin_toml():
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0
     assert parse_scenario(proc.stdout) == load_scenario("paper")
+
+
+def test_a_periodic_rule_faster_than_the_step_is_refused():
+    text = edited('mode = "dynamic"', 'mode = "periodic"').replace(
+        'period_s = 0.001    # only used by mode = "periodic"', "period_s = 0.0005")
+    with pytest.raises(SetmError) as exc:
+        parse_scenario(text, "paper.toml")
+    assert exc.value.key == "trigger.period_s" and "below the step" in str(exc.value)

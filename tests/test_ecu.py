@@ -1,10 +1,9 @@
 """The ECU on a real python-can bus: what it sends, what it accepts, what it drops."""
 
-import uuid
 
 import pytest
 
-from can_bus.bus import make_message, open_bus
+from can_bus.bus import make_message
 from can_bus.codec import FrameCodec
 from can_bus.e2e import E2EReceiver, TxCounter
 from can_bus.dbc import actuator_frame_id, state_frame_id
@@ -13,15 +12,6 @@ from fmu_setm.nodes.ecu import Ecu, NeighbourEstimate
 from fmu_setm.scenario import build_laws, trigger_config
 from fmu_setm.control.trigger import Trigger
 from models.reference import paper_profile
-
-
-@pytest.fixture
-def bus_pair():
-    channel = f"test-{uuid.uuid4().hex[:8]}"
-    a, b = open_bus("virtual", channel), open_bus("virtual", channel)
-    yield a, b
-    a.shutdown()
-    b.shutdown()
 
 
 def make_ecu(bus, vehicle=2):

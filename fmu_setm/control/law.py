@@ -174,10 +174,20 @@ class VehicleLaw:
         """Gamma_v at v, held at the edge of the map past it: finite for any v."""
         return cm.gain(cm.clamp_inside(v, lo, hi, cm.edge_width(lo, hi)), lo, hi)
 
-    def law_accel(self, err: Errors, v, neigh_v, v_ref, a_ref) -> list[float]:
-        """The backstepping acceleration per axis [m/s^2], (alpha' - K2 z2) / Gamma_v(v),
-        before the safety filter and the drift estimate: what the command carries of the
-        formation law (control.trigger's dynamic rule watches its change)."""
+    def feedback_accel(self, v, z2) -> tuple[float, float]:
+        """-K2 z2 / Gamma_v(v) per axis [m/s^2]: the feedback part of the acceleration a
+        command carries (command's (alpha' - K2 z2) / Gamma_v(v) without alpha'), what
+        the dynamic rule (control.trigger.DynamicRule) watches change."""
+        b, k2 = self.bounds, self.gains.k2_per_s
+        return (-k2 * z2[0] / self._gain_v(v[0], *b.vx_mps), -k2 * z2[1] / self._gain_v(v[1], *b.vy_mps))
+
+    # ---- at events only ----------------------------------------------------------------
+    def command(self, err: Errors, p, v, neigh_p, neigh_v, v_ref, a_ref, safe_p=None, safe_v=None,
+                safe_a=None) -> tuple[float, float]:
+        """Force command (N) at an event: the backstepping acceleration, through the
+        safety filter, less the drift the network estimates, times the mass. safe_p,
+        safe_v: the neighbours the safety filter may trust (default: all); safe_a: their
+        measured accelerations, each (ax, ay) or None (acceleration_window's neigh_a)."""
         g, b = self.gains, self.bounds
         # z1' from the latest data the vehicle has (gap 3): own velocity, neighbours'
         # velocities as last received, the reference's velocity
@@ -197,17 +207,6 @@ class VehicleLaw:
             dvs = a_ref[axis] if saturated else a_ref[axis] - g.k1_per_s * dz1
             dalpha = cm.gain(vs, lo, hi) * dvs
             accel.append((dalpha - g.k2_per_s * err.z2[axis]) / self._gain_v(v[axis], lo, hi))
-        return accel
-
-    # ---- at events only ----------------------------------------------------------------
-    def command(self, err: Errors, p, v, neigh_p, neigh_v, v_ref, a_ref, safe_p=None, safe_v=None,
-                safe_a=None) -> tuple[float, float]:
-        """Force command (N) at an event: the backstepping acceleration, through the
-        safety filter, less the drift the network estimates, times the mass. safe_p,
-        safe_v: the neighbours the safety filter may trust (default: all); safe_a: their
-        measured accelerations, each (ax, ay) or None (acceleration_window's neigh_a)."""
-        accel = self.law_accel(err, v, neigh_v, v_ref, a_ref)
-        b = self.bounds
         f_hat = self.net.output(self.net.features(v))
         self.last_f_hat = (float(f_hat[0]), float(f_hat[1]))
         if self.limits is not None:

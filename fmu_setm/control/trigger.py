@@ -112,11 +112,11 @@ class DynamicRule:
         self.theta = cfg.dyn_theta
         self.eta = 0.0
 
-    def step(self, e_norm2: float, zeta_norm2: float, step_s: float, allowed: bool) -> tuple[bool, float]:
-        """One step: (fire now, the |e|^2 at which it would fire now). allowed: the
-        minimum inter-event time has passed (else it never fires, eta still moves)."""
+    def step(self, e_norm2: float, zeta_norm2: float, step_s: float) -> tuple[bool, float]:
+        """One step: (fire now, the |e|^2 at which it would fire now). eta moves on
+        whether or not the event is then held (the ECU's minimum inter-event time)."""
         slack = dynamic_slack(e_norm2, zeta_norm2, self.sigma, self.tol2)
-        fire = allowed and dynamic_fires(self.eta, slack, self.theta)
+        fire = dynamic_fires(self.eta, slack, self.theta)
         # the error at which eta + theta slack = 0: what fig4 draws as the threshold
         threshold2 = self.sigma * zeta_norm2 + self.tol2 + self.eta / self.theta
         self.eta = dynamic_eta_next(self.eta, slack, self.lam, step_s)

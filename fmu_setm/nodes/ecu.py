@@ -172,11 +172,7 @@ class Ecu:
         self._told: tuple[float, float, float, float, float] | None = None
         self.min_inter_event_s = trigger.cfg.min_inter_event_s if trigger.mode != "periodic" else 0.0
         self._rule = trigger.dynamic
-        k2 = law.gains.k2_per_s
-        b = law.bounds
-        # the dynamic rule's accelerations: the reference's plus K2 z2 / Gamma_v(v), per
-        # axis (the feedback part of the law's command, control.law.VehicleLaw.law_accel)
-        self._zeta_consts = (k2, b.vx_mps, b.vy_mps)
+        # the dynamic rule's accelerations at the last event [m/s^2]
         self._zeta_event = (0.0, 0.0)
         self._last_t_s: float | None = None
         self._paper_floor = trigger.mode in PAPER_MODES
@@ -304,22 +300,18 @@ class Ecu:
         since = t_s - self.t_event_s
         h = 0.0 if self._last_t_s is None else t_s - self._last_t_s
         self._last_t_s = t_s
-        allowed = since >= self.min_inter_event_s - 1e-9
         rule = self._rule
         if rule is not None:
-            # the dynamic rule on the commanded acceleration [m/s^2] per axis
-            k2, (xlo, xhi), (ylo, yhi) = self._zeta_consts
-            zeta = (ref_a - k2 * z2[0] / law._gain_v(vx_mps, xlo, xhi), -k2 * z2[1] / law._gain_v(vy_mps, ylo, yhi))
-            zn2 = zeta[0] * zeta[0] + zeta[1] * zeta[1]
+            # the dynamic rule on the commanded acceleration [m/s^2] per axis: the
+            # reference's and the law's feedback
+            fx, fy = law.feedback_accel(v, z2)
+            zeta = (ref_a + fx, fy)
             if self.z2_event is None:
                 fire, e2, thr2 = True, 0.0, rule.tol2
             else:
                 ex, ey = self._zeta_event[0] - zeta[0], self._zeta_event[1] - zeta[1]
                 e2 = ex * ex + ey * ey
-                fire, thr2 = rule.step(e2, zn2, h, True)
-                if fire and not allowed:
-                    fire = False
-                    self.stats.deferred += 1
+                fire, thr2 = rule.step(e2, zeta[0] * zeta[0] + zeta[1] * zeta[1], h)
             self.last_trigger = (e2, thr2)
         else:
             z2n2 = z2[0] * z2[0] + z2[1] * z2[1]
@@ -333,10 +325,11 @@ class Ecu:
                 # rule alone may hold a command while z2 barely changes on the way to a bound
                 fire = (self.trigger.fires(e2, z2n2, since)
                         or (self._paper_floor and approach_fires(err.headroom, self._headroom_best)))
-                if fire and not allowed:
-                    fire = False
-                    self.stats.deferred += 1
             self.last_trigger = (e2, z2n2)
+        if fire and self.z2_event is not None and since < self.min_inter_event_s - 1e-9:
+            # within the minimum inter-event time: held (the dynamic rule's eta moved on)
+            fire = False
+            self.stats.deferred += 1
         if err.headroom > self._headroom_best:
             self._headroom_best = err.headroom
         if t_s >= self._next_silence_check_s:

@@ -296,7 +296,6 @@ class Gateway:
         out = self.rx.stats()
         if self.drop:
             out["dropped_on_request"] = self.dropped_on_request
-
         if self.distrusts:
             out["ignored_distrusted"] = self.ignored_distrusted
         return out
