@@ -22,7 +22,7 @@ from .results.compare import Comparison, comparison, headline
 from .results.security import SECURITY_MODES, security_row
 from .results.summary import summarize
 from .results.trace import write_trace
-from .scenario import Scenario, load_scenario
+from .scenario import Scenario, load_scenario, with_trigger_mode
 from .sim.buses import bus_settings, parse_bus
 from .sim.run import run_scenario
 
@@ -227,13 +227,30 @@ def _jsonable(obj):
 
 # ---- compare --------------------------------------------------------------------------
 
+# rule -> the [trigger] it runs: mode, plus "use": fixed_delta taken from that key, and
+# "period_from": period_s taken from that key (periodic-baseline: the periodic rule at the
+# scenario's baseline_period_s, the cheapest periodic controller that runs on its bus)
 COMPARE_MODES = {
     "periodic": dict(mode="periodic"),
+    "periodic-baseline": dict(mode="periodic", period_from="baseline_period_s"),
     "fixed-delta1": dict(mode="fixed", use="delta1"),
     "fixed-delta2": dict(mode="fixed", use="delta2"),
     "switched": dict(mode="switched"),
     "mixed": dict(mode="mixed"),
+    "dynamic": dict(mode="dynamic"),
 }
+
+
+def compare_variant(sc: Scenario, rule: str) -> Scenario:
+    """The scenario under one rule of COMPARE_MODES."""
+    spec = dict(COMPARE_MODES[rule])
+    use = spec.pop("use", None)
+    if use:
+        spec["fixed_delta"] = getattr(sc.trigger, use)
+    period_from = spec.pop("period_from", None)
+    if period_from:
+        spec["period_s"] = getattr(sc.trigger, period_from)
+    return with_trigger_mode(sc, spec.pop("mode"), **spec)
 
 
 def compare(scenario="paper", out_dir=None, *, modes=None, fmu_dir=None, progress_factory=None,
@@ -250,11 +267,7 @@ def compare(scenario="paper", out_dir=None, *, modes=None, fmu_dir=None, progres
     fmu_dir = Path(fmu_dir) if fmu_dir else out / "fmus"
     rows = {}
     for m in names:
-        spec = dict(COMPARE_MODES[m])
-        use = spec.pop("use", None)
-        if use:
-            spec["fixed_delta"] = getattr(sc.trigger, use)
-        variant = dataclasses.replace(sc, trigger=dataclasses.replace(sc.trigger, **spec))
+        variant = compare_variant(sc, m)
         progress = progress_factory(m) if progress_factory else None
         s = run(variant, out / m, figures=False, fmu_dir=fmu_dir, progress=progress)
         rows[m] = headline(s)

@@ -88,11 +88,7 @@ class StressResult(TypedDict):
 
 def with_rule(sc: Scenario, rule: str) -> Scenario:
     """The scenario under one rule of api.COMPARE_MODES, as compare builds it."""
-    spec = dict(api.COMPARE_MODES[rule])
-    use = spec.pop("use", None)
-    if use:
-        spec["fixed_delta"] = getattr(sc.trigger, use)
-    return dataclasses.replace(sc, trigger=dataclasses.replace(sc.trigger, **spec))
+    return api.compare_variant(sc, rule)
 
 
 def is_builtin(name: str) -> bool:

@@ -89,6 +89,14 @@ def report(s: dict) -> str:
     motion_headers = ["vehicle", "settling s", "min spacing m", "vx margin lo/hi m/s",
                       "vy margin lo/hi m/s", "peak accel m/s2"]
     comm, motion = [], []
+    frames_headers = ["vehicle", "states", "heartbeats", "drift states", "kbit on wire"]
+    updates_headers = ["vehicle", "upd/s settled", "upd/s t>=3s", "back-to-back", "echo %", "chance %"]
+    frames, updates = [], []
+    for v in s["vehicles"]:
+        frames.append([v["name"], v["state_broadcasts"], v.get("heartbeats"), v.get("drift_states"),
+                       _kbit(v.get("bits_on_wire"))])
+        updates.append([v["name"], v.get("updates_per_s_after_settling"), v.get("updates_per_s_after_3s"),
+                        v.get("back_to_back"), _pct(v.get("echo_share")), _pct(v.get("echo_chance"))])
     for v in s["vehicles"]:
         comm.append([v["name"], v["control_updates"], v["frames_sent"], v["reduction_pct"]]
                     + ([v["reduction_vs_baseline_pct"]] if second else [])
@@ -107,9 +115,19 @@ def report(s: dict) -> str:
                  f"({s['periodic_updates']} updates); no slower periodic baseline recorded for this "
                  "scenario ([trigger] baseline_period_s; fmu-setm compare --find-baseline finds it)")
     f, c, b = s["formation"], s["constraints"], s["bus"]
+    silence = s["trigger"].get("max_silence_s")
+    counted = ("counted on the bus: states, the vehicle's state frames; heartbeats, those "
+               + (f"{fmt(silence, 3)} s or more after the one before" if silence else "sent after a silence (none: "
+                  "[trigger] max_silence_s = 0)")
+               + "; drift states, the others; kbit on wire, its commands and states with stuff bits and "
+               "interframe space; upd/s: control updates per second from the formation's settling on "
+               "(settled) and from 3 s on; back-to-back: commands one step apart; echo: the share of its "
+               "updates within 1 ms after a neighbour's state frame arrived, chance: the share of all "
+               "steps in such a window")
     notes = [
         f"formation: error < {f['threshold_m']} m from {fmt(f['settling_time_s'])} s on "
-        f"(max after that {fmt(f['max_error_after_settling_m'])} m), final {fmt(f['final_error_m'], 4)} m",
+        f"(max after that {fmt(f['max_error_after_settling_m'])} m, RMS "
+        f"{fmt(f.get('rms_error_after_settling_m'))} m), final {fmt(f['final_error_m'], 4)} m",
         f"constraints: {c['violations']} violations; spacing {fmt(c['min_spacing_m'])}..{fmt(c['max_spacing_m'])} m "
         f"in {c['spacing_bounds_m']}; speeds vx in {c['speed_bounds_mps']['vx']}, vy in {c['speed_bounds_mps']['vy']}",
         f"bus: {b['frames']} frames on {b['interface']}:{b['channel']} ({b['time_base']} time), "
@@ -120,7 +138,8 @@ def report(s: dict) -> str:
            if b["latency_s"] else "latency not modelled on this bus")]
     lines = [wrap(f"scenario {s['scenario']}: {s['duration_s']:g} s at {s['step_s'] * 1000:g} ms, "
                   f"trigger {s['trigger']['mode']}"), "", wrap(which), "",
-             render(comm_headers, comm), "", render(motion_headers, motion), ""] + [wrap(n) for n in notes]
+             render(comm_headers, comm), "", render(frames_headers, frames), "", render(updates_headers, updates),
+             "", wrap(counted), "", render(motion_headers, motion), ""] + [wrap(n) for n in notes]
     sec = s.get("security")
     if sec is not None and (sec["mode"] != "e2e" or sec["alarms"] or sec["faults"]["plan"] or sec["safe_states"]):
         # a run with a campaign, a protection other than the default, or something detected
@@ -130,6 +149,14 @@ def report(s: dict) -> str:
         lines += [wrap("fault " + line) for line in sec["faults"]["plan"]]
         lines += alarm_lines(sec["alarms"])
     return "\n".join(lines)
+
+
+def _kbit(bits) -> str | None:
+    return None if bits is None else f"{bits / 1000:.3f}"
+
+
+def _pct(share) -> str | None:
+    return None if share is None else f"{100 * share:.1f}"
 
 
 def _period(period_s: float) -> str:

@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 
 from fmu_setm import signals
-from fmu_setm.cli.argtypes import duration_s
+from fmu_setm.cli.argtypes import duration_s, workers
 from fmu_setm.cli.progress import WIDTH, _is_terminal
 from fmu_setm.cli.table import render, wrap
 from fmu_setm.errors import InputError
@@ -27,16 +27,6 @@ from fmu_setm.errors import InputError
 FLAGS = {"seeds": "--seeds", "zip": "--zip", "workers": "--workers", "scheduler": "--scheduler",
          "keep": "--keep", "out_dir": "--out", "set": "--set", "sweep": "sweep"}
 SHOWN_FAILURES = 5
-
-
-def _workers(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 (got {v})")
-    return v
 
 
 def add_parser(sub):
@@ -60,7 +50,7 @@ def add_parser(sub):
                                                                    "scenario's duration_s)")
     p.add_argument("--out", type=Path, metavar="DIR", help="sweep folder (default: sweeps/<scenario>); rerunning the same "
                                             "command into it resumes")
-    p.add_argument("--workers", type=_workers, metavar="N", help="worker processes of the local cluster "
+    p.add_argument("--workers", type=workers, metavar="N", help="worker processes of the local cluster "
                                                                  "(default: one per core)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask cluster, e.g. "
                                                           "tcp://scheduler.example:8786 (its workers need "
@@ -108,6 +98,24 @@ def _sweep(args) -> int:
             print(f"{p.point_id}  {p.label()}")
         print(f"\n{len(grid.points)} points; nothing run (--dry-run)")
         return 0
+    from fmu_setm.sweep import runner
+    res = on_dask(args, f"sweep {grid.name}", out, lambda **kw: runner.sweep(
+        grid, out, workers=args.workers, scheduler=args.scheduler, keep=args.keep,
+        retry_failed=args.retry_failed, **kw), kept="")
+    if isinstance(res, int):
+        return res
+    print(summary_text(grid, res, out))
+    failed = [r for r in res.rows if r.get("status") != "ok"
+              and r["point_id"] in {p.point_id for p in grid.points}]
+    return 1 if failed else 0
+
+
+def on_dask(args, what: str, out: Path, run, kept: str):
+    """The Dask side of `fmu-setm sweep` and `compare --pareto`: --workers against
+    --scheduler, Dask's log quiet unless --debug, the progress bar, the start line, and
+    Ctrl-C (the rows back kept). run(progress=, on_start=, quiet=) runs the grid and
+    returns its result; on_dask returns it, or the exit status of an interrupted run.
+    kept: what the interrupted line adds about the files still to come."""
     if args.workers is not None and args.scheduler:
         raise InputError("--workers", "sizes the local cluster; a cluster given by --scheduler has its own workers")
     quiet = not getattr(args, "debug", False)
@@ -124,12 +132,11 @@ def _sweep(args) -> int:
         where = args.scheduler or f"a local cluster of {res.workers} worker processes"
         todo = res.total - res.skipped
         # one line each on stderr, like every note and error of the CLI (a log greps them whole)
-        print(f"fmu-setm: sweep {grid.name}: {todo} runs to do ({res.skipped} of {res.total} done before) "
+        print(f"fmu-setm: {what}: {todo} runs to do ({res.skipped} of {res.total} done before) "
               f"on {where}" + (f"; dashboard {res.dashboard}" if res.dashboard else ""), file=sys.stderr)
 
     try:
-        res = runner.sweep(grid, out, workers=args.workers, scheduler=args.scheduler, keep=args.keep,
-                           retry_failed=args.retry_failed, progress=bar, on_start=on_start, quiet=quiet)
+        res = run(progress=bar, on_start=on_start, quiet=quiet)
     except runner.SweepInterrupted as stop:
         bar.close()
         signum = signals.pending() or signal.SIGINT
@@ -137,15 +144,12 @@ def _sweep(args) -> int:
         what = "interrupted" if signum == signal.SIGINT else "terminated"
         print(f"fmu-setm: {what}; {len(r.rows)} rows kept in {out}/runs.parquet and runs.csv "
               f"({r.ok + r.failed} finished now, {r.lost} in flight or waiting cancelled); rerun the "
-              "same command to resume", file=sys.stderr)
+              f"same command to resume{kept}", file=sys.stderr)
         # said here, with what was kept: the CLI's own interrupted line would be a second one
         signals.reset()
         return signals.exit_code(signum)
     bar.close()
-    print(summary_text(grid, res, out))
-    failed = [r for r in res.rows if r.get("status") != "ok"
-              and r["point_id"] in {p.point_id for p in grid.points}]
-    return 1 if failed else 0
+    return res
 
 
 def summary_text(grid, res, out: Path) -> str:

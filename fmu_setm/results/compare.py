@@ -29,6 +29,29 @@ class Headline(TypedDict):
     drops: int
     max_error_m: float            # the formation's largest error after settling
     rta: dict[str, RtaBound] | None
+    # the formation's RMS error after settling; None (null): never settled
+    rms_error_after_settling_m: float | None
+    # what a bus engineer counts (results.bus_metrics), from the vehicles of the summary:
+    # the total of all vehicles and the largest of any one (_max); the shares (echo_*)
+    # are the mean over the vehicles that have one, and the largest
+    frames_sent: int              # commands + states of every vehicle's own ECU
+    frames_sent_max: int
+    heartbeats: int
+    heartbeats_max: int
+    drift_states: int
+    drift_states_max: int
+    bits_on_wire: int             # of every vehicle's own frames (stuff bits, IFS)
+    bits_on_wire_max: int
+    updates_per_s_after_settling: float | None   # None: never settled
+    updates_per_s_after_settling_max: float | None
+    updates_per_s_after_3s: float | None         # None: a run of <= 3 s
+    updates_per_s_after_3s_max: float | None
+    back_to_back: int
+    back_to_back_max: int
+    echo_share: float | None      # mean over the vehicles; None: no vehicle fired
+    echo_share_max: float | None
+    echo_chance: float
+    echo_chance_max: float
 
 
 class Claim(TypedDict):
@@ -67,7 +90,34 @@ def headline(summary: Summary) -> Headline:
         "drops": bus["drops"],
         "max_error_m": formation["max_error_after_settling_m"],
         "rta": bus["rta"],
+        "rms_error_after_settling_m": formation.get("rms_error_after_settling_m"),
+        **vehicle_totals(vehicles),
     }
+
+
+# the per-vehicle counts a headline sums (a total and the largest of any vehicle)
+SUMMED = ("frames_sent", "heartbeats", "drift_states", "bits_on_wire", "updates_per_s_after_settling",
+          "updates_per_s_after_3s", "back_to_back")
+# the per-vehicle shares it averages (the mean over the vehicles that have one, and the largest)
+AVERAGED = ("echo_share", "echo_chance")
+
+
+def vehicle_totals(vehicles) -> dict:
+    """SUMMED: the total of every vehicle and the largest of any (None when some vehicle
+    has None: a rate after a settling that never came); AVERAGED: the mean and the
+    largest over the vehicles that have one (None when none has). A summary of an older
+    release, without a number: None."""
+    out = {}
+    for key in SUMMED:
+        vals = [v.get(key) for v in vehicles]
+        ok = bool(vals) and all(x is not None for x in vals)
+        out[key] = sum(vals) if ok else None
+        out[key + "_max"] = max(vals) if ok else None
+    for key in AVERAGED:
+        vals = [v[key] for v in vehicles if v.get(key) is not None]
+        out[key] = sum(vals) / len(vals) if vals else None
+        out[key + "_max"] = max(vals) if vals else None
+    return out
 
 
 def paper_claim(rows: Mapping[str, Headline]) -> Claim:

@@ -13,12 +13,12 @@ from can_bus.rta import Message as RtaMessage
 from can_bus.rta import analyse
 
 from can_bus.bus import SIMULATED_INTERFACES
-from can_bus.dbc import ecu_node
 from can_bus.interfaces.simbus import IFS_BITS
 from can_bus.timing import fd_frame_bits, frame_bits
 
 from ..faults import ATTACKER_NODE, FaultPlan
 from ..scenario import Scenario
+from .bus_metrics import own_frame_indices, vehicle_bus_metrics
 from .record import RunResult
 
 SETTLING_THRESHOLD_M = 0.5
@@ -58,6 +58,15 @@ class VehicleSummary(TypedDict):
     control_updates: int          # actuator frames on the bus
     state_broadcasts: int         # state frames on the bus
     frames_sent: int
+    # what a bus engineer counts of the frames (fmu_setm.results.bus_metrics says how)
+    heartbeats: int               # state frames >= max_silence_s after the previous one
+    drift_states: int             # the other state frames: state_broadcasts - heartbeats
+    bits_on_wire: int             # own frames' exact bits (stuff bits, IFS included)
+    updates_per_s_after_settling: float | None   # from the formation's settling on; None: never
+    updates_per_s_after_3s: float | None         # from t = 3 s on; None: a run of <= 3 s
+    back_to_back: int             # pairs of commands one step apart
+    echo_share: float | None      # events within 1 ms after a neighbour's state arrived; None: no event
+    echo_chance: float            # steps within 1 ms after a neighbour's state arrived
     reduction_pct: float          # fewer updates than the 1 kHz periodic baseline [%]
     # fewer updates than the periodic rule at [trigger] baseline_period_s, the cheapest
     # periodic controller that runs on this bus (fmu-setm compare --find-baseline) [%]
@@ -156,6 +165,8 @@ class FormationSummary(TypedDict):
     error_at_4s_m: float
     error_at_5s_m: float
     max_error_after_settling_m: float
+    # RMS of the same error over t >= settling_time_s; None (null): never settled
+    rms_error_after_settling_m: float | None
     final_error_m: float
     integrated_error_m_s: float
 
@@ -372,16 +383,7 @@ def own_frame_times(r: RunResult, senders: list[str] | None) -> dict[int, np.nda
     cannot tell)."""
     if senders is None:
         return frame_times(r)
-    owner = {}
-    for i in range(len(r.scenario.vehicles)):
-        owner[actuator_frame_id(i + 1)] = owner[state_frame_id(i + 1)] = ecu_node(i + 1)
-    present = set(senders)
-    by_id: dict[int, list[float]] = {}
-    for (t, fid, _), sender in zip(r.frames, senders):
-        own = owner.get(fid)
-        if own is not None and (sender == own or (own not in present and sender != ATTACKER_NODE)):
-            by_id.setdefault(fid, []).append(t)
-    return {k: np.array(v) for k, v in by_id.items()}
+    return {fid: np.array([r.frames[k][0] for k in ks]) for fid, ks in own_frame_indices(r, senders).items()}
 
 
 def _spread(values) -> Spread | None:
@@ -479,6 +481,10 @@ def summarize(r: RunResult) -> Summary:
     senders = _senders(r)
     # what each vehicle's own ECU sent: forged frames with its ids are not its updates
     own_times = own_frame_times(r, senders)
+    formation_err = err[:, [k for k in range(len(sc.vehicles)) if k != leader_index(sc)]].max(axis=1) \
+        if len(sc.vehicles) > 1 else err[:, 0]
+    ts = settling_time_s(r.t_s, formation_err)
+    counted = vehicle_bus_metrics(r, senders, ts)
     vehicles: list[VehicleSummary] = []
     for i, v in enumerate(sc.vehicles):
         act = own_times.get(actuator_frame_id(i + 1), np.array([]))
@@ -492,6 +498,7 @@ def summarize(r: RunResult) -> Summary:
             "control_updates": int(len(act)),
             "state_broadcasts": int(len(state)),
             "frames_sent": int(len(act) + len(state)),
+            **counted[i],
             "reduction_pct": round(100.0 * (1.0 - len(act) / n_periodic), 2),
             "reduction_vs_baseline_pct": round(100.0 * (1.0 - len(act) / n_baseline), 2),
             "settling_time_s": settling_time_s(r.t_s, err[:, i]),
@@ -511,10 +518,8 @@ def summarize(r: RunResult) -> Summary:
             "max_weight_norm": float(w_norm[:, i].max()) if w_norm is not None else None,
             "safety_filter_events": r.ecu_stats[i].safety_filter_events if r.ecu_stats else None,
         })
-    formation_err = err[:, [k for k in range(len(sc.vehicles)) if k != leader_index(sc)]].max(axis=1) \
-        if len(sc.vehicles) > 1 else err[:, 0]
-    ts = settling_time_s(r.t_s, formation_err)
     after = formation_err[r.t_s >= ts] if math.isfinite(ts) else formation_err[-1:]
+    rms_after = float(np.sqrt(np.mean(np.square(after)))) if math.isfinite(ts) and len(after) else None
     viol = violation_mask(r)
     at = lambda t: float(formation_err[min(int(round(t / sc.step_s)), len(formation_err) - 1)])
     cfg = r.bus_config
@@ -556,6 +561,7 @@ def summarize(r: RunResult) -> Summary:
             "error_at_4s_m": at(4.0),
             "error_at_5s_m": at(5.0),
             "max_error_after_settling_m": float(after.max()),
+            "rms_error_after_settling_m": rms_after,
             "final_error_m": float(formation_err[-1]),
             "integrated_error_m_s": float(np.trapezoid(formation_err, r.t_s)),
         },

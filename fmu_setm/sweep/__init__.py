@@ -9,6 +9,8 @@ runner  the sweep: LocalCluster (one single-threaded process per core) or a runn
         cluster by address; resume, failed rows, Ctrl-C
 report  per grid point over seeds: worst, median, best; heat maps or line plots (PNG)
 bench   throughput with 1 worker and with every core, per-task overhead
+pareto  `fmu-setm compare --pareto`: each trigger rule over its thresholds as one grid,
+        frames sent against the RMS error after settling (pareto.csv, pareto.png)
 
 Needs the optional extra `pip install "fmu-setm[sweep]"` (dask[distributed], pyarrow);
 grid and task import neither, so validating a sweep works without them.

@@ -36,6 +36,13 @@ NUMBERS = (
     ("peak_accel_mps2", "peak acceleration", "m/s^2"),
     ("load_pct_mean", "mean bus load", "%"),
     ("latency_p99_s", "frame latency p99", "s"),
+    ("rms_error_after_settling_m", "RMS error after settling", "m"),
+    ("frames_sent", "frames sent (commands + states), all vehicles", ""),
+    ("bits_on_wire", "bits on the wire, all vehicles", "bit"),
+    ("heartbeats", "heartbeat states, all vehicles", ""),
+    ("updates_per_s_after_settling", "control updates after settling, all vehicles", "1/s"),
+    ("back_to_back", "commands one step apart, all vehicles", ""),
+    ("echo_share", "events within 1 ms of a neighbour's state, mean", ""),
     ("wall_s", "wall time per run", "s"),
 )
 FIGURES = (("updates", "updates.png"), ("settling_time_s", "settling_time.png"), ("violations", "violations.png"))

@@ -23,7 +23,7 @@ import os
 from pathlib import Path
 
 from ..errors import InputError
-from .task import METRICS
+from .task import INT_METRICS, METRICS
 
 JOURNAL = "runs.jsonl"
 PARQUET = "runs.parquet"
@@ -36,7 +36,7 @@ FORMAT = 1
 HEAD = ("point_id",)
 TAIL = ("seed", "status", "error") + METRICS + ("updates_per_vehicle", "wall_s", "worker", "host", "pid",
                                                  "started_unix_s", "finished_unix_s")
-_INTS = {"seed", "updates", "updates_max", "updates_min", "frames", "violations", "drops", "bitrate_bps", "pid"}
+_INTS = {"seed", "pid", *INT_METRICS}
 _STRS = {"point_id", "status", "error", "worker", "host"}
 
 

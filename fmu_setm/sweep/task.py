@@ -31,7 +31,18 @@ from ..errors import SetmError
 METRICS = ("updates", "updates_max", "updates_min", "frames", "violations", "settling_time_s",
            "final_error_m", "max_error_m", "integrated_error_m_s", "peak_accel_mps2",
            "offered_load_pct", "load_pct_mean", "load_pct_peak_10ms", "latency_p99_s", "latency_max_s",
-           "drops", "bitrate_bps")
+           "drops", "bitrate_bps",
+           # what a bus engineer counts (results.bus_metrics): all vehicles, and the largest
+           # of any one (_max); echo_share and echo_chance: the mean over the vehicles
+           "rms_error_after_settling_m", "frames_sent", "frames_sent_max", "heartbeats", "heartbeats_max",
+           "drift_states", "drift_states_max", "bits_on_wire", "bits_on_wire_max",
+           "updates_per_s_after_settling", "updates_per_s_after_settling_max", "updates_per_s_after_3s",
+           "updates_per_s_after_3s_max", "back_to_back", "back_to_back_max", "echo_share", "echo_share_max",
+           "echo_chance", "echo_chance_max")
+# the integer columns among METRICS (the rest are floats, None where a run has none)
+INT_METRICS = ("updates", "updates_max", "updates_min", "frames", "violations", "drops", "bitrate_bps",
+               "frames_sent", "frames_sent_max", "heartbeats", "heartbeats_max", "drift_states",
+               "drift_states_max", "bits_on_wire", "bits_on_wire_max", "back_to_back", "back_to_back_max")
 KEEP = ("none", "summary", "all")
 
 _FMU_LOCK = threading.Lock()
@@ -91,7 +102,15 @@ def headline_row(summary: dict) -> dict:
         "load_pct_mean": float(h["load_pct_mean"]), "load_pct_peak_10ms": float(h["load_pct_peak_10ms"]),
         "latency_p99_s": float(lat["p99"]) if lat else None, "latency_max_s": float(lat["max"]) if lat else None,
         "drops": int(h["drops"]), "bitrate_bps": int(h["bitrate_bps"]),
+        **{m: _number(h.get(m), m in INT_METRICS) for m in METRICS[METRICS.index("rms_error_after_settling_m"):]},
     }
+
+
+def _number(v, integer: bool):
+    """A headline number as the row holds it: int or float, None where there is none."""
+    if v is None:
+        return None
+    return int(v) if integer else float(v)
 
 
 def empty_row(task: dict) -> dict:
