@@ -148,7 +148,7 @@ def test_the_minimum_inter_event_time_holds_a_rule_that_wants_to_fire(bus_pair):
 
 # ---- the safety filter at the actuator ------------------------------------------------------
 
-def _rows(sc, states, forces, accels):
+def _rows(states, forces, accels):
     rows = []
     for (x, y, vx, vy), (fx, fy), (ax, ay) in zip(states, forces, accels):
         o = [0.0] * len(OUTPUT_NAMES)
@@ -183,7 +183,7 @@ def test_the_actuator_keeps_a_bound_that_a_held_command_would_cross(bound):
         forces[i] = [fx, fy]
 
     accels = [[0.0, 0.0] for _ in range(n)]      # what the sensors measure, each step
-    gw = Gateway(n, apply, sense=lambda: _rows(sc, states, forces, accels), plans=plans, filter_at_actuator=True)
+    gw = Gateway(n, apply, sense=lambda: _rows(states, forces, accels), plans=plans, filter_at_actuator=True)
     codec, tx = FrameCodec(), TxCounter()
     fid = actuator_frame_id(1)
     gw.on_frame(make_message(fid, codec.encode_actuator(1, held_force, 0.0, tx.next(fid)), 0.0), 0.0)
@@ -202,8 +202,7 @@ def test_the_actuator_keeps_a_bound_that_a_held_command_would_cross(bound):
             accels[i] = [ax, 0.0]
         max_v = max(max_v, states[0][2])
         min_gap = min(min_gap, math.hypot(states[1][0] - states[0][0], states[1][1] - states[0][1]))
-    lo_v, hi_v = sc.constraints.vx_mps
-    assert max_v < hi_v
+    assert max_v < sc.constraints.vx_mps[1]
     assert min_gap > sc.constraints.spacing_m[0]
     assert sum(gw.filtered_steps) > 100       # the filter, not luck, kept it
     assert gw.applied == [(0.0, 0)]           # one command: the bound was kept without a frame
@@ -216,7 +215,7 @@ def test_far_from_every_bound_the_actuator_passes_the_held_command_untouched():
     forces = [[0.0, 0.0] for _ in range(n)]
     calls = []
     gw = Gateway(n, lambda i, fx, fy: calls.append((i, fx, fy)),
-                 sense=lambda: _rows(sc, states, forces, [(0.0, 0.0)] * n), plans=safe_stop_plans(sc),
+                 sense=lambda: _rows(states, forces, [(0.0, 0.0)] * n), plans=safe_stop_plans(sc),
                  filter_at_actuator=True)
     codec, tx = FrameCodec(), TxCounter()
     fid = actuator_frame_id(2)
@@ -307,3 +306,24 @@ def test_a_binding_bound_costs_no_chatter(stress_runs, name):
     k3 = int(round(3.0 / sc.step_s))
     rate = fired[k3:].sum(axis=0) / (sc.duration_s - 3.0)
     assert rate.max() <= 5.0, (name, rate)
+
+
+@pytest.mark.parametrize("at_actuator", [False, True])
+def test_an_ecu_fires_on_approaching_a_bound_only_where_the_actuator_does_not_filter(bus_pair, at_actuator):
+    """Any rule (here the periodic one at 100 s: it never fires by its period) gets the
+    approach floor unless the safety filter runs at the actuator."""
+    ecu_bus, _ = bus_pair
+    sc = load_scenario("paper")
+    sc = dataclasses.replace(sc, trigger=dataclasses.replace(sc.trigger, mode="periodic", period_s=100.0),
+                             constraints=dataclasses.replace(sc.constraints, at_actuator=at_actuator))
+    sc.validate()
+    ecu = Ecu.from_scenario(sc, 1, ecu_bus)
+    assert ecu.approach_floor is not at_actuator
+    fired = []
+    for k in range(0, 1001):            # AV1 from 12 to 15.9 m/s in 1 s: into the upper zone
+        t = k * 0.001
+        v = 12.0 + 3.9 * t
+        fired.append(ecu.step(t, 12.0 * t + 1.95 * t * t, 0.0, v, 0.0))
+    assert fired[0]                      # the first step always fires
+    later = sum(fired[1:])
+    assert (later > 0) is not at_actuator, later

@@ -21,8 +21,6 @@ import math
 from dataclasses import dataclass
 
 MODES = ("dynamic", "switched", "mixed", "fixed", "periodic")
-# the rules that watch z2 as the paper does (the approach floor, approach_fires, is theirs)
-PAPER_MODES = ("switched", "mixed", "fixed")
 # how an ECU's state frames go out (nodes.ecu.Ecu states=, [trigger] states)
 STATE_POLICIES = ("on-drift", "with-events")
 

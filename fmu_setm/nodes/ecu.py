@@ -36,7 +36,7 @@ from can_bus.protection import Protection, make_protection
 from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 
 from ..control.law import Errors, VehicleLaw
-from ..control.trigger import PAPER_MODES, STATE_POLICIES, Trigger, approach_fires
+from ..control.trigger import STATE_POLICIES, Trigger, approach_fires
 from ..scenario import (build_law, initial_position, initial_velocity, neighbours_of, reference_profile,
                         trigger_config)
 
@@ -135,7 +135,8 @@ class Ecu:
                  initial_neighbours: dict[int, NeighbourEstimate], codec: FrameCodec,
                  reference, state_timeout_s: float = 1.0, max_silence_s: float = 0.0,
                  bus_time_is_simulation: bool = True, protection: Protection | None = None,
-                 states: str = "with-events", state_drift_m: float = 0.015, estimate_blend_s: float = 0.0):
+                 states: str = "with-events", state_drift_m: float = 0.015, estimate_blend_s: float = 0.0,
+                 approach_floor: bool = True):
         """vehicle: 1-based number (frame ids); initial_neighbours: what each neighbour's
         ECU knows at t = 0 (the formation's start-up exchange), keyed by 1-based number;
         protection: how frames are protected (can_bus.protection; default e2e).
@@ -143,7 +144,9 @@ class Ecu:
         "on-drift" (a state frame when the constant-velocity prediction the neighbours
         make of this vehicle is state_drift_m off, plus the heartbeat);
         estimate_blend_s: a received state frame's correction of a neighbour's
-        prediction is faded in over this time (0: at once)."""
+        prediction is faded in over this time (0: at once); approach_floor: fire also as
+        a bound is approached (control.trigger.approach_fires), which a held command needs
+        unless the safety filter runs at the actuator ([constraints] at_actuator)."""
         self.vehicle = vehicle
         self.law = law
         self.trigger = trigger
@@ -175,7 +178,7 @@ class Ecu:
         # the dynamic rule's accelerations at the last event [m/s^2]
         self._zeta_event = (0.0, 0.0)
         self._last_t_s: float | None = None
-        self._paper_floor = trigger.mode in PAPER_MODES
+        self.approach_floor = approach_floor
         self._state_ids = {state_frame_id(j): j for j in self.neighbour_ids}
         self._act_id = actuator_frame_id(vehicle)
         self._state_id = state_frame_id(vehicle)
@@ -217,7 +220,8 @@ class Ecu:
                    codec, reference if reference is not None else reference_profile(sc), sc.bus.state_timeout_s,
                    t.max_silence_s, bus_time_is_simulation=bus_time_is_simulation,
                    protection=protection if protection is not None else protection_of(sc, codec),
-                   states=t.states, state_drift_m=t.state_drift_m, estimate_blend_s=t.estimate_blend_s)
+                   states=t.states, state_drift_m=t.state_drift_m, estimate_blend_s=t.estimate_blend_s,
+                   approach_floor=not sc.constraints.at_actuator)
 
     def receive(self, t_s: float, own_x_m: float) -> None:
         """Drain the bus of frames already delivered; keep neighbours' state frames."""
@@ -321,11 +325,12 @@ class Ecu:
             else:
                 ex, ey = self.z2_event[0] - z2[0], self.z2_event[1] - z2[1]
                 e2 = ex * ex + ey * ey
-                # the rule, or (the paper's rules) a bound being approached: the relative
-                # rule alone may hold a command while z2 barely changes on the way to a bound
-                fire = (self.trigger.fires(e2, z2n2, since)
-                        or (self._paper_floor and approach_fires(err.headroom, self._headroom_best)))
+                fire = self.trigger.fires(e2, z2n2, since)
             self.last_trigger = (e2, z2n2)
+        if not fire and self.approach_floor and self.z2_event is not None:
+            # a bound being approached: a rule alone may hold a command while its error
+            # barely changes on the way to a bound (not needed where the actuator filters)
+            fire = approach_fires(err.headroom, self._headroom_best)
         if fire and self.z2_event is not None and since < self.min_inter_event_s - 1e-9:
             # within the minimum inter-event time: held (the dynamic rule's eta moved on)
             fire = False
