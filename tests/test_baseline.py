@@ -36,15 +36,15 @@ def test_the_longest_period_that_runs_is_the_baseline():
     rows = [candidate(0.001, _row(INF, 0, 173.0)), candidate(0.01, _row(8.0, 0, 17.0)),
             candidate(0.02, _row(9.0, 0, 9.0)), candidate(0.05, _row(INF, 0, 3.0)),
             candidate(0.1, _row(12.0, 3, 2.0))]
-    res = baseline_search("paper", 50.0, 500000, rows)
+    res = baseline_search("paper-published", 50.0, 500000, rows)
     assert res["baseline_period_s"] == 0.02
     assert [c["runs"] for c in res["candidates"]] == [False, True, True, False, False]
     assert set(res) == set(BaselineSearch.__annotations__)
-    assert baseline_search("paper", 50.0, 500000, rows[:1])["baseline_period_s"] is None
+    assert baseline_search("paper-published", 50.0, 500000, rows[:1])["baseline_period_s"] is None
 
 
 def test_baseline_period_is_a_trigger_key_checked_at_load():
-    text = builtin_path("paper").read_text()
+    text = builtin_path("paper-published").read_text()
     assert "baseline_period_s" in text and "fmu-setm compare --find-baseline" in text
     assert load_scenario("platoon16").trigger.baseline_period_s == 0.001   # default: 1 kHz
     for bad in ("0.0", "-0.02"):
@@ -55,14 +55,14 @@ def test_baseline_period_is_a_trigger_key_checked_at_load():
 
 
 def test_the_paper_records_a_candidate_slower_than_1_khz():
-    p = load_scenario("paper").trigger.baseline_period_s
+    p = load_scenario("paper-published").trigger.baseline_period_s
     assert p in CANDIDATE_PERIODS_S and p > 0.001
 
 
 def test_find_baseline_through_the_command_line(tmp_path):
     short = tmp_path / "short.toml"
-    short.write_text(builtin_path("paper").read_text().replace("duration_s = 50.0", "duration_s = 0.3")
-                     .replace('name = "paper"', 'name = "short"'))
+    short.write_text(builtin_path("paper-published").read_text().replace("duration_s = 50.0", "duration_s = 0.3")
+                     .replace('name = "paper-published"', 'name = "short"'))
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", "compare", str(short), "--find-baseline",
                            "--out", str(tmp_path / "b")], capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr
@@ -81,10 +81,10 @@ def test_find_baseline_through_the_command_line(tmp_path):
 
 def test_find_baseline_refuses_modes_and_bad_periods(tmp_path):
     from fmu_setm import cli
-    assert cli.main(["compare", "paper", "--find-baseline", "--modes", "periodic",
+    assert cli.main(["compare", "paper-published", "--find-baseline", "--modes", "periodic",
                      "--out", str(tmp_path / "x")]) == 2
     with pytest.raises(InputError, match="periods"):
-        api.find_baseline("paper", tmp_path / "y", periods=(0.0, 0.01))
+        api.find_baseline("paper-published", tmp_path / "y", periods=(0.0, 0.01))
 
 
 def _periodic(sc, period_s, out, fmu_dir):
@@ -97,7 +97,7 @@ def _periodic(sc, period_s, out, fmu_dir):
 def test_the_paper_s_recorded_baseline_is_the_slowest_periodic_rate_that_runs(tmp_path, fmu_dir):
     """The periodic rule at [trigger] baseline_period_s settles with no violation within the
     bus; at the next longer candidate it does not settle, or breaks a bound."""
-    sc = load_scenario("paper")
+    sc = load_scenario("paper-published")
     p = sc.trigger.baseline_period_s
     settling, violations, offered = _periodic(sc, p, tmp_path / "at", fmu_dir)
     assert math.isfinite(settling) and violations == 0 and offered <= 100.0, (settling, violations, offered)

@@ -11,7 +11,7 @@ from fmu_setm.scenario import load_scenario, with_trigger_mode
 
 @pytest.fixture(scope="module")
 def periodic(tmp_path_factory, fmu_dir):
-    sc = with_trigger_mode(dataclasses.replace(load_scenario("paper"), duration_s=0.5), "periodic")
+    sc = with_trigger_mode(dataclasses.replace(load_scenario("paper-published"), duration_s=0.5), "periodic")
     return api.run(sc, tmp_path_factory.mktemp("periodic"), fmu_dir=fmu_dir, figures=False)
 
 

@@ -58,7 +58,7 @@ def test_cosim_runs_the_export_and_logs_the_bus(short_export):
     assert "500 steps to t = 0.5 s (gauss-seidel)" in proc.stdout
     frames = sum(1 for _ in can.LogReader(str(log)))
     assert f"frames on the bus: {frames};" in proc.stdout
-    assert frames > 100
+    assert frames > 20      # the default rule: 42 frames in 0.5 s
     proc = cli("cosim", d / "out" / "short.ssp", "--stop-time", "0.1", "--order", "jacobi", cwd=d)
     assert proc.returncode == 0, proc.stderr
     assert (d / "bus.log").is_file()   # the bus FMU's default log_path, in the working directory

@@ -15,8 +15,9 @@ from fmu_setm.scenario import builtin_path
 @pytest.fixture
 def short_toml(tmp_path):
     f = tmp_path / "short.toml"
-    f.write_text(builtin_path("paper").read_text().replace("duration_s = 50.0", "duration_s = 0.3")
-                 .replace('name = "paper"', 'name = "short"'))
+    # the paper's rule as published: one command and one state frame per event
+    f.write_text(builtin_path("paper-published").read_text().replace("duration_s = 50.0", "duration_s = 0.3")
+                 .replace('name = "paper-published"', 'name = "short"'))
     return f
 
 
@@ -100,7 +101,7 @@ def test_the_lean_step_computes_the_z2_and_the_decision_of_the_law(vehicle):
     from fmu_setm.scenario import load_scenario
     from fmu_setm.scenario.derive import build_law
     from fmu_setm.sim.bench import lean_step
-    sc = load_scenario("paper")
+    sc = load_scenario("paper-published")   # the lean step is the published law's
     law = build_law(sc, vehicle)
     t = sc.trigger
     step = lean_step(law, t.delta1, t.delta2, t.eps)

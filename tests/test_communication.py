@@ -1,7 +1,7 @@
 """Communication that pays: the dynamic rule, state frames on drift, neighbours without
-echoes, the safety filter at the actuator, and paper-dynamic's targets over seeds 1 to 10
-(docs/method.md "Communication that pays"). The stress scenarios are run under
-paper-dynamic's rule and filter (under_the_dynamic_rule)."""
+echoes, the safety filter at the actuator, the learning signal in velocity units, and the
+default scenario's targets over seeds 1 to 10 and in every stress scenario
+(docs/method.md "Communication that pays")."""
 
 import dataclasses
 import math
@@ -82,7 +82,7 @@ def test_a_vehicle_moving_as_its_neighbours_predict_sends_only_heartbeats(bus_pa
     one heartbeat every max_silence_s; then it accelerates, and a state goes out once
     the constant-velocity prediction is state_drift_m off, at 0.5 a t^2 = drift."""
     ecu_bus, peer = bus_pair
-    sc = load_scenario("paper-dynamic")
+    sc = load_scenario("paper")
     ecu = Ecu.from_scenario(sc, 2, ecu_bus)
     assert ecu.states_on_drift and ecu.state_drift_m == 0.015
     x0, vx = 10.0, 12.0
@@ -107,7 +107,7 @@ def test_a_vehicle_moving_as_its_neighbours_predict_sends_only_heartbeats(bus_pa
 
 def test_a_received_frame_moves_the_estimate_continuously_and_does_not_make_the_receiver_fire(bus_pair):
     ecu_bus, peer = bus_pair
-    sc = load_scenario("paper-dynamic")
+    sc = load_scenario("paper")
     ecu = Ecu.from_scenario(sc, 2, ecu_bus)
     old = ecu.estimates[3]
     codec, tx = FrameCodec(), TxCounter()
@@ -133,7 +133,7 @@ def test_a_received_frame_moves_the_estimate_continuously_and_does_not_make_the_
 
 def test_the_minimum_inter_event_time_holds_a_rule_that_wants_to_fire(bus_pair):
     ecu_bus, peer = bus_pair
-    sc = load_scenario("paper-dynamic")
+    sc = load_scenario("paper")
     ecu = Ecu.from_scenario(sc, 2, ecu_bus)
     fired = []
     for k in range(0, 200):
@@ -163,7 +163,7 @@ def test_the_actuator_keeps_a_bound_that_a_held_command_would_cross(bound):
     speed bound, or towards a vehicle ahead that brakes. The plant is a point mass here
     (drag-free); the gateway clips the held force every step from the vehicle's sensors,
     and the bound holds, without a frame."""
-    sc = load_scenario("paper-dynamic")
+    sc = load_scenario("paper")
     n = len(sc.vehicles)
     plans = safe_stop_plans(sc)
     masses = [v.mass_kg for v in sc.vehicles]
@@ -209,7 +209,7 @@ def test_the_actuator_keeps_a_bound_that_a_held_command_would_cross(bound):
 
 
 def test_far_from_every_bound_the_actuator_passes_the_held_command_untouched():
-    sc = load_scenario("paper-dynamic")
+    sc = load_scenario("paper")
     n = len(sc.vehicles)
     states = [[0.0, 0.0, 12.0, 0.0], [12.0, 0.0, 12.0, 0.0], [12.0, 12.0, 12.0, 0.0], [0.0, 12.0, 12.0, 0.0]]
     forces = [[0.0, 0.0] for _ in range(n)]
@@ -237,7 +237,7 @@ def seeded_runs(tmp_path_factory, fmu_dir):
     from fmu_setm.sim.run import run_scenario
     out = []
     for seed in SEEDS:
-        sc = dataclasses.replace(load_scenario("paper-dynamic"), seed=seed)
+        sc = dataclasses.replace(load_scenario("paper"), seed=seed)
         sc.validate()
         r = run_scenario(sc, tmp_path_factory.mktemp(f"seed{seed}"), fmu_dir=fmu_dir)
         out.append((summarize(r), r.fired.copy()))
@@ -267,45 +267,45 @@ def test_the_default_rule_settles_as_fast_keeps_the_bounds_and_never_fires_back_
             assert np.diff(steps).min() >= 20         # min_inter_event_s = 0.02 s at 1 ms
 
 
-STRESS_RATE = ("stress-cutin", "stress-catchup", "stress-mass")
-
-
-def under_the_dynamic_rule(sc):
-    """sc with paper-dynamic's [trigger] and its safety filter at the actuator."""
-    dyn = load_scenario("paper-dynamic")
-    trigger = dataclasses.replace(dyn.trigger, baseline_period_s=sc.trigger.baseline_period_s)
-    out = dataclasses.replace(sc, trigger=trigger,
-                              constraints=dataclasses.replace(sc.constraints, at_actuator=True))
-    out.validate()
-    return out
+STRESS = ("stress-vx", "stress-vy", "stress-cutin", "stress-catchup", "stress-mass")
 
 
 @pytest.fixture(scope="module")
 def stress_runs(tmp_path_factory, fmu_dir):
+    """Every built-in stress scenario as it is written: the default rule, its filter at
+    the actuator and its learning signal, one bound made to bind."""
     from fmu_setm.results.summary import summarize
     from fmu_setm.sim.run import run_scenario
     out = {}
-    for name in ("stress-vx", "stress-vy") + STRESS_RATE:
-        r = run_scenario(under_the_dynamic_rule(load_scenario(name)), tmp_path_factory.mktemp(name), fmu_dir=fmu_dir)
-        out[name] = (summarize(r), r.fired.copy(), r.scenario)
+    for name in STRESS:
+        r = run_scenario(load_scenario(name), tmp_path_factory.mktemp(name), fmu_dir=fmu_dir)
+        # the largest spread of any vehicle's lateral force after 10 s [N]
+        fy_std_n = float(r.signal("force_y_n")[r.t_s >= 10.0].std(axis=0).max())
+        out[name] = (summarize(r), r.fired.copy(), r.scenario, fy_std_n)
     return out
 
 
 @pytest.mark.slow
 def test_every_stress_scenario_keeps_its_bounds_under_the_default_rule(stress_runs):
-    for name, (s, _, sc) in stress_runs.items():
-        assert sc.trigger.mode == "dynamic", name
+    paper = load_scenario("paper")
+    for name, (s, _, sc, _) in stress_runs.items():
+        assert (sc.trigger.mode, sc.constraints.at_actuator, sc.controller.rbf) == \
+            ("dynamic", True, paper.controller.rbf), name
         assert s["constraints"]["violations"] == 0, name
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", STRESS_RATE)
+@pytest.mark.parametrize("name", STRESS)
 def test_a_binding_bound_costs_no_chatter(stress_runs, name):
-    """After its first 3 s no vehicle fires more than 5 times a second on average."""
-    s, fired, sc = stress_runs[name]
+    """After its first 3 s no vehicle fires more than 5 times a second on average, and
+    none fires on consecutive steps; the bus's own count (summary.json) agrees."""
+    s, fired, sc, _ = stress_runs[name]
     k3 = int(round(3.0 / sc.step_s))
     rate = fired[k3:].sum(axis=0) / (sc.duration_s - 3.0)
     assert rate.max() <= 5.0, (name, rate)
+    for v, r in zip(s["vehicles"], rate):
+        assert v["updates_per_s_after_3s"] == pytest.approx(r, abs=0.05), (name, v["name"])
+        assert v["back_to_back"] == 0, (name, v["name"])
 
 
 @pytest.mark.parametrize("at_actuator", [False, True])
@@ -327,3 +327,94 @@ def test_an_ecu_fires_on_approaching_a_bound_only_where_the_actuator_does_not_fi
     assert fired[0]                      # the first step always fires
     later = sum(fired[1:])
     assert (later > 0) is not at_actuator, later
+
+
+# ---- the learning signal in velocity units -------------------------------------------------
+
+@pytest.mark.parametrize("signal", ["mapped", "velocity"])
+def test_the_weight_law_learns_from_the_signal_the_scenario_names(signal):
+    """One adaptation step from zero weights, |vy| < 0.4 m/s (Gamma_v(0) = 5 s/m): the
+    weights are (gamma / sigma)(1 - exp(-sigma dt)) phi q^T with q = n(Gamma_v z2) for the
+    paper's signal, n(z2 / Gamma_v) for the velocity signal, n(r) = r / (1 + |r|)."""
+    from fmu_setm.control.law import Bounds, VehicleLaw
+    from fmu_setm.control.rbf import RbfConfig
+    cfg = RbfConfig(gamma=2.0, sigma_leak_per_s=0.05, max_drift_mps2=math.inf, signal=signal)
+    law = VehicleLaw((0.0, 0.0), [], 1.0, 1800.0, bounds=Bounds(vy_mps=(-0.4, 0.4)), rbf=cfg)
+    v, z2, dt = (12.0, 0.0), (0.02, 0.05), 0.01
+    law.adapt(v, z2, dt)
+    gx = 1.0 / (12.0 - 3.0) + 1.0 / (16.0 - 12.0)
+    gy = 1.0 / 0.4 + 1.0 / 0.4
+    r = (gx * z2[0], gy * z2[1]) if signal == "mapped" else (z2[0] / gx, z2[1] / gy)
+    q = np.array([x / (1.0 + abs(x)) for x in r])
+    phi = law.net.features(v)
+    expected = (2.0 / 0.05) * (1.0 - math.exp(-0.05 * dt)) * np.outer(phi, q)
+    np.testing.assert_allclose(law.net.weights, expected, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_the_papers_learning_signal_makes_a_held_command_oscillate_at_a_tight_bound(stress_runs, tmp_path, fmu_dir):
+    """stress-vy (|vy| < 0.4 m/s) with the paper's learning signal and gain: the weight
+    law's loop gain grows with Gamma_v^2 (25 against 1.8 at the paper's 1.5 m/s), and the
+    held command sustains a lateral oscillation that costs more than 5 updates per second;
+    the velocity signal (stress_runs) keeps the same scenario below 5 and its lateral
+    force at less than a third of the spread."""
+    from fmu_setm.results.summary import summarize
+    from fmu_setm.sim.run import run_scenario
+    sc = load_scenario("stress-vy")
+    rbf = dataclasses.replace(sc.controller.rbf, gamma=2.0, signal="mapped")
+    sc = dataclasses.replace(sc, controller=dataclasses.replace(sc.controller, rbf=rbf))
+    sc.validate()
+    r = run_scenario(sc, tmp_path, fmu_dir=fmu_dir)
+    s = summarize(r)
+    assert s["constraints"]["violations"] == 0
+    mapped_rate = max(v["updates_per_s_after_3s"] for v in s["vehicles"])
+    late = r.t_s >= 10.0
+    mapped_fy = r.signal("force_y_n")[late].std(axis=0).max()
+    s_vel, _, _, velocity_fy = stress_runs["stress-vy"]
+    velocity_rate = max(v["updates_per_s_after_3s"] for v in s_vel["vehicles"])
+    assert mapped_rate > 5.0 > velocity_rate, (mapped_rate, velocity_rate)
+    assert mapped_fy > 3.0 * velocity_fy, (mapped_fy, velocity_fy)   # N, the largest of any vehicle
+
+
+# ---- the spacing map acts in the law ---------------------------------------------------------
+
+def _cut_in_without_any_filter(tmp_path, fmu_dir, monkeypatch, barrier):
+    """The issue's cut-in case: stress-cutin with AV2 1.2 m closer to AV1 (0.3 m above
+    spacing_m[0] = 10.5 m) and closing at 2 m/s, its first 3 s, with the safety filter
+    removed everywhere (no actuator limits known to the law, none at the actuator): the
+    law alone."""
+    import fmu_setm.nodes.ecu as ecu_mod
+    from fmu_setm.results.summary import summarize
+    from fmu_setm.scenario import builtin_path, parse_scenario
+    from fmu_setm.sim.run import run_scenario
+    build = ecu_mod.build_law
+
+    def law_without_filter(sc, i):
+        law = build(sc, i)
+        law.limits = None
+        return law
+    monkeypatch.setattr(ecu_mod, "build_law", law_without_filter)
+    text = builtin_path("stress-cutin").read_text()
+    old = "initial_deviation_m = [-0.5, 0.3]\ninitial_speed_deviation_mps = [0.3, 0.0]"
+    assert old in text
+    sc = parse_scenario(text.replace(old, "initial_deviation_m = [-1.2, 0.0]\ninitial_speed_deviation_mps = [-2.0, 0.0]"))
+    sc = dataclasses.replace(sc, duration_s=3.0,
+                             constraints=dataclasses.replace(sc.constraints, at_actuator=False),
+                             controller=dataclasses.replace(sc.controller, spacing_barrier=barrier))
+    sc.validate()
+    s = summarize(run_scenario(sc, tmp_path, fmu_dir=fmu_dir))
+    return s["constraints"]
+
+
+@pytest.mark.parametrize("barrier", ["in-clip", "near-bounds"])
+def test_with_the_filter_off_the_law_alone_keeps_the_spacing_bound_only_where_its_barrier_acts(
+        tmp_path, fmu_dir, monkeypatch, barrier):
+    """Inside the catch-up clip the barrier is silenced by the formation error that
+    saturates it (the published law breaks the bound, whatever kd_per_s); added after the
+    clip, the spacing map keeps it (docs/method.md, "The spacing map acts")."""
+    c = _cut_in_without_any_filter(tmp_path, fmu_dir, monkeypatch, barrier)
+    lo = c["spacing_bounds_m"][0]
+    if barrier == "in-clip":
+        assert c["violations"] > 100 and c["min_spacing_m"] < lo - 0.05, c
+    else:
+        assert c["violations"] == 0 and c["min_spacing_m"] > lo, c

@@ -9,8 +9,9 @@ import pytest
 from fmu_setm.scenario import builtin_path, load_scenario, parse_scenario
 from fmu_setm.errors import SetmError
 
-# paper-dynamic: the paper's scenario with every [trigger] key of the dynamic rule written out
-PAPER = builtin_path("paper-dynamic").read_text()
+# paper: the paper's scenario with every [trigger] key of the dynamic rule written out
+# and the learning signal named
+PAPER = builtin_path("paper").read_text()
 
 
 def edited(old: str, new: str, count: int = 1) -> str:
@@ -48,6 +49,10 @@ BAD = {
                                         "reference.speeds_mps[2]", "must lie inside constraints.vx_mps"),
     "heartbeat not below the timeout": ("period_s = 0.001", "period_s = 0.001\nmax_silence_s = 1.0",
                                         "trigger.max_silence_s", "shorter than bus.state_timeout_s"),
+    "unknown spacing barrier": ('spacing_barrier = "near-bounds"', 'spacing_barrier = "soft"',
+                                "controller.spacing_barrier", "must be one of"),
+    "unknown learning signal": ('signal = "velocity"', 'signal = "speed"', "controller.rbf.signal", "must be one of"),
+    "negative adaptation gain": ("gamma = 0.4", "gamma = -0.4", "controller.rbf.gamma", "must be >= 0"),
     "substeps that would hang": ("substeps = 1", "substeps = 1000000000", "plant.substeps", "must be in 1..1000"),
 }
 

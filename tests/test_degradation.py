@@ -111,7 +111,7 @@ def _rows(*vehicles):
 
 
 def test_the_gateway_safe_state_brakes_every_step_from_sensors_and_ends_with_a_command():
-    sc = load_scenario("paper")
+    sc = load_scenario("paper-published")
     plans = safe_stop_plans(sc)
     assert plans[2].neighbours == (1, 3) and plans[2].mass_kg == sc.vehicles[2].mass_kg
     forces, said = {}, []
@@ -197,7 +197,7 @@ def _drive(ecu, sim, peer, t0, t1, sensed=None, frames_of_3=True):
 def test_sensing_is_not_read_while_every_neighbour_is_trusted(simbus_pair):
     """The nominal path is the event-triggered one: the same frames with or without
     sensing (here: sensing that lies by 3 m, which the ECU must not even look at)."""
-    sc = load_scenario("paper")
+    sc = load_scenario("paper-published")
     runs = []
     for lie in (None, lambda t: {1: (99.0, 99.0, 0.0, 0.0), 3: (99.0, 99.0, 0.0, 0.0)}):
         name = f"deg-{uuid.uuid4().hex[:6]}"
@@ -216,7 +216,7 @@ def test_sensing_is_not_read_while_every_neighbour_is_trusted(simbus_pair):
 
 def test_a_distrusted_neighbour_leaves_the_formation_its_frames_are_ignored_and_sensors_watch_it(simbus_pair):
     sim, ecu_bus, peer = simbus_pair
-    sc = load_scenario("paper")
+    sc = load_scenario("paper-published")
     ecu = Ecu.from_scenario(sc, 2, ecu_bus)
     _drive(ecu, sim, peer, 0.0, 0.5)
     w3 = {n.index: n.weight for n in ecu.law.neighbours}[2]
@@ -248,7 +248,7 @@ def test_a_silent_neighbour_is_watched_by_sensors_and_braked_for(simbus_pair):
     """AV3 stops talking and, seen by AV2's radar, brakes hard ahead of its slot: AV2
     (beside it) fires for its safety filter without any frame and slows down with it."""
     sim, ecu_bus, peer = simbus_pair
-    sc = load_scenario("paper")
+    sc = load_scenario("paper-published")
     ecu = Ecu.from_scenario(sc, 2, ecu_bus)
     _drive(ecu, sim, peer, 0.0, 0.5)
     events = ecu.stats.events
@@ -384,7 +384,7 @@ def _check_dead_ecu(r, gw, t_fault, vehicle=3):
 
 def test_a_dead_ecu_brakes_its_vehicle_and_its_neighbours_keep_the_bounds(tmp_path, fmu_dir, monkeypatch):
     # the paper's formation settles by 2.4 s; ECU 3 dies at 3 s
-    sc = dataclasses.replace(load_scenario("paper"), duration_s=9.0)
+    sc = dataclasses.replace(load_scenario("paper-published"), duration_s=9.0)
     r, gw = _faulty_run(sc, tmp_path, fmu_dir, monkeypatch, dead=(3, 3.0))
     _check_dead_ecu(r, gw, 3.0)
 
@@ -393,7 +393,7 @@ def test_a_dead_ecu_brakes_its_vehicle_and_its_neighbours_keep_the_bounds(tmp_pa
 def test_ecu_3_dead_from_10_s_of_the_paper_run(tmp_path, fmu_dir, monkeypatch):
     """The issue's case: in-process there was no safe state (371 N held) and a
     violation at 26.3 s; the split rig coasted AV3 into AV4's path."""
-    sc = dataclasses.replace(load_scenario("paper"), duration_s=40.0)
+    sc = dataclasses.replace(load_scenario("paper-published"), duration_s=40.0)
     r, gw = _faulty_run(sc, tmp_path, fmu_dir, monkeypatch, dead=(3, 10.0))
     _check_dead_ecu(r, gw, 10.0)
     # the rest of the platoon slows down through the reference's deceleration (25..35 s)
@@ -433,14 +433,14 @@ def _check_starved(r, gw, t_fault):
 
 def test_a_starved_bus_brakes_every_vehicle_together(tmp_path, fmu_dir, monkeypatch):
     # from 12 m/s the safe speed is reached 8 s after the safe state (1 m/s^2)
-    sc = dataclasses.replace(load_scenario("paper"), duration_s=14.0)
+    sc = dataclasses.replace(load_scenario("paper-published"), duration_s=14.0)
     r, gw = _faulty_run(sc, tmp_path, fmu_dir, monkeypatch, starve_from=3.0)
     _check_starved(r, gw, 3.0)
 
 
 @pytest.mark.slow
 def test_a_babbling_node_from_10_s_of_the_paper_run(tmp_path, fmu_dir, monkeypatch):
-    sc = dataclasses.replace(load_scenario("paper"), duration_s=30.0)
+    sc = dataclasses.replace(load_scenario("paper-published"), duration_s=30.0)
     r, gw = _faulty_run(sc, tmp_path, fmu_dir, monkeypatch, starve_from=10.0)
     _check_starved(r, gw, 10.0)
 
@@ -450,7 +450,7 @@ def test_the_safe_state_is_braking_not_coasting_and_ends_when_commands_return(tm
     brakes on its own sensors in between (never zero force), its ECU keeps running and
     commands again, and the first command the gateway takes ends the safe state."""
     lo_s, hi_s = 3.0, 6.0
-    sc = dataclasses.replace(load_scenario("paper"), duration_s=12.0)
+    sc = dataclasses.replace(load_scenario("paper-published"), duration_s=12.0)
     r, gw = _faulty_run(sc, tmp_path, fmu_dir, monkeypatch,
                         gateway_drop=[(actuator_frame_id(3), lo_s, hi_s), (state_frame_id(3), lo_s, hi_s)])
     assert int(violation_mask(r).sum()) == 0

@@ -107,7 +107,7 @@ def test_constraints_hold_through_the_transient(short_run):
 
 def test_periodic_rule_updates_every_step(tmp_path, fmu_dir):
     import fmu_setm.scenario as config
-    sc = config.with_trigger_mode(dataclasses.replace(config.load_scenario("paper"), duration_s=0.1), "periodic")
+    sc = config.with_trigger_mode(dataclasses.replace(config.load_scenario("paper-published"), duration_s=0.1), "periodic")
     s = api.run(sc, tmp_path, fmu_dir=fmu_dir, figures=False, trace_every_s=0.001)
     # 8 frames of about 115 bits each ms offered to a 500 kbit/s bus: the bus carries
     # what it can (about 500 bits a ms), queues overflow and drop

@@ -129,10 +129,11 @@ def test_cross_check_reference_is_what_the_fmu_computes_inside_the_system(export
     for col in ref.dtype.names[1:]:
         assert np.allclose(ref[col], sysres[f"{component}.{col}"], rtol=0, atol=1e-9), col
     # the reference is not trivial: the ECU fired and the bus carried frames
+    # (the default rule: ECU_1 fires 24 times, the bus carries 101 frames)
     if component == "ECU_1":
-        assert ref["updates"][-1] > 50
+        assert ref["updates"][-1] > 10
     else:
-        assert ref["frames_delivered"][-1] > 400
+        assert ref["frames_delivered"][-1] > 50
 
 
 def test_plant_cross_check_of_the_export_is_reproduced_by_fmpy(exported):

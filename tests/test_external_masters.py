@@ -38,8 +38,9 @@ N = int(round(STOP_S / 0.001))
 POSITION_TOL_M = 0.25
 # measured on the paper run: over 10 s Jacobi and libcosim 1101 frames, in-process 1146
 # (3.9 %); over 5 s 817 and 831 (1.7 %, the worst x 0.06 m); with the continuous adaptation and the heartbeat the run has fewer events than
-# it had (1588), so the same one-step shifts are a larger share of them
-FRAME_TOL = 0.05
+# it had (1588), so the same one-step shifts are a larger share of them; under the default
+# rule (dynamic, states on drift) 5 s carry 185 frames in process and 174 under fmpy (5.9 %)
+FRAME_TOL = 0.1
 
 
 def log_frames(path):

@@ -395,9 +395,10 @@ def test_every_fault_scenario_parses_and_resolves(name):
     assert len(lines) == len(sc.faults) and all(len(s) <= 100 for s in lines), lines
     if name.endswith("-secoc"):
         assert sc.security.mode == "secoc"
-    # the rest of the scenario is the paper's
-    paper = load_scenario("paper")
+    # the rest of the scenario is the paper's, under the paper's rule as published
+    paper = load_scenario("paper-published")
     assert sc.vehicles == paper.vehicles and sc.constraints == paper.constraints
+    assert (sc.trigger, sc.controller) == (paper.trigger, paper.controller)
     if name in BUILTIN:
         assert load_scenario(name).faults == sc.faults
 

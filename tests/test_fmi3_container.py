@@ -117,7 +117,7 @@ def _analyse(calls):
 
 def _simulate(out, stop_s, plants=False):
     """Export paper, build its container, run it under FMPy with the spy on."""
-    export("paper", out / "exp", fmi=3, cross_check=False)
+    export("paper-published", out / "exp", fmi=3, cross_check=False)
     path = build_container(out / "exp" / "fmi3", out / "paper_container.fmu", step_size_s=STEP_S,
                            plants=plants)
     md = fmpy.read_model_description(str(path))

@@ -30,7 +30,9 @@ NEIGHBOUR = 2   # vehicle 1's first neighbour slot in the paper scenario
 
 @pytest.fixture(scope="module")
 def scenario():
-    text, source = scenario_text("paper")
+    # the paper's rule as published: a state frame with every command, so the terminal
+    # carries both frames of an event
+    text, source = scenario_text("paper-published")
     return text, parse_scenario(text, source)
 
 

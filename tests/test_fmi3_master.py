@@ -99,7 +99,7 @@ def _same_system(r):
     in order, at the same microsecond), every plant output the same float."""
     lines2 = r["log2"].read_text().splitlines()
     lines3 = r["log3"].read_text().splitlines()
-    assert len(lines3) == len(lines2) > 100
+    assert len(lines3) == len(lines2) > 50
     first = next((k for k, (a, b) in enumerate(zip(lines2, lines3)) if a != b), None)
     assert first is None, (first, lines2[first], lines3[first])
     r2, r3 = r["r2"], r["r3"]
@@ -209,7 +209,7 @@ def test_cosim_runs_the_fmi3_folder_and_writes_the_fmi2_bus_log(runs, tmp_path):
     # the first 0.3 s of the FMI 2.0 system's bus.log, line for line
     lines2 = [ln for ln in runs["log2"].read_text().splitlines()
               if float(ln[1:ln.index(")")]) - DEFAULT_LOG_EPOCH_S <= 0.3 + 1e-9]
-    assert lines == lines2 and len(lines) > 50
+    assert lines == lines2 and len(lines) > 20   # the default rule: 27 frames in 0.3 s
     for args, word in ((["--order", "jacobi"], "--order"), (["--stop-time", "nan"], "--stop-time"),
                        (["--log", str(tmp_path / "no" / "bus.log")], "--log")):
         bad = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(runs["fmi3"]), *args],

@@ -65,9 +65,9 @@ def test_the_classic_layout_keeps_its_variable_names():
 
 
 def _secoc_paper(tmp_path, duration_s):
-    text, _ = scenario_text("paper")
+    text, _ = scenario_text("paper-published")   # the paper's rule: traffic enough for 500 FD frames
     assert "[security]" not in text
-    text = text.replace('name = "paper"', 'name = "paper-secoc"', 1)
+    text = text.replace('name = "paper-published"', 'name = "paper-secoc"', 1)
     text = text.replace("[reference]", '[security]\nmode = "secoc"\n\n[reference]', 1)
     text = text.replace("duration_s = ", f"duration_s = {duration_s!r}  # was ", 1)
     path = tmp_path / "paper-secoc.toml"

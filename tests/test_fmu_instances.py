@@ -100,7 +100,7 @@ def test_bus_instances_never_cross_talk(exported, tmp_path):
         for k, t in enumerate(inputs["time"]):
             busy.step(t, inputs[k])
             quiet.step(t, idle[0])
-        assert busy.integer("frames_delivered") == int(ref["frames_delivered"][-1]) > 400
+        assert busy.integer("frames_delivered") == int(ref["frames_delivered"][-1]) > 50
         assert quiet.integer("frames_delivered") == 0
     finally:
         busy.close()
@@ -157,7 +157,7 @@ def test_long_run_keeps_memory_and_sys_path_flat(exported, tmp_path):
     # what remains is the frame-length cache (can_bus.timing, bounded at 65536 frames)
     # and the one recorded column (8 B + a float object per step)
     assert growth_b_per_step < 200
-    assert frames > 2000
+    assert frames > 500      # the default rule: 721 frames in 30 s
 
 
 def test_a_child_that_inherits_an_fmu_resources_folder_still_builds_whole_fmus(tmp_path):
@@ -169,7 +169,7 @@ def test_a_child_that_inherits_an_fmu_resources_folder_still_builds_whole_fmus(t
     import zipfile
     from fmu_setm.fmi.build import build_ecu_fmu
     from fmu_setm.scenario import scenario_text
-    ecu = build_ecu_fmu(tmp_path / "ecu", scenario_text("paper")[0])
+    ecu = build_ecu_fmu(tmp_path / "ecu", scenario_text("paper-published")[0])
     zipfile.ZipFile(ecu).extractall(tmp_path / "x")
     resources = tmp_path / "x" / "resources"
     assert (resources / "pythonfmu" / "builder.py").is_file()

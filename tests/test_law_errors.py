@@ -26,7 +26,7 @@ def errors_reference(self, p, v, neigh_p, p_ref, v_ref) -> Errors:
     kd = g.kd_per_s
     dlo, dhi = b.spacing_m
     spacing_margin = math.inf
-    for (w, dox, doy, sd_star, inv_gd_star), q in zip(self._edges, neigh_p):
+    for (w, dox, doy, sd_star, inv_gd_star, dstar), q in zip(self._edges, neigh_p):
         rx, ry = px - q[0], py - q[1]
         z1x += w * (rx - dox)
         z1y += w * (ry - doy)
@@ -34,14 +34,21 @@ def errors_reference(self, p, v, neigh_p, p_ref, v_ref) -> Errors:
         spacing_margin = min(spacing_margin, d - dlo, dhi - d)
         if kd and d > 0.0:
             r = (cm.safe_unconstrained(d, dlo, dhi, 1e-3) - sd_star) * inv_gd_star
+            if g.spacing_barrier == "near-bounds":
+                # the excess over the tangent at d*, at the distance the map was taken at
+                r -= cm.clamp_inside(d, dlo, dhi, 1e-3) - dstar
             bx += w * r * rx / d
             by += w * r * ry / d
     m = b.margin_mps
     dv = g.max_relative_speed_mps
     (xlo, xhi), (ylo, yhi) = b.vx_mps, b.vy_mps
     vx, vy = v
-    vsx = cm.clamp_inside(v_ref[0] + _clip(-g.k1_per_s * z1x - kd * bx, dv), xlo, xhi, m)
-    vsy = cm.clamp_inside(v_ref[1] + _clip(-g.k1_per_s * z1y - kd * by, dv), ylo, yhi, m)
+    if g.spacing_barrier == "in-clip":
+        vsx = cm.clamp_inside(v_ref[0] + _clip(-g.k1_per_s * z1x - kd * bx, dv), xlo, xhi, m)
+        vsy = cm.clamp_inside(v_ref[1] + _clip(-g.k1_per_s * z1y - kd * by, dv), ylo, yhi, m)
+    else:
+        vsx = cm.clamp_inside(v_ref[0] + (_clip(-g.k1_per_s * z1x, dv) - kd * bx), xlo, xhi, m)
+        vsy = cm.clamp_inside(v_ref[1] + (_clip(-g.k1_per_s * z1y, dv) - kd * by), ylo, yhi, m)
     z2x = cm.extended_unconstrained(vx, xlo, xhi) - cm.to_unconstrained(vsx, xlo, xhi)
     z2y = cm.extended_unconstrained(vy, ylo, yhi) - cm.to_unconstrained(vsy, ylo, yhi)
     zone = self.safety.zone_share
@@ -51,7 +58,8 @@ def errors_reference(self, p, v, neigh_p, p_ref, v_ref) -> Errors:
     return Errors((z1x, z1y), (vsx, vsy), (z2x, z2y), headroom)
 
 
-@pytest.mark.parametrize("scenario,vehicle", [("paper", 0), ("paper", 1), ("paper", 3), ("platoon16", 9)])
+@pytest.mark.parametrize("scenario,vehicle", [("paper", 0), ("paper", 1), ("paper", 3), ("paper-published", 1),
+                                               ("platoon16", 9)])
 def test_errors_is_the_equations_bit_for_bit(scenario, vehicle):
     law = build_law(load_scenario(scenario), vehicle)
     rng = random.Random(vehicle)

@@ -46,7 +46,7 @@ def short(tmp_path_factory, fmu_dir):
     """A 2 s paper run through the library with the default epoch: its summary, its
     folder, and the frames as the run kept them in memory (simulation time)."""
     out = tmp_path_factory.mktemp("epoch")
-    sc = dataclasses.replace(load_scenario("paper"), duration_s=DURATION_S)
+    sc = dataclasses.replace(load_scenario("paper-published"), duration_s=DURATION_S)
     kept = {}
     real = api.run_scenario
 
@@ -174,7 +174,7 @@ def test_busload_reads_the_log_like_the_run_counted_it(short):
 
 def short_toml(tmp_path, duration_s=0.3):
     f = tmp_path / "short.toml"
-    f.write_text(builtin_path("paper").read_text().replace("duration_s = 50.0", f"duration_s = {duration_s}"))
+    f.write_text(builtin_path("paper-published").read_text().replace("duration_s = 50.0", f"duration_s = {duration_s}"))
     return f
 
 
@@ -198,7 +198,7 @@ def test_cli_log_epoch_now_stamps_from_the_wall_clock_and_records_it(tmp_path):
 
 
 def test_library_takes_seconds_and_a_number_as_text(tmp_path, fmu_dir):
-    sc = dataclasses.replace(load_scenario("paper"), duration_s=0.05)
+    sc = dataclasses.replace(load_scenario("paper-published"), duration_s=0.05)
     s = api.run(sc, tmp_path / "a", fmu_dir=fmu_dir, figures=False, log_epoch_s=0)
     assert s["bus"]["log_epoch_s"] == 0.0              # simulation time as it is
     first = log_lines(tmp_path / "a" / "bus.log")[0][0]
@@ -210,7 +210,7 @@ def test_library_takes_seconds_and_a_number_as_text(tmp_path, fmu_dir):
 @pytest.mark.parametrize("bad", [-1, -0.5, math.nan, math.inf, 2.0 ** 32, "later", "", True])
 def test_library_refuses_a_bad_epoch(tmp_path, bad):
     with pytest.raises(InputError) as err:
-        api.run("paper", tmp_path, log_epoch_s=bad)
+        api.run("paper-published", tmp_path, log_epoch_s=bad)
     assert err.value.key == "log_epoch_s"
     assert not any(tmp_path.iterdir())                  # refused before anything was written
 
@@ -218,7 +218,7 @@ def test_library_refuses_a_bad_epoch(tmp_path, bad):
 def test_an_epoch_is_refused_on_a_real_bus(tmp_path):
     # a real bus's log carries the kernel's clock; refused before the bus is opened
     with pytest.raises(InputError, match="kernel's clock") as err:
-        api.run("paper", tmp_path, bus="socketcan:vcan0", log_epoch_s=5.0)
+        api.run("paper-published", tmp_path, bus="socketcan:vcan0", log_epoch_s=5.0)
     assert err.value.key == "log_epoch_s"
 
 
@@ -226,7 +226,7 @@ def test_an_epoch_is_refused_on_a_real_bus(tmp_path):
                                          ("inf", "must be finite"), ("soon", "or 'now'"),
                                          ("1e12", "below 2**32 s")])
 def test_cli_bad_epoch_exits_2_with_one_line(tmp_path, value, rule):
-    proc = run_cli("run", "paper", "--out", tmp_path / "o", "--log-epoch", value, timeout=120)
+    proc = run_cli("run", "paper-published", "--out", tmp_path / "o", "--log-epoch", value, timeout=120)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "--log-epoch" in lines[0] and rule in lines[0], proc.stderr

@@ -12,7 +12,7 @@ pytestmark = pytest.mark.slow
 def compared(tmp_path_factory, fmu_dir):
     """`fmu-setm compare` of the switched rule against each fixed threshold, 50 s each."""
     out = tmp_path_factory.mktemp("compare")
-    return out, api.compare("paper", out, modes=["fixed-delta1", "fixed-delta2", "switched"], fmu_dir=fmu_dir)
+    return out, api.compare("paper-published", out, modes=["fixed-delta1", "fixed-delta2", "switched"], fmu_dir=fmu_dir)
 
 
 @pytest.fixture(scope="module")
@@ -21,10 +21,10 @@ def paper(compared):
     the scenario as it is under it, figures off), not a fourth 50 s run."""
     import json
     from fmu_setm.scenario import load_scenario
-    assert load_scenario("paper").trigger.mode == api.COMPARE_MODES["switched"]["mode"]
+    assert load_scenario("paper-published").trigger.mode == api.COMPARE_MODES["switched"]["mode"]
     out = compared[0] / "switched"
     s = json.loads((out / api.SUMMARY).read_text())
-    assert s["scenario"] == "paper" and s["duration_s"] == 50.0 and s["trigger"]["mode"] == "switched"
+    assert s["scenario"] == "paper-published" and s["duration_s"] == 50.0 and s["trigger"]["mode"] == "switched"
     return out, s
 
 

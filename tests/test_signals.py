@@ -41,9 +41,9 @@ CANDUMP = re.compile(r"^\((\d+\.\d{6})\) \S+ ([0-9A-F]{3}|[0-9A-F]{8})#([0-9A-F]
 
 
 def scenario_text() -> str:
-    text = builtin_path("paper").read_text(encoding="utf-8")
+    text = builtin_path("paper-published").read_text(encoding="utf-8")
     text = text.replace("\nduration_s = 50.0", f"\nduration_s = {DURATION_S}")
-    text = text.replace('name = "paper"', 'name = "sig"')
+    text = text.replace('name = "paper-published"', 'name = "sig"')
     text = re.sub(r'(?m)^mode = "switched".*$', 'mode = "periodic"', text)
     assert 'mode = "periodic"' in text and f"duration_s = {DURATION_S}" in text
     return text
@@ -230,7 +230,7 @@ def test_the_stepper_stops_between_steps(tmp_path, fmu_dir):
     from fmu_setm.scenario import load_scenario
     from fmu_setm.sim.stepper import open_plants, run_steps
 
-    sc = load_scenario("paper")
+    sc = load_scenario("paper-published")
     calls = []
 
     class Stage:

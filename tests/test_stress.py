@@ -15,7 +15,6 @@ from fmu_setm.errors import InputError
 from fmu_setm.scenario import builtin_path, build_law, load_scenario, parse_scenario, plant_start_values
 from fmu_setm.scenario.feasibility import edge_demand
 from fmu_setm.scenario.load import STRESS
-from fmu_setm.scenario.model import ControllerConfig
 
 CUTIN = builtin_path("stress-cutin").read_text()
 PAPER = builtin_path("paper").read_text()
@@ -66,13 +65,14 @@ def test_each_stress_scenario_loads_and_binds_one_thing_with_the_default_gains(n
     assert sc.name == name and sc.description
     assert 20.0 <= sc.duration_s <= 30.0
     assert BINDS[name](sc)
-    # the package's default gains (only the catch-up case changes its catch-up speed)
-    default = ControllerConfig()
+    # the default scenario's gains (only the catch-up case changes its catch-up speed)
+    default = paper.controller
     k = sc.controller
     assert (k.k1_per_s, k.k2_per_s, k.kd_per_s, k.rbf) == (default.k1_per_s, default.k2_per_s,
                                                              default.kd_per_s, default.rbf)
     if name != "stress-catchup":
         assert k.max_relative_speed_mps == default.max_relative_speed_mps
+    assert sc.constraints.at_actuator is paper.constraints.at_actuator is True
     # everything not made to bind is the paper's (but the periodic baseline the paper
     # records, measured on its own 50 s run)
     import dataclasses

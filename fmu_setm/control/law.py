@@ -2,9 +2,12 @@
 
 Position layer:  z1 = sum_j a_ij [(p_i - p_j) - (pd_i - pd_j)] + b_i [(p_i - pd_i) - p_ref]
 Virtual velocity (physical, not transformed; docs/method.md, gap 1):
-                 v* = v_ref - K1 z1 - Kd sum_j a_ij r_ij n_ij,  kept inside the speed bounds
+                 v* = v_ref + clip(-K1 z1 - Kd sum_j a_ij r_ij n_ij),  kept inside the speed bounds
                  with r_ij = (s_d(d_ij) - s_d(d*_ij)) / Gamma_d(d*_ij) the transformed spacing
-                 error (gap 4: the spacing map enters the law and repels at its bounds)
+                 error (gap 4: the spacing map enters the law and repels at its bounds);
+                 spacing_barrier = "near-bounds": v* = v_ref + clip(-K1 z1) - Kd sum_j a_ij e_ij n_ij
+                 with e_ij = r_ij - (d_ij - d*_ij), the map's excess over its tangent at d*:
+                 nothing near d*, where z1 already acts, and unclipped near a bound
 Velocity layer:  z2 = s_v(v) - s_v(v*)
 Control:         u = m [ (-K2 z2 + alpha') / Gamma_v(v) - W^T phi(v) ]   (gap 2: / Gamma_v)
 
@@ -42,6 +45,14 @@ class Gains:
     # how far the virtual velocity may depart from the reference: a vehicle catching up
     # (or waiting) does so at a bounded relative speed instead of at the speed bound
     max_relative_speed_mps: float = 0.8
+    # "in-clip" (the published law): the spacing barrier inside that clip, where a
+    # formation error that saturates it silences the barrier; "near-bounds": the map's
+    # excess over its tangent at the desired spacing, added after the clip, so the
+    # spacing map acts however far the formation is off (docs/method.md)
+    spacing_barrier: str = "in-clip"
+
+
+SPACING_BARRIERS = ("in-clip", "near-bounds")
 
 
 @dataclass(frozen=True)
@@ -82,10 +93,10 @@ class VehicleLaw:
             for n in self.neighbours]
         dlo, dhi = b.spacing_m
         # per neighbour, what errors() needs every step and never changes:
-        # (a_ij, desired relative position, s_d(d*), 1 / Gamma_d(d*))
+        # (a_ij, desired relative position, s_d(d*), 1 / Gamma_d(d*), d*)
         self._edges = [
             (n.weight, self.offset_m[0] - n.offset_m[0], self.offset_m[1] - n.offset_m[1],
-             cm.to_unconstrained(dstar, dlo, dhi), 1.0 / cm.gain(dstar, dlo, dhi))
+             cm.to_unconstrained(dstar, dlo, dhi), 1.0 / cm.gain(dstar, dlo, dhi), dstar)
             for n, dstar in zip(self.neighbours, self.desired_spacing_m)]
         # per speed axis, the speed map's constants, computed once (errors runs every step)
         self._speed_map = tuple(cm.extension(lo, hi) for lo, hi in (b.vx_mps, b.vy_mps))
@@ -97,7 +108,8 @@ class VehicleLaw:
             self.pinning, self.offset_m[0], self.offset_m[1], g.kd_per_s, g.k1_per_s,
             g.max_relative_speed_mps, dlo, dhi, dlo + 1e-3, dhi - 1e-3, m, xlo, xhi, ylo, yhi,
             xlo + m, xhi - m, ylo + m, yhi - m, self._speed_map[0], self._speed_map[1],
-            self._zone_v[0], self._zone_v[1], self.safety.spacing_margin_m, self._zone_d)
+            self._zone_v[0], self._zone_v[1], self.safety.spacing_margin_m, self._zone_d,
+            g.spacing_barrier == "in-clip")
         self.filter_engaged = 0   # events at which the safety filter changed the command
         self.last_f_hat = (0.0, 0.0)   # the drift estimate of the last command [m/s^2]
 
@@ -118,14 +130,14 @@ class VehicleLaw:
         # operations in the same order (tests/test_law_errors.py holds the two forms
         # to the same bits), and the constants come from one tuple
         (pin, ox, oy, kd, k1, dv, dlo, dhi, d_in_lo, d_in_hi, m, xlo, xhi, ylo, yhi,
-         xs_lo, xs_hi, ys_lo, ys_hi, mx, my, zx, zy, s_margin, zone_d) = self._errors_constants
+         xs_lo, xs_hi, ys_lo, ys_hi, mx, my, zx, zy, s_margin, zone_d, in_clip) = self._errors_constants
         px, py = p
         z1x = pin * ((px - ox) - p_ref[0])
         z1y = pin * ((py - oy) - p_ref[1])
         bx = by = 0.0
         spacing_margin = math.inf
         hypot, log = math.hypot, math.log
-        for (w, dox, doy, sd_star, inv_gd_star), q in zip(self._edges, neigh_p):
+        for (w, dox, doy, sd_star, inv_gd_star, dstar), q in zip(self._edges, neigh_p):
             rx, ry = px - q[0], py - q[1]
             z1x += w * (rx - dox)
             z1y += w * (ry - doy)
@@ -137,15 +149,23 @@ class VehicleLaw:
             if kd and d > 0.0:  # coincident positions (a bad sensor sample) have no direction
                 dc = d_in_lo if d < d_in_lo else d_in_hi if d > d_in_hi else d
                 r = (log((dc - dlo) / (dhi - dc)) - sd_star) * inv_gd_star
+                if not in_clip:
+                    r -= dc - dstar
                 bx += w * r * rx / d
                 by += w * r * ry / d
         vx, vy = v
-        ux = -k1 * z1x - kd * bx
-        ux = dv if ux > dv else -dv if ux < -dv else ux
+        if in_clip:
+            ux = -k1 * z1x - kd * bx
+            ux = dv if ux > dv else -dv if ux < -dv else ux
+            uy = -k1 * z1y - kd * by
+            uy = dv if uy > dv else -dv if uy < -dv else uy
+        else:
+            ux = -k1 * z1x
+            ux = (dv if ux > dv else -dv if ux < -dv else ux) - kd * bx
+            uy = -k1 * z1y
+            uy = (dv if uy > dv else -dv if uy < -dv else uy) - kd * by
         vsx = v_ref[0] + ux
         vsx = xs_lo if vsx < xs_lo else xs_hi if vsx > xs_hi else vsx
-        uy = -k1 * z1y - kd * by
-        uy = dv if uy > dv else -dv if uy < -dv else uy
         vsy = v_ref[1] + uy
         vsy = ys_lo if vsy < ys_lo else ys_hi if vsy > ys_hi else vsy
         # the speed map continued linearly past its edges a, b (constraint_map.extended_at)
@@ -165,8 +185,11 @@ class VehicleLaw:
     def adapt(self, v, z2, dt_s: float) -> None:
         """The weight law over dt_s with this step's phi(v) and learning signal."""
         b = self.bounds
-        qx = normalised_signal(self._gain_v(v[0], *b.vx_mps) * z2[0])
-        qy = normalised_signal(self._gain_v(v[1], *b.vy_mps) * z2[1])
+        gx, gy = self._gain_v(v[0], *b.vx_mps), self._gain_v(v[1], *b.vy_mps)
+        if self.rbf.signal == "velocity":
+            qx, qy = normalised_signal(z2[0] / gx), normalised_signal(z2[1] / gy)
+        else:
+            qx, qy = normalised_signal(gx * z2[0]), normalised_signal(gy * z2[1])
         self.net.adapt(self.net.features(v), (qx, qy), dt_s)
 
     @staticmethod
@@ -201,7 +224,8 @@ class VehicleLaw:
         for axis, lohi, dz1 in ((0, b.vx_mps, dz1x), (1, b.vy_mps, dz1y)):
             vs = err.v_star[axis]
             lo, hi = lohi
-            rel = vs - v_ref[axis]
+            # the clipped part of v*: all of it, or the formation term alone
+            rel = vs - v_ref[axis] if g.spacing_barrier == "in-clip" else g.k1_per_s * err.z1[axis]
             saturated = (vs <= lo + m + 1e-12 or vs >= hi - m - 1e-12
                          or abs(rel) >= g.max_relative_speed_mps - 1e-12)
             dvs = a_ref[axis] if saturated else a_ref[axis] - g.k1_per_s * dz1

@@ -35,6 +35,13 @@ class RbfConfig:
     # more than that near a bound
     max_drift_mps2: float = 0.5
     adapt_period_s: float = 0.01  # how often the ECU adapts, with the data of that step
+    # what the weight law learns from, per axis (control.law.learning_signal): "mapped",
+    # the paper's Gamma_v z2; "velocity", z2 / Gamma_v ~ v - v* [m/s], whose loop gain
+    # does not grow with the speed map's slope near a bound (docs/method.md)
+    signal: str = "mapped"
+
+
+LEARNING_SIGNALS = ("mapped", "velocity")
 
 
 def grid_centres(lo: tuple[float, float], hi: tuple[float, float], nx: int, ny: int) -> np.ndarray:

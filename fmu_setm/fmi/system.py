@@ -35,6 +35,18 @@ SENSORS = SENSOR_NAMES
 RADAR = ("x_m", "y_m", "vx_mps", "vy_mps")
 
 
+# a DoStep that starts this close to a grid point of the scenario's step starts on it [s]
+GRID_TOLERANCE_S = 1e-9
+
+
+def grid_step(t_s: float, start_s: float, step_s: float) -> tuple[int, float]:
+    """(k, start_s + k step_s) for the grid point nearest t_s: the instant the ECU samples
+    at, as the in-process run computes it, whatever the master's own rounding of time
+    (libcosim keeps it as an integer of ticks)."""
+    k = round((t_s - start_s) / step_s)
+    return k, start_s + k * step_s
+
+
 def frame_bytes(sc: Scenario) -> int:
     """The data bytes of every frame slot of the scenario's system (can_bus.fmi_frames):
     16 under SecOC (its secured frames are 16-byte CAN FD frames), else 8."""

@@ -67,10 +67,10 @@ def build_law(sc: Scenario, i: int) -> VehicleLaw:
     from ..control.safety import Limits
     c, k, p = sc.constraints, sc.controller, sc.plant
     bounds = Bounds(tuple(c.vx_mps), tuple(c.vy_mps), tuple(c.spacing_m), c.margin_mps)
-    gains = Gains(k.k1_per_s, k.k2_per_s, k.kd_per_s, k.max_relative_speed_mps)
+    gains = Gains(k.k1_per_s, k.k2_per_s, k.kd_per_s, k.max_relative_speed_mps, k.spacing_barrier)
     r = k.rbf
     rbf = RbfConfig(r.nodes_x, r.nodes_y, r.width_scale, r.gamma, r.sigma_leak_per_s, r.max_drift_mps2,
-                    r.adapt_period_s)
+                    r.adapt_period_s, r.signal)
     pinned = {q - 1 for q in sc.formation.pinned}
     nb = [Neighbour(j, sc.formation.edge_weight, tuple(sc.vehicles[j].offset_m)) for j in neighbours_of(sc, i)]
     v = sc.vehicles[i]

@@ -14,7 +14,7 @@ from pathlib import Path
 from ..errors import InputError
 from .model import Scenario
 
-BUILTIN = ("paper", "paper-dynamic", "platoon16", "platoon32", "platoon64")
+BUILTIN = ("paper", "paper-published", "platoon16", "platoon32", "platoon64")
 # the stress scenarios: the paper's with one thing made to bind (fmu-setm stress runs
 # them, with the paper under each trigger rule and the big platoons)
 STRESS = ("stress-vx", "stress-vy", "stress-cutin", "stress-catchup", "stress-mass")

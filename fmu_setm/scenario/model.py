@@ -15,8 +15,8 @@ from dataclasses import dataclass, field
 from can_bus.timing import classic_bitrate_problem
 from models.plant import PlantParams
 
-from ..control.law import Bounds, Gains
-from ..control.rbf import RbfConfig
+from ..control.law import SPACING_BARRIERS, Bounds, Gains
+from ..control.rbf import LEARNING_SIGNALS, RbfConfig
 from ..control.trigger import MODES, STATE_POLICIES, TriggerConfig
 from ..errors import InputError
 from .derive import initial_position, initial_velocity
@@ -248,8 +248,11 @@ class RbfSection:
     sigma_leak_per_s: float = _RBF.sigma_leak_per_s
     max_drift_mps2: float = _RBF.max_drift_mps2   # |W^T phi| never exceeds this (the weight ball)
     adapt_period_s: float = _RBF.adapt_period_s   # the ECU adapts this often, with current data
+    signal: str = _RBF.signal   # the weight law's learning signal: "mapped" (the paper's) or "velocity"
 
     def validate(self) -> None:
+        if self.signal not in LEARNING_SIGNALS:
+            raise InputError("controller.rbf.signal", f"must be one of {', '.join(map(repr, LEARNING_SIGNALS))}")
         for name in ("nodes_x", "nodes_y"):
             if getattr(self, name) < 1:
                 raise InputError(f"controller.rbf.{name}", "must be >= 1")
@@ -266,6 +269,9 @@ class ControllerConfig:
     k2_per_s: float = _GAINS.k2_per_s
     kd_per_s: float = _GAINS.kd_per_s
     max_relative_speed_mps: float = _GAINS.max_relative_speed_mps
+    # the spacing barrier inside the catch-up clip (the published law, "in-clip") or its
+    # part that grows near a bound, after the clip ("near-bounds")
+    spacing_barrier: str = _GAINS.spacing_barrier
     rbf: RbfSection = field(default_factory=RbfSection)
 
     def validate(self) -> None:
@@ -273,6 +279,9 @@ class ControllerConfig:
             _positive(f"controller.{name}", getattr(self, name))
         _positive("controller.max_relative_speed_mps", self.max_relative_speed_mps)
         _non_negative("controller.kd_per_s", self.kd_per_s)
+        if self.spacing_barrier not in SPACING_BARRIERS:
+            raise InputError("controller.spacing_barrier",
+                             f"must be one of {', '.join(map(repr, SPACING_BARRIERS))}")
         self.rbf.validate()
 
 

@@ -160,7 +160,7 @@ def lean_step(law, delta1: float, delta2: float, eps: float):
         z1x = pin * ((px - ox) - p_ref_x)
         z1y = pin * ((py - oy) - 0.0)
         bx = by = 0.0
-        for (w, dox, doy, sd_star, inv_gd), q in zip(edges, neigh_p):
+        for (w, dox, doy, sd_star, inv_gd, _), q in zip(edges, neigh_p):
             rx, ry = px - q[0], py - q[1]
             z1x += w * (rx - dox)
             z1y += w * (ry - doy)

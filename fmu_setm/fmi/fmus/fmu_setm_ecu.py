@@ -44,8 +44,8 @@ from can_bus.codec import FrameCodec
 from can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.faults import FaultPlan
 from fmu_setm.fmi.slave import ScenarioSlave
-from fmu_setm.fmi.system import (RX_ALARM_COUNT, frame_bytes, rx_alarm_names, rx_alarm_slot_values, rx_alarm_slots,
-                                 slot_variables)
+from fmu_setm.fmi.system import (GRID_TOLERANCE_S, RX_ALARM_COUNT, frame_bytes, grid_step, rx_alarm_names,
+                                 rx_alarm_slot_values, rx_alarm_slots, slot_variables)
 from models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
 from fmu_setm.nodes.ecu import Ecu, apply_distrust_mask
 from fmu_setm.nodes.ids import detector_from_scenario
@@ -172,6 +172,7 @@ class FmuSetmEcu(ScenarioSlave):
             self._plan = FaultPlan.from_scenario(sc, codec)
         except Exception as err:   # InputError: the scenario's keys or faults
             return [f"scenario: {err}"]
+        self._step_s = sc.step_s
         self._name = f"ECU_{self.vehicle}"
         self._ids = detector_from_scenario(sc, codec=codec, name=self._name, bus_time_is_simulation=True)
         self._ids.watch(self._name, self._ecu.rx)
@@ -192,6 +193,13 @@ class FmuSetmEcu(ScenarioSlave):
         return []
 
     def _step(self, t_s, h_s):
+        # the ECU samples at t = k step_s, as in-process: masters that keep time as an
+        # integer of ticks (libcosim) hand over k * step_s rounded differently, and the
+        # rules that compare times (the drift prediction, the minimum inter-event time)
+        # must see the same instants under every master
+        _, on_grid = grid_step(t_s, self._start_time_s, self._step_s)
+        if abs(t_s - on_grid) <= GRID_TOLERANCE_S:
+            t_s = on_grid
         if not self.sensors_valid:
             if not self._warned_invalid:
                 self.log(f"t={t_s!r}: sensors_valid is false: no control update until the plant's "

@@ -48,12 +48,11 @@ from fmu_setm.fmi.fmi3_slave import EVENT, Fmi3Error, Fmi3Slave, Variable
 from fmu_setm.fmi.build import with_bundled_keys
 from fmu_setm.fmi.lsbus_fmu import (BUS_NOTIFICATIONS, KEY_RESOURCE, SCENARIO_RESOURCE, TERMINAL, member_name,
                                     terminal_variables)
-from fmu_setm.fmi.system import RX_ALARM_COUNT, rx_alarm_names, rx_alarm_slot_values, rx_alarm_slots
+from fmu_setm.fmi.system import (GRID_TOLERANCE_S, RX_ALARM_COUNT, grid_step, rx_alarm_names, rx_alarm_slot_values,
+                                 rx_alarm_slots)
 
 # the 32-bit integer outputs wrap as the FMI 2.0 ECU's do
 _INT32_SPAN = 1 << 32
-# a DoStep that starts this close to a grid point of the scenario's step starts on it
-GRID_TOLERANCE_S = 1e-9
 
 SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),
            ("vx_mps", "longitudinal speed sensor"), ("vy_mps", "lateral speed sensor"))
@@ -226,11 +225,12 @@ class EcuFmi3(Fmi3Slave):
         # the ECU is a periodic task of the scenario's step: it samples at the first
         # DoStep that starts on a grid point it has not sampled; a DoStep that starts
         # between two (after an Rx event at a frame's own delivery time) only advances
-        k = round((t_s - self.start_time_s) / self.step_s)
-        sample = k > self.sampled_k and abs(t_s - (self.start_time_s + k * self.step_s)) <= GRID_TOLERANCE_S
+        k, on_grid = grid_step(t_s, self.start_time_s, self.step_s)
+        sample = k > self.sampled_k and abs(t_s - on_grid) <= GRID_TOLERANCE_S
         if sample:
             self.sampled_k = k
-            self._ecu_step(t_s)
+            # at the grid point as the in-process run computes it (fmu_setm.fmi.system.grid_step)
+            self._ecu_step(on_grid)
             if self.bus.tx_clock_due():
                 self.activate_clock(self.tx_clock_vr)
         stats = self.bus.stats()
