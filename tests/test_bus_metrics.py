@@ -406,3 +406,48 @@ def test_pareto_flags_without_pareto_exit_2_with_one_line():
     proc = _cli("compare", "paper", "--duration", 1, timeout=120)
     assert proc.returncode == 2
     assert _one_line(proc.stderr) == "fmu-setm: error: --duration: belongs to --pareto"
+
+
+def test_a_29_bit_and_a_remote_frame_on_a_real_bus_are_counted_in_their_own_format(tmp_path, fmu_dir):
+    """On python-can's virtual bus (what a real bus looks like to the package: no
+    transmissions of its own) a node sends 29-bit frames and remote frames mid-run: the
+    run writes its summary, the bus counts them under their own ids, and its total bits
+    are busload's for every frame in the format it had (not an 11-bit data frame)."""
+    import threading
+    import uuid
+
+    import can
+
+    from can_bus.busload import Frame, frame_cost
+    channel = f"ext-{uuid.uuid4().hex[:6]}"
+    sc = dataclasses.replace(load_scenario("paper"), duration_s=1.0)
+    stop = threading.Event()
+
+    def intruder():
+        bus = can.Bus(interface="virtual", channel=channel)
+        try:
+            while not stop.is_set():
+                bus.send(can.Message(arbitration_id=0x1FFFFFFF, is_extended_id=True, data=b"\x01\x02"))
+                bus.send(can.Message(arbitration_id=0x123, is_remote_frame=True, dlc=4))
+                stop.wait(0.002)
+        finally:
+            bus.shutdown()
+    t = threading.Thread(target=intruder, daemon=True)
+    t.start()
+    try:
+        s = api.run(sc, tmp_path, bus=f"virtual:{channel}", figures=False, fmu_dir=fmu_dir)
+    finally:
+        stop.set()
+        t.join(5)
+    assert (tmp_path / "summary.json").is_file()
+    by_id = s["bus"]["frames_by_id"]
+    assert by_id.get("0x1FFFFFFF", 0) > 0 and by_id.get("0x123", 0) > 0, by_id
+    # every frame of the log in its own format, costed as busload costs it
+    import can as _can
+    frames = [Frame(float(m.timestamp), m.arbitration_id, bytes(m.data), bool(m.is_extended_id),
+                    bool(m.is_remote_frame), bool(m.is_fd), bool(m.bitrate_switch), bool(m.error_state_indicator),
+                    m.dlc if m.is_remote_frame else None)
+              for m in _can.LogReader(str(tmp_path / "bus.log"))]
+    assert len(frames) == s["bus"]["frames"]
+    expected = sum(frame_cost(f, sc.bus.bitrate_bps, sc.bus.data_bitrate_bps)[0] for f in frames)
+    assert s["bus"]["total_bits"] == expected

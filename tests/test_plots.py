@@ -166,16 +166,18 @@ def test_the_ecu_signals_are_drawn_where_recorded_and_named_where_not(drawn):
     r, _, _, seen, (ecu, split) = drawn
     fig4, fig5 = seen["fig4_trigger_z2_threshold.png"], seen["fig5_weight_norms.png"]
     texts4 = " | ".join(fig4["texts"])
+    # the dynamic rule's error is in acceleration (m/s^2), the paper's rules' in z2
+    e_label = "|e| = |zeta(t_k) − zeta(t)| [m/s^2]" if r.scenario.trigger.mode == "dynamic" else "|e| = |z2(t_k) − z2(t)|"
     if ecu:
         assert "not recorded" not in texts4
-        assert "|e| = |z2(t_k) − z2(t)|" in texts4 and "threshold" in texts4
+        assert e_label in texts4 and "threshold" in texts4
         assert "sigma(t): the threshold's colour" in texts4    # sigma colours the threshold
         assert "w_norm not recorded in this run" not in fig5["texts"]
         assert fig5["lines"] >= len(r.scenario.vehicles)
         assert "log" in fig5["yscales"]                      # |W| spans decades here
     else:
         assert "not recorded: e_norm, threshold, sigma" in texts4
-        assert "|e| = |z2(t_k) − z2(t)|" not in texts4
+        assert e_label not in texts4
         assert "w_norm not recorded in this run" in fig5["texts"]
         assert fig5["lines"] == 0
     assert ("z2 not recorded in this run (the ECU runs in another process)" in fig4["texts"]) == split

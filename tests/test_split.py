@@ -41,10 +41,10 @@ class Split:
     on_bus: dict                   # frame id -> [data, ...] of every frame sent, in order
 
 
-def split_run(tmp_path, fmu_dir, monkeypatch, kill=None, duration_s=None, drop=()) -> Split:
+def split_run(tmp_path, fmu_dir, monkeypatch, kill=None, duration_s=None, drop=(), scenario=HIL) -> Split:
     from fmu_setm.scenario import load_scenario
     from fmu_setm.sim import rig as rig_module
-    sc = load_scenario(HIL)
+    sc = load_scenario(scenario)
     if duration_s:
         sc = dataclasses.replace(sc, duration_s=duration_s)
     tag = uuid.uuid4().hex[:6]
@@ -131,6 +131,28 @@ def test_split_run_holds_the_formation_and_counts_agree(tmp_path, fmu_dir, monke
     assert sum(map(len, read_before_end)) <= gw["accepted"] <= sum(map(len, read))
     assert s["formation"]["settling_time_s"] < 3.0
     assert s["formation"]["final_error_m"] < 0.5
+
+
+def test_the_default_method_runs_split_as_in_process(tmp_path, fmu_dir, monkeypatch):
+    """The default scenario (the dynamic rule, states on drift, the safety filter at the
+    actuator) in the split rig and four ECU threads: the same bounds kept, the formation
+    formed, every frame an ECU sent either its command of an event or a state frame, and
+    fewer state frames than commands (the drift rule acts in the ECU processes)."""
+    from fmu_setm.scenario import load_scenario
+    sc = load_scenario("paper")
+    assert (sc.trigger.mode, sc.trigger.states, sc.constraints.at_actuator) == ("dynamic", "on-drift", True)
+    run = split_run(tmp_path, fmu_dir, monkeypatch, duration_s=3.5, scenario="paper")
+    s = run.summary
+    assert s["constraints"]["violations"] == 0
+    assert s["formation"]["settling_time_s"] < 3.0
+    for v in VEHICLES:
+        r = run.ecus[v]
+        commands, states = len(run.on_bus[actuator_frame_id(v)]), len(run.on_bus[state_frame_id(v)])
+        assert r["events"] == commands and r["frames_sent"] == commands + states
+        # the paper's rule sends a state with every command (and the start-up one): on
+        # drift, events go without one (measured: 16 to 20 states, 22 to 27 commands)
+        assert 0 < states < commands, (v, states, commands)
+    assert_rig_read_what_was_sent(run)
 
 
 def test_a_dead_ecu_is_reported_by_its_neighbours_and_the_rig(tmp_path, fmu_dir, monkeypatch):

@@ -43,6 +43,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from can_bus.busload import frame_cost
 from can_bus.dbc import actuator_frame_id, ecu_node, state_frame_id
 from can_bus.timing import fd_frame_bits, frame_bits
 
@@ -96,6 +97,10 @@ def wire_bits(r) -> list[int]:
     if trs is not None:
         return [int(tr.bits) for tr in trs]
     sc = r.scenario
+    formats = getattr(r, "frame_formats", None)
+    if formats is not None and len(formats) == len(r.frames):
+        # each frame in its own format (a 29-bit id or a remote frame a real bus carried)
+        return [int(frame_cost(f, sc.bus.bitrate_bps, sc.bus.data_bitrate_bps)[0]) for f in formats]
     out = []
     for _, fid, data in r.frames:
         if len(data) > 8:

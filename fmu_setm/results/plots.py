@@ -479,14 +479,20 @@ def _fig4_trigger(r, times, save):
         cb.ax.yaxis.set_minor_locator(NullLocator())
         cb.ax.tick_params(labelsize="x-small")
 
-    handles = [Line2D([], [], color="tab:blue", lw=1.1, label="|z2| (norm of both axes)")] if have_z2 else []
+    # the dynamic rule's error is the held command's acceleration error (m/s^2), not z2's
+    dynamic = sc.trigger.mode == "dynamic"
+    handles = [Line2D([], [], color="tab:blue", lw=1.1, label="|z2| (norm of both axes, no unit)")] if have_z2 else []
     if e is not None:
-        handles.append(Line2D([], [], color="0.5", lw=0.8, label="|e| = |z2(t_k) − z2(t)|"))
+        handles.append(Line2D([], [], color="0.5", lw=0.8,
+                              label="|e| = |zeta(t_k) − zeta(t)| [m/s^2]"
+                              if dynamic else "|e| = |z2(t_k) − z2(t)|"))
     if thr is not None:
         coloured = sigma_norm is not None
         handles.append(Line2D([], [], color=SIGMA_CMAP(0.5) if coloured else "black", lw=1.1,
                               ls="-" if coloured else "--",
-                              label="threshold: fires when |e| reaches it" + (" (colour: sigma)" if coloured else "")))
+                              label=("threshold [m/s^2], eta included" if dynamic
+                                     else "threshold: fires when |e| reaches it")
+                              + (" (colour: sigma)" if coloured else "")))
     if sigma_axis:
         handles.append(Line2D([], [], color="tab:purple", lw=0.8, label="sigma(t) (right axis)"))
     if eps is not None:
@@ -497,7 +503,7 @@ def _fig4_trigger(r, times, save):
     if missing:
         title += f"; not recorded: {', '.join(missing)}"
     fig.suptitle(title, fontsize="medium")
-    fig.legend(handles=handles, loc="outside lower center", ncol=3, fontsize="small", frameon=False)
+    fig.legend(handles=handles, loc="outside lower center", ncol=2 if dynamic else 3, fontsize="small", frameon=False)
     save(fig, name)
 
 

@@ -107,6 +107,10 @@ class RunResult(SignalRecord):
     # 1 where the gateway applied a new command of vehicle i at step k (every runtime)
     applied: np.ndarray | None = None
     frames: list = field(default_factory=list)   # (t_s, frame_id, data) of every frame on the bus
+    # the same frames with their format (can_bus.busload.Frame: 29-bit ids, remote, FD),
+    # as the monitor read them; None: every frame is an 11-bit data frame (or the bus,
+    # simbus, keeps each transmission's format itself)
+    frame_formats: list | None = None
     bus_frames: int = 0
     ecu_stats: list = field(default_factory=list)
     receiver_stats: list = field(default_factory=list)

@@ -412,8 +412,11 @@ def bus_statistics(r: RunResult) -> BusStatistics:
         # each transmission knows its own format (29-bit, remote, FD with its data phase)
         load = busload([t.frame() for t in tr_by_order], bitrate, fd_bitrate_bps=sim.get("data_bitrate_bps"))
     else:
-        # a frame longer than 8 bytes is CAN FD (the secured layout), with bit rate switch
-        load = busload([Frame(t, fid, d, fd=len(d) > 8, brs=len(d) > 8) for t, fid, d in frames], bitrate,
+        # each frame in the format the monitor read (29-bit, remote, FD); without them a
+        # frame longer than 8 bytes is CAN FD (the secured layout), with bit rate switch
+        formats = getattr(r, "frame_formats", None)
+        formats = formats if formats is not None and len(formats) == len(frames) else None
+        load = busload(formats or [Frame(t, fid, d, fd=len(d) > 8, brs=len(d) > 8) for t, fid, d in frames], bitrate,
                        fd_bitrate_bps=sc.bus.data_bitrate_bps)
     out = {
         "bitrate_bps": bitrate,

@@ -316,7 +316,7 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
             fault_stats["attacker"] = attacker.stats()
         return RunResult(scenario=sc, t_s=np.arange(n + 1) * dt, plant=outputs_array(rows, n_veh), z1=nan, z2=nan,
                          v_star=nan, fired=None, applied=events_array(applied_steps(gateway, dt), n, n_veh),
-                         frames=monitor.frames, bus_frames=frames_written,
+                         frames=monitor.frames, frame_formats=monitor.load_frames(), bus_frames=frames_written,
                          receiver_stats=reports["receiver_stats"], gateway_stats=gateway.stats(),
                          bus_config=bus, log_path=out_dir / "bus.log", fmu_path=fmu_path,
                          neighbour_silences=[(t, v, j) for t, v, j, why in reports["degraded"] if why == "silent"],

@@ -253,7 +253,7 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
             scenario=sc, t_s=np.arange(n + 1) * dt, plant=plant, z1=errs["z1"], z2=errs["z2"],
             v_star=errs["v_star"], fired=events_array(ecu_stage.fired, n, n_veh),
             applied=events_array(applied_steps(gateway, dt), n, n_veh),
-            frames=monitor.frames, bus_frames=frames_written,
+            frames=monitor.frames, frame_formats=monitor.load_frames(), bus_frames=frames_written,
             ecu_stats=[e.stats for e in ecus], receiver_stats=[e.rx.stats() for e in ecus],
             gateway_stats=gateway.stats(), bus_config=dict(cfg, log_epoch_s=log_epoch_s),
             log_path=log_path, fmu_path=fmu_path,
