@@ -49,6 +49,8 @@ from . import timing
 
 WINDOWS_S = {"10ms": 0.010, "1s": 1.0}
 _US_PER_S = 1_000_000
+# the largest |timestamp| a float still resolves to the microsecond: 2^53 us [s]
+MAX_TIMESTAMP_S = 2.0 ** 53 / _US_PER_S
 # how far a frame may be stamped before the latest one and still count in its window
 REORDER_TOLERANCE_S = 1.0
 # 1 s windows listed in the result (a bit over a day of traffic)
@@ -362,9 +364,10 @@ def busload(frames: Iterable | str | os.PathLike, bitrate_bps: float, fd_bitrate
         except ValueError as exc:
             raise ValueError(f"frame {i + 1} (t={frame.t_s:.6f} s, id {id_key(frame.frame_id, frame.extended)}): "
                              f"{exc}") from None
-        if not math.isfinite(frame.t_s):
+        if not math.isfinite(frame.t_s) or abs(frame.t_s) > MAX_TIMESTAMP_S:
             raise ValueError(f"frame {i + 1} (id {id_key(frame.frame_id, frame.extended)}): timestamp "
-                             f"{frame.t_s} is not a finite number of seconds")
+                             f"{frame.t_s} is not a number of seconds within +-{MAX_TIMESTAMP_S:.0e} s (the "
+                             "microsecond a log resolves needs a float that still tells microseconds apart)")
         t_us = round(frame.t_s * _US_PER_S)
         if not windows:
             windows = {name: _Windows(t_us, w, MAX_LISTED_WINDOWS if name == "1s" else 0)

@@ -136,6 +136,8 @@ def files(tmp_path_factory):
     put("layout_huge.toml", short().split("[[vehicles]]")[0] + "[layout]\nlanes = 1000000\nper_lane = 1000000\n")
     put("not_a_log.log", "this is not a candump line\n")
     put("binary.log", bytes(range(256)) * 8)
+    # stamps no float resolves to the microsecond (the load's mean divided by zero)
+    put("far_future.log", "(1e300) can0 081#00\n(1e300) can0 082#00\n")
     put("binary.blf", bytes(range(256)) * 8)
     put("binary.asc", bytes(range(256)) * 8)
     put("binary.csv", bytes(range(256)) * 8)
@@ -314,6 +316,7 @@ CASES = [
     ("busload-folder", ["busload", "{folder}", "--bitrate", "500000"], (2,), "directory"),
     ("busload-not-a-log", ["busload", "{not_a_log.log}", "--bitrate", "500000"], (2,), "not a readable CAN log"),
     ("busload-binary-log", ["busload", "{binary.log}", "--bitrate", "500000"], (2,), ""),
+    ("busload-far-future", ["busload", "{far_future.log}", "--bitrate", "500000"], (2,), "timestamp 1e+300"),
     ("busload-binary-blf", ["busload", "{binary.blf}", "--bitrate", "500000"], (2,), ""),
     ("busload-binary-asc", ["busload", "{binary.asc}", "--bitrate", "500000"], (2,), ""),
     ("busload-binary-csv", ["busload", "{binary.csv}", "--bitrate", "500000"], (2,), ""),
@@ -373,6 +376,8 @@ CASES = [
     ("ecu-report-nowhere", ["ecu", "{short.toml}", "--vehicle", "1", "--bus", "virtual:a", "--report",
                             "{dir}/no/such/r.json"], (2,), "--report"),
     # stress
+    ("sweep-scheduler-garbage", ["sweep", "paper", "--duration", "0.01", "--scheduler", "garbage", "--out", "{dir}/sw"], (2,),
+     "--scheduler"),
     ("stress-only-unknown", ["stress", "--only", "nope"], (2,), "--only"),
     ("stress-duration-negative", ["stress", "--duration", "-1"], (2,), "--duration"),
     ("stress-duration-nan", ["stress", "--duration", "nan"], (2,), "--duration"),

@@ -80,3 +80,26 @@ def test_bad_input_is_one_line_and_exit_2(short_export, args, text):
     assert text in proc.stderr
     assert "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+@pytest.mark.parametrize("damage", ["corrupt", "missing"])
+def test_cosim_of_an_ssp_with_a_damaged_fmu_exits_2_naming_it(exported, tmp_path, damage):
+    """An .ssp whose bus FMU is no zip, or lacks its ECU FMU: exit 2, one line naming the
+    resource inside the SSP (it was exit 1, "internal error: BadZipFile / FileNotFoundError")."""
+    bad = tmp_path / f"{damage}.ssp"
+    victim = "resources/FmuSetmCanBus.fmu" if damage == "corrupt" else "resources/FmuSetmEcu.fmu"
+    with zipfile.ZipFile(exported.ssp) as z, zipfile.ZipFile(bad, "w") as w:
+        names = [i.filename for i in z.infolist()]
+        assert victim in names
+        for info in z.infolist():
+            if info.filename == victim:
+                if damage == "corrupt":
+                    w.writestr(info, b"not a zip")
+                continue
+            w.writestr(info, z.read(info.filename))
+    proc = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(bad), "--stop-time", "0.01"],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{bad}: {victim}" in lines[0], lines
+    assert ("not a readable FMU" if damage == "corrupt" else "missing") in lines[0]

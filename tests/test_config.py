@@ -22,7 +22,12 @@ def edited(old: str, new: str, count: int = 1) -> str:
 BAD = {
     "invalid TOML": ("k1_per_s = 1.0", "k1_per_s = = 1.0", "paper.toml", "invalid TOML"),
     "unknown key": ("k1_per_s = 1.0", "k1_per_s = 1.0\nk3_per_s = 1.0", "controller.k3_per_s", "unknown key"),
-    "negative mass": ("mass_kg = 1700.0", "mass_kg = -1700.0", "vehicles[1].mass_kg", "must be > 0"),
+    "negative mass": ("mass_kg = 1700.0", "mass_kg = -1700.0", "vehicles[1].mass_kg", "must be in 50..100000 kg"),
+    # a mass no float range survives: the first doStep used to refuse with no reason
+    "vanishing mass": ("mass_kg = 1700.0", "mass_kg = 1e-300", "vehicles[1].mass_kg", "a road vehicle's mass"),
+    "NaN mass": ("mass_kg = 1700.0", "mass_kg = nan", "vehicles[1].mass_kg", "must be finite"),
+    "TOML nested 3,000 deep": ("k1_per_s = 1.0", "k1_per_s = 1.0\nk9 = " + "[" * 3000 + "]" * 3000, "paper.toml",
+                               "nested too deeply"),
     "delta1 >= delta2": ("delta1 = 0.01", "delta1 = 0.6", "trigger.delta1", "0 < delta1 < delta2 < 1"),
     "vmin >= vmax": ("vx_mps = [3.0, 16.0]", "vx_mps = [16.0, 3.0]", "constraints.vx_mps", "must be below"),
     "initial speed outside": ("initial_speed_deviation_mps = [0.8, 0.0]", "initial_speed_deviation_mps = [4.5, 0.0]",

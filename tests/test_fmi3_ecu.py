@@ -229,6 +229,32 @@ def test_misuse_is_fmi3_error_and_the_instance_survives(fmu, scenario):
     slave.freeInstance()
 
 
+def test_a_step_of_no_length_or_back_in_time_is_an_error_with_a_message(fmu, scenario):
+    """fmi3DoStep with h = NaN, inf, 0 or < 0, or from a time other than where the last
+    one ended (back in time, or ahead): fmi3Error and a log line saying why; the
+    instance steps on from its own time afterwards (NaN and inf used to answer OK)."""
+    import math
+    slave, log, vr = started(fmu, scenario)
+    _, sc = scenario
+    dt = sc.step_s
+    slave.doStep(0.0, dt)
+    slave.enterEventMode()
+    slave.updateDiscreteStates()
+    slave.enterStepMode()
+    slave.doStep(dt, dt)
+    for h in (math.nan, math.inf, 0.0, -dt):
+        with pytest.raises(FMICallException):
+            slave.doStep(2 * dt, h)
+    assert "communicationStepSize nan must be a finite number of seconds > 0" in log.text()
+    assert "communicationStepSize inf must be a finite number of seconds > 0" in log.text()
+    for t in (0.0, dt, 5 * dt, math.nan):
+        with pytest.raises(FMICallException):
+            slave.doStep(t, dt)
+    assert f"currentCommunicationPoint 0.0 s is not this FMU's time {2 * dt!r} s" in log.text()
+    slave.doStep(2 * dt, dt)     # on from its own time: still works
+    slave.freeInstance()
+
+
 def test_reset_then_run_again(fmu, scenario):
     slave, log, vr = started(fmu, scenario)
     _, sc = scenario

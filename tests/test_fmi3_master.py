@@ -210,11 +210,29 @@ def test_cosim_runs_the_fmi3_folder_and_writes_the_fmi2_bus_log(runs, tmp_path):
     lines2 = [ln for ln in runs["log2"].read_text().splitlines()
               if float(ln[1:ln.index(")")]) - DEFAULT_LOG_EPOCH_S <= 0.3 + 1e-9]
     assert lines == lines2 and len(lines) > 20   # the default rule: 27 frames in 0.3 s
+    # 1e300 s: bounded like run and the FMI 2.0 cosim (it ran for ever)
     for args, word in ((["--order", "jacobi"], "--order"), (["--stop-time", "nan"], "--stop-time"),
+                       (["--stop-time", "1e300"], "steps; at most 1e+07"),
                        (["--log", str(tmp_path / "no" / "bus.log")], "--log")):
         bad = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(runs["fmi3"]), *args],
                              capture_output=True, text=True, timeout=120)
         assert bad.returncode == 2 and word in bad.stderr and "Traceback" not in bad.stderr, bad.stderr
+
+
+def test_cosim_of_an_fmi3_folder_with_a_corrupt_fmu_exits_2_naming_it(runs, tmp_path):
+    """CAN.fmu replaced by bytes that are no zip: exit 2 and one line naming it (it was
+    exit 1, "initialisation failed: File is not a zip file")."""
+    import shutil
+    import subprocess
+    import sys
+    folder = tmp_path / "fmi3"
+    shutil.copytree(runs["fmi3"], folder)
+    (folder / "CAN.fmu").write_bytes(b"not a zip")
+    proc = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(folder), "--stop-time", "0.01",
+                           "--log", str(tmp_path / "x.log")], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"{folder / 'CAN.fmu'}: not a readable FMU" in lines[0], lines
 
 
 def test_a_fault_campaign_on_the_bus_is_refused_not_run_without_it(tmp_path):

@@ -350,6 +350,29 @@ def test_host_reports_a_refused_initialisation_with_the_fmus_reason(exported):
     gc.collect()
 
 
+@pytest.mark.parametrize("name", ALL)
+def test_a_wrong_guid_is_refused_at_instantiation_with_a_message(unzipped, name):
+    """fmi2Instantiate with a GUID that is not the model description's: no instance
+    (NULL, which fmpy raises on) and one error line naming both GUIDs; the right GUID
+    still instantiates (pythonfmu took any GUID)."""
+    md, unzipdir, _ = unzipped[name]
+    messages = []
+    cb = logging_callbacks(lambda status, message: messages.append((status, message)))
+    wrong = "{00000000-0000-0000-0000-000000000000}"
+    fmu = FMU2Slave(guid=wrong, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                    instanceName="wrong-guid")
+    with pytest.raises(Exception, match="instantiate"):
+        fmu.instantiate(callbacks=cb, loggingOn=True)
+    said = [m for status, m in messages if status == fmi2Error]
+    assert len(said) == 1 and wrong in said[0] and md.guid in said[0], messages
+    right = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="right-guid")
+    right.instantiate(callbacks=cb, loggingOn=True)
+    right.freeInstance()
+    del cb
+    gc.collect()
+
+
 def test_bus_fmu_says_where_a_relative_log_goes(unzipped, tmp_path, monkeypatch):
     """A master that cannot set Strings leaves log_path at its default, relative to the
     working directory: the FMU's log says where the candump log goes."""

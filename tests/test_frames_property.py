@@ -17,9 +17,11 @@ import random
 import shutil
 import subprocess
 import tempfile
+import time
 import traceback
 import uuid
 from collections import Counter
+from pathlib import Path
 
 import can
 import pytest
@@ -530,3 +532,46 @@ def test_a_hundred_thousand_random_frames_crash_nothing_and_add_up(tmp_path):
     assert len(mon.frames) == delivered
     back = sum(1 for _ in can.LogReader(str(tmp_path / "bus.log")))
     assert back == delivered + injected[ERROR]
+
+
+# ---- the whole run on a bus without timing of its own (python-can's virtual) -------------
+
+@pytest.fixture(scope="module")
+def short_paper():
+    import dataclasses
+    return dataclasses.replace(load_scenario("paper"), duration_s=0.2)
+
+
+@settings(PROPERTY, max_examples=8)
+@given(st.lists(messages(), min_size=1, max_size=25))
+def test_any_frames_on_a_virtual_bus_never_end_or_spoil_a_run(short_paper, fmu_dir, msgs):
+    """Arbitrary python-can messages sent by another node onto the run's virtual bus while
+    it runs: the run completes and writes its summary, whatever they are (29-bit ids,
+    remote and error frames, FD flags on short data, DLCs that fit no field); a message
+    python-can's virtual bus itself refuses is the sender's problem, not the run's."""
+    import threading
+
+    from fmu_setm import api
+    channel = f"prop-{uuid.uuid4().hex[:8]}"
+    started = threading.Event()
+
+    def intruder():
+        bus = can.Bus(interface="virtual", channel=channel)
+        started.set()
+        try:
+            for m in msgs * 4:
+                try:
+                    bus.send(m)
+                except Exception:  # noqa: BLE001 - what the sender's own bus refuses never reaches the run
+                    pass
+                time.sleep(0.005)
+        finally:
+            bus.shutdown()
+    with tempfile.TemporaryDirectory() as d:
+        t = threading.Thread(target=intruder, daemon=True)
+        t.start()
+        started.wait(5)
+        s = api.run(short_paper, Path(d), bus=f"virtual:{channel}", figures=False, fmu_dir=fmu_dir)
+        t.join(10)
+        assert (Path(d) / "summary.json").is_file()
+        assert s["bus"]["frames"] >= 8 and s["constraints"]["violations"] == 0

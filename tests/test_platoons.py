@@ -87,7 +87,7 @@ LAYOUT_ERRORS = {
     "too many": ("lanes = 3\nper_lane = 22\n", "layout.per_lane", "66 vehicles; at most 64"),
     "spacing": ("per_lane = 3\nspacing_m = 0.0\n", "layout.spacing_m", "must be > 0"),
     "too wide": ("lanes = 4\nper_lane = 3\n", "layout.lane_spacing_m", "lanes span 36 m sideways"),
-    "mass": ("per_lane = 3\nmass_kg = -1.0\n", "layout.mass_kg", "must be > 0"),
+    "mass": ("per_lane = 3\nmass_kg = -1.0\n", "layout.mass_kg", "must be in 50..100000 kg"),
     "mass spread": ("per_lane = 3\nmass_spread_kg = 2000.0\n", "layout.mass_spread_kg", "below mass_kg"),
     "deviation pair": ("per_lane = 3\ndeviation_m = [1.0]\n", "layout.deviation_m", "exactly two entries"),
     "deviation sign": ("per_lane = 3\ndeviation_m = [-1.0, 0.0]\n", "layout.deviation_m[0]", "must be >= 0"),

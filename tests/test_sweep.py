@@ -287,9 +287,14 @@ def test_ctrl_c_leaves_a_consistent_table_and_the_rerun_completes_it(tmp_path):
     pytest.importorskip("distributed", reason="the sweep runs on dask.distributed: pip install \".[sweep]\"")
     pytest.importorskip("pyarrow", reason="the sweep's tables need pyarrow: pip install \".[sweep]\"")
     out = tmp_path / "ctrlc"
+    # a TMPDIR of its own: the sweep leaves nothing there (Dask's scratch space lives in the
+    # sweep's folder while it runs and goes with the cluster), interrupted or not
+    tmpdir = tmp_path / "tmpdir"
+    tmpdir.mkdir()
+    env = dict(ENV, TMPDIR=str(tmpdir))
     argv = [sys.executable, "-m", "fmu_setm", "sweep", "paper", "--set", "controller.k2_per_s=1:5:1",
             "--seeds", "1-4", "--duration", "1", "--workers", "2", "--out", str(out)]
-    p = subprocess.Popen(argv, env=ENV, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    p = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                          preexec_fn=_sigint_in_new_group)
     try:
         deadline = time.monotonic() + 120
@@ -318,9 +323,11 @@ def test_ctrl_c_leaves_a_consistent_table_and_the_rerun_completes_it(tmp_path):
     assert sorted(ids) == sorted(r["point_id"] for r in journal_rows)     # no row half written, none lost
     assert all(r["status"] == "ok" and r["updates"] > 0 for r in parquet)  # the interrupt failed no run
     kept = {r["point_id"]: r["finished_unix_s"] for r in parquet}
+    assert list(tmpdir.iterdir()) == [] and not (out / ".dask-scratch").exists()
 
-    proc = subprocess.run(argv, env=ENV, capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
+    assert list(tmpdir.iterdir()) == [] and not (out / ".dask-scratch").exists()
     assert f"done before: {len(kept)}" in proc.stdout
     parquet, csv, journal_rows = _table(out)
     assert len(parquet) == len(csv) == 20 == len(journal_rows)   # each point run once, over both calls

@@ -8,15 +8,13 @@ import os
 from pathlib import Path
 
 from fmu_setm import signals
-from fmu_setm.fmi.master import ORDERS, simulate_system
+from fmu_setm.fmi.master import MAX_STEPS, ORDERS, simulate_system
 from fmu_setm.errors import InputError
 from fmu_setm.cli.progress import ProgressBar
 from fmu_setm.fmi.ssp import read_ssp
 
 # what the summary prints; everything else is not kept while running
 _PRINTED = ("updates", "frames_delivered", "busy_s")
-# a bound on the loop, so a typo (--stop-time 1e300) does not run for ever
-MAX_STEPS = 10_000_000
 
 
 def add_parser(sub):

@@ -295,6 +295,16 @@ def _fmi2_headers() -> Path | None:
     return folder if (folder / "fmi2Functions.h").is_file() else None
 
 
+def _model_guid(fmu_path: Path) -> str | None:
+    """The guid of the FMU's modelDescription.xml, when it is one a C string literal holds
+    as it is (pythonfmu's: a UUID in braces), else None."""
+    import re
+    import xml.etree.ElementTree as ET
+    with zipfile.ZipFile(fmu_path) as z:
+        guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
+    return guid if guid and re.fullmatch(r"[A-Za-z0-9{}\-]{1,100}", guid) else None
+
+
 def _wrap_in_status_shim(fmu_path: Path, work: Path) -> None:
     if not sys.platform.startswith("linux"):
         return   # the shim is built for the platform it is compiled on only
@@ -313,6 +323,10 @@ def _wrap_in_status_shim(fmu_path: Path, work: Path) -> None:
     shim = work / "fmi2_status_shim.so"
     cmd = [*cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-I", str(headers),
            "-o", str(shim), str(_SHIM_SOURCE), "-ldl"]
+    guid = _model_guid(fmu_path)
+    if guid is not None:
+        # the shim refuses an instantiation with any other GUID (pythonfmu takes any)
+        cmd[1:1] = [f'-DFMU_SETM_GUID="{guid}"']
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
         warnings.warn(f"{fmu_path.name}: built without the FMI status shim: the C compiler said: "

@@ -13,6 +13,7 @@ nothing a model raises crashes the importer.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 # The FMI 3.0 types the shim converts; Clock is a type of its own (fmi3Get/SetClock).
 NUMERIC_TYPES = (
@@ -31,6 +32,9 @@ STEP = "Step Mode"
 EVENT = "Event Mode"
 TERMINATED = "Terminated"
 
+
+# how far a doStep's currentCommunicationPoint may lie from the FMU's own time [s]
+TIME_TOLERANCE_S = 1e-9
 
 class Fmi3Error(Exception):
     """A call the standard does not allow now (wrong mode, unknown value reference, ...)."""
@@ -206,8 +210,14 @@ class Fmi3Slave:
 
     def _fmi3_do_step(self, current_time_s, step_size_s, no_set_fmu_state_prior):
         self._require("fmi3DoStep", STEP)
-        if step_size_s <= 0.0:
-            raise Fmi3Error(f"fmi3DoStep: communicationStepSize {step_size_s} must be > 0")
+        if not (math.isfinite(step_size_s) and step_size_s > 0.0):   # NaN and inf fail here too
+            raise Fmi3Error(f"fmi3DoStep: communicationStepSize {step_size_s!r} must be a finite number of "
+                            "seconds > 0")
+        if not (math.isfinite(current_time_s) and abs(current_time_s - self.time_s) <= TIME_TOLERANCE_S):
+            # back in time or a jump ahead: the FMU is at self.time_s (the start, or where
+            # its last doStep ended), and it cannot go anywhere else by a doStep
+            raise Fmi3Error(f"fmi3DoStep: currentCommunicationPoint {current_time_s!r} s is not this FMU's "
+                            f"time {self.time_s!r} s (where its last doStep ended); step on from there")
         event, terminate, early, last_s = self.do_step(current_time_s, step_size_s)
         self.time_s = float(last_s)
         # A ticked output clock must be fetched in Event Mode, so the importer is told.

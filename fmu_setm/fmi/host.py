@@ -86,12 +86,27 @@ def keep_private_modes(zip_path, unzipdir) -> None:
                     os.chmod(target, mode)
 
 
+def model_description(path, name: str | None = None):
+    """fmpy's model description of the FMU at path; InputError naming the FMU (name, or
+    the path) for a missing file or one that is no FMU (no zip, no or a broken
+    modelDescription.xml), instead of the zip or XML error from inside fmpy."""
+    path = Path(path)
+    name = name or str(path)
+    if not path.is_file():
+        raise InputError(name, "missing; export the system again (fmu-setm export)")
+    try:
+        return read_model_description(str(path))
+    except Exception as exc:   # noqa: BLE001 - zipfile, lxml, KeyError, fmpy's own: all mean "no FMU"
+        raise InputError(name, f"not a readable FMU ({type(exc).__name__}: {' '.join(str(exc).split())[:120]}); "
+                               "export the system again (fmu-setm export)") from None
+
+
 class ExtractedFmu:
     """An FMU file unpacked into a folder of its own, with its model description."""
 
-    def __init__(self, path, unzipdir=None):
+    def __init__(self, path, unzipdir=None, name: str | None = None):
         self.path = Path(path)
-        self.md = read_model_description(str(self.path))
+        self.md = model_description(self.path, name)
         self._own_dir = unzipdir is None
         self.unzipdir = unzipdir or tempfile.mkdtemp(prefix="fmu_setm_fmu_")
         try:
@@ -103,12 +118,12 @@ class ExtractedFmu:
         self.variables = {v.name: v for v in self.md.modelVariables}
 
     @classmethod
-    def opened(cls, stack, path, unzipdir=None) -> ExtractedFmu:
+    def opened(cls, stack, path, unzipdir=None, name: str | None = None) -> ExtractedFmu:
         """Extract `path` and register its removal on `stack` (an ExitStack) with signals
         only noted in between: a signal landing after the folder is made and before the
         stack holds it would leave the folder behind."""
         with signals.deferred():
-            return stack.enter_context(cls(path, unzipdir))
+            return stack.enter_context(cls(path, unzipdir, name))
 
     def instance(self, name: str) -> FmuInstance:
         return FmuInstance(self, name)

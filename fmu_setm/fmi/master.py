@@ -31,6 +31,9 @@ from .host import ExtractedFmu, FmuInstance, keep_private_modes
 from .host import logging_callbacks  # noqa: F401  (API)
 from .ssp import SystemStructure, read_ssp
 
+# a bound on a master's loop, so a typo (--stop-time 1e300) does not run for ever
+MAX_STEPS = 10_000_000
+
 ORDERS = ("gauss-seidel", "jacobi")
 _KINDS = ("Real", "Integer", "Boolean")
 
@@ -134,7 +137,8 @@ def simulate_system(ssp_path, *, stop_time_s: float | None = None, step_s: float
         components: list[_Component] = []
         for c in system.components:
             if c.fmu not in fmus:
-                fmus[c.fmu] = ExtractedFmu.opened(stack, tmp / "resources" / c.fmu, str(tmp / c.fmu[:-4]))
+                fmus[c.fmu] = ExtractedFmu.opened(stack, tmp / "resources" / c.fmu, str(tmp / c.fmu[:-4]),
+                                                  name=f"{ssp_path}: resources/{c.fmu}")
             fmu = fmus[c.fmu]
             params = {name: value for name, _, value in c.parameters}
             for key, value in (parameters or {}).items():

@@ -47,7 +47,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, SimulationError
-from .host import ExtractedFmu
+from .host import ExtractedFmu, model_description
+from .master import MAX_STEPS
 
 ECU_OUTPUTS = ("frames_sent", "frames_received")
 # an announced delivery this close to a grid point is taken at it
@@ -57,10 +58,10 @@ _PAST_S = 1e-12
 
 
 def _fmi3(stack, path: Path, tmp: Path, instance: str):
-    from fmpy import extract, read_model_description
+    from fmpy import extract
     from fmpy.fmi3 import FMU3Slave
 
-    md = read_model_description(str(path))
+    md = model_description(path)
     if md.fmiVersion != "3.0":
         raise InputError(str(path), f"must be an FMI 3.0 FMU (it is FMI {md.fmiVersion})")
     check_can_terminals(path)
@@ -193,7 +194,11 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
     stop = float(sc.duration_s if stop_time_s is None else stop_time_s)
     if not (stop > 0 and math.isfinite(stop)):
         raise InputError("stop_time_s", f"must be a number of seconds > 0 (got {stop_time_s!r})")
-    n_steps = int(round(stop / h))
+    steps = stop / h
+    if not steps <= MAX_STEPS:
+        raise InputError("--stop-time", f"{stop:g} s at the scenario's step {h:g} s is {steps:.3g} steps; "
+                                        f"at most {MAX_STEPS:.0e}")
+    n_steps = int(round(steps))
     monitor = Monitor(str(log_path), keep=False, log_epoch_s=DEFAULT_LOG_EPOCH_S) if log_path else None
 
     with ExitStack() as stack:

@@ -70,6 +70,11 @@ def scenario_data(text: str, source: str = "scenario") -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(source, f"invalid TOML ({exc}); fix the syntax") from None
+    except RecursionError:
+        # tomllib parses nested arrays and inline tables recursively: a scenario has
+        # no value nested deeper than a list of pairs
+        raise InputError(source, "invalid TOML: arrays or inline tables nested too deeply for any scenario key; "
+                                 "fix the nesting") from None
 
 
 def scenario_of(data: dict) -> Scenario:

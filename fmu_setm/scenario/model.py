@@ -59,6 +59,18 @@ def _positive(key: str, v: float):
         raise InputError(key, f"must be > 0 (got {v})")
 
 
+# what a road vehicle's mass can be [kg]: below, the plant's accelerations under the
+# force limits leave every float range the FMU checks (a mass of 1e-300 kg made the
+# first doStep refuse with no reason given)
+VEHICLE_MASS_RANGE_KG = (50.0, 1.0e5)
+
+
+def _vehicle_mass(key: str, v: float):
+    lo, hi = VEHICLE_MASS_RANGE_KG
+    if not lo <= v <= hi:   # NaN fails too
+        raise InputError(key, f"must be in {lo:g}..{hi:g} kg, a road vehicle's mass (got {v:g})")
+
+
 def _non_negative(key: str, v: float, why: str = ""):
     if v < 0:
         raise InputError(key, "must be >= 0" + (f" ({why})" if why else ""))
@@ -500,8 +512,10 @@ class VehicleConfig:
         return self.plant_mass_kg if self.plant_mass_kg > 0 else self.mass_kg
 
     def validate(self, key: str) -> None:
-        _positive(f"{key}.mass_kg", self.mass_kg)
+        _vehicle_mass(f"{key}.mass_kg", self.mass_kg)
         _non_negative(f"{key}.plant_mass_kg", self.plant_mass_kg, "0 means the same as mass_kg")
+        if self.plant_mass_kg > 0:
+            _vehicle_mass(f"{key}.plant_mass_kg", self.plant_mass_kg)
         _pair(f"{key}.offset_m", self.offset_m)
         lo, hi = STATE_POSY_RANGE_M
         if not lo < self.offset_m[1] < hi:
@@ -547,7 +561,7 @@ class LayoutConfig:
         if width >= hi:
             raise InputError("layout.lane_spacing_m", f"the lanes span {width:g} m sideways; a state frame carries "
                                                       f"lateral positions in {lo:g}..{hi:g} m")
-        _positive("layout.mass_kg", self.mass_kg)
+        _vehicle_mass("layout.mass_kg", self.mass_kg)
         if not 0 <= self.mass_spread_kg < self.mass_kg:
             raise InputError("layout.mass_spread_kg", f"must be >= 0 and below mass_kg (got {self.mass_spread_kg})")
         for axis, d in enumerate(_pair("layout.deviation_m", self.deviation_m)):

@@ -25,13 +25,12 @@ import hashlib
 import itertools
 import json
 import re
-import tomllib
 from dataclasses import dataclass, field
 from decimal import Decimal, InvalidOperation
 
 from ..errors import InputError
 from ..scenario import Scenario, scenario_text
-from ..scenario.load import _build
+from ..scenario.load import _build, scenario_data
 
 # bump when the hashed form of a scenario changes meaning (old rows are then run again)
 POINT_HASH_VERSION = 1
@@ -281,10 +280,7 @@ def point_hash(sc: Scenario) -> str:
 def base_data(spec: str) -> tuple[dict, str]:
     """The TOML data of a scenario (a built-in name or a file) and its source name."""
     text, source = scenario_text(spec)
-    try:
-        return tomllib.loads(text), source
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(source, f"invalid TOML ({exc}); fix the syntax") from None
+    return scenario_data(text, source), source
 
 
 def build_grid(scenario: str, sets: list[str] | list[Axis] = (), *, seeds: list[int] | str | None = None,

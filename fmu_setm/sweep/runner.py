@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import socket
 import time
 import uuid
@@ -134,6 +135,10 @@ def _failure(exc: BaseException) -> str:
     return f"{name}: {text}" if text else name
 
 
+# a local cluster's scratch space, inside the sweep's folder while it runs
+SCRATCH_DIR = ".dask-scratch"
+
+
 def open_client(workers: int | None = None, scheduler: str | None = None, *, dashboard_address=":8787",
                 quiet: bool = False, **cluster_kwargs):
     """(client, cluster or None): a Client of the running cluster at `scheduler`, else of
@@ -144,8 +149,9 @@ def open_client(workers: int | None = None, scheduler: str | None = None, *, das
     if scheduler:
         try:
             return Client(scheduler, timeout="30s"), None
-        except (OSError, TimeoutError) as exc:
-            raise InputError("scheduler", f"no Dask scheduler answers at {scheduler} ({exc})") from None
+        except (OSError, TimeoutError, ValueError) as exc:   # ValueError: no address Dask can parse
+            raise InputError("scheduler", f"no Dask scheduler answers at {scheduler} ({exc}); give its "
+                                          "address, e.g. tcp://host:8786") from None
     n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise InputError("workers", f"must be >= 1 (got {n})")
@@ -156,7 +162,11 @@ def open_client(workers: int | None = None, scheduler: str | None = None, *, das
     # worker-saturation 1.0: a worker holds only the run it is running, the rest wait on
     # the scheduler; a worker that dies is then blamed for that run alone (Dask counts a
     # death against every task the worker held, and fails a task after allowed-failures)
-    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+    config = {"distributed.scheduler.worker-saturation": 1.0}
+    if cluster_kwargs.get("local_directory"):
+        # Dask's own temporary files (dask-scratch-space) there too, not in TMPDIR
+        config["temporary-directory"] = cluster_kwargs["local_directory"]
+    with dask.config.set(config):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=dashboard_address,
                                silence_logs=logging.CRITICAL if quiet else logging.WARNING, **cluster_kwargs)
@@ -236,10 +246,16 @@ def sweep(grid: Grid, out_dir, *, workers: int | None = None, scheduler: str | N
 
     own = client is None
     cluster = None
+    # a local cluster's workers keep their scratch space (dask-scratch-space) in the
+    # sweep's folder, not in TMPDIR, and it goes when the cluster does
+    scratch = out / SCRATCH_DIR if own and not scheduler else None
     if own:
         try:
-            client, cluster = open_client(workers, scheduler, quiet=quiet)
+            kwargs = {"local_directory": str(scratch)} if scratch is not None else {}
+            client, cluster = open_client(workers, scheduler, quiet=quiet, **kwargs)
         except BaseException:
+            if scratch is not None:
+                shutil.rmtree(scratch, ignore_errors=True)
             if created and not any(out.iterdir()):
                 out.rmdir()   # nothing ran: leave no trace of this call
             raise
@@ -334,7 +350,11 @@ def sweep(grid: Grid, out_dir, *, workers: int | None = None, scheduler: str | N
     finally:
         journal.close()
         if own:
-            _close(client, cluster)
+            try:
+                _close(client, cluster)
+            finally:
+                if scratch is not None:
+                    shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _running(client, tasks: dict) -> int:

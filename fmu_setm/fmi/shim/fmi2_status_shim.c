@@ -156,6 +156,19 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 {
     Shim *s;
     const char *name = instanceName != NULL ? instanceName : "";
+#ifdef FMU_SETM_GUID
+    /* pythonfmu instantiates whatever GUID it is given: an importer that pairs a model
+       description with another FMU's binary must hear of it here */
+    if (fmuGUID == NULL || strcmp(fmuGUID, FMU_SETM_GUID) != 0) {
+        char text[512];
+        snprintf(text, sizeof text, "fmi2Instantiate: GUID %.200s is not this FMU's, %s (its "
+                 "modelDescription.xml): instantiate it with the model description it came with",
+                 fmuGUID != NULL ? fmuGUID : "(null)", FMU_SETM_GUID);
+        if (loggingOn)
+            say(functions, name, fmi2Error, text);
+        return NULL;
+    }
+#endif
     if (!load_inner(functions, name))
         return NULL;
     s = (Shim *)calloc(1, sizeof *s);
