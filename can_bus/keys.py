@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import secrets
+import stat
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
@@ -33,6 +34,9 @@ KEY_FILE_FORMAT = "fmu-setm-keys"
 KEY_FILE_VERSION = 1
 ALGORITHM = "AES-128-CMAC"
 KEY_FILE_MODE = 0o600
+# a key file is a few hundred bytes per node: anything much larger is not one (and a
+# device such as /dev/zero would be read until memory runs out)
+MAX_KEY_FILE_BYTES = 64 * 1024
 # HKDF's info string: binds derived keys to this use, so the same seed used elsewhere
 # gives other bytes
 _KDF_INFO_PREFIX = b"fmu-setm secoc test key v1 "
@@ -118,11 +122,24 @@ def write_keys(ring: KeyRing, path: str | Path, *, overwrite: bool = False) -> P
     file is created with that mode, so the keys are never readable by others, not even
     for a moment; an existing file is refused unless overwrite."""
     path = Path(path)
-    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if overwrite else os.O_EXCL)
+    # O_NOFOLLOW: a symlink at path is refused, not followed to overwrite what it names
+    flags = os.O_WRONLY | os.O_CREAT | os.O_NOFOLLOW | (os.O_TRUNC if overwrite else os.O_EXCL)
     try:
         fd = os.open(path, flags, KEY_FILE_MODE)
     except FileExistsError:
         raise ValueError(f"{path} exists; not overwriting a key file") from None
+    except OSError as exc:
+        if path.is_symlink():
+            raise ValueError(f"{path} is a symbolic link; not following it to write keys (remove it, or "
+                             "give the file it points to)") from None
+        raise ValueError(f"{path}: cannot write a key file there ({exc.strerror})") from None
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError(f"{path} is not a regular file; not writing keys into it")
+    except BaseException:
+        os.close(fd)
+        raise
     try:
         os.fchmod(fd, KEY_FILE_MODE)   # an existing file being overwritten keeps its old mode otherwise
         with os.fdopen(fd, "w", encoding="utf-8") as f:
@@ -134,13 +151,45 @@ def write_keys(ring: KeyRing, path: str | Path, *, overwrite: bool = False) -> P
     return path
 
 
+def _read_private(path: Path) -> str:
+    """The text of the key file at path, read only if it is what a key file must be (as
+    ssh treats a private key): a regular file (not a FIFO, which would block, nor a
+    device), at most MAX_KEY_FILE_BYTES, owned by this user and neither readable nor
+    writable by group or others. Checked on the open file, so nothing can swap it
+    between the check and the read. ValueError names the rule and the fix."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    try:
+        info = os.fstat(fd)
+        if not stat.S_ISREG(info.st_mode):
+            raise ValueError(f"key file {path} is not a regular file; give the JSON file "
+                             "`fmu-setm keys generate` wrote")
+        if info.st_size > MAX_KEY_FILE_BYTES:
+            raise ValueError(f"key file {path} is {info.st_size} bytes, more than a key file's "
+                             f"{MAX_KEY_FILE_BYTES}; give the JSON file `fmu-setm keys generate` wrote")
+        if hasattr(os, "geteuid") and info.st_uid != os.geteuid():
+            raise ValueError(f"key file {path} belongs to user id {info.st_uid}, not to this user "
+                             f"({os.geteuid()}); keys are read only from the user's own files")
+        if info.st_mode & 0o077:
+            raise ValueError(f"key file {path} has mode {stat.S_IMODE(info.st_mode):04o}: group or others "
+                             f"may read or change it; chmod 600 {path}")
+        with os.fdopen(fd, "rb") as f:
+            fd = -1
+            data = f.read(MAX_KEY_FILE_BYTES + 1)
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if len(data) > MAX_KEY_FILE_BYTES:
+        raise ValueError(f"key file {path} grew past {MAX_KEY_FILE_BYTES} bytes while read")
+    return data.decode("utf-8")
+
+
 def load_keys(path: str | Path, nodes: Iterable[str] | None = None) -> KeyRing:
     """The key ring in the key file at path; ValueError (naming the file and the rule,
     never a key) for a missing, unreadable or invalid file, or, given nodes, one that
     lacks a key for any of them."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = _read_private(path)
     except FileNotFoundError:
         raise ValueError(f"key file {path} not found; write one with `fmu-setm keys generate`") from None
     except (OSError, UnicodeDecodeError) as exc:

@@ -7,6 +7,7 @@ import copy
 import json
 import logging
 import random
+import os
 import stat
 import subprocess
 import sys
@@ -22,7 +23,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 from can_bus.codec import FrameCodec
 from can_bus.dbc import (DBC_VEHICLES, SECOC_DBC_PATH, actuator_frame_id, build_database, secoc_dbc_text,
                          state_frame_id)
-from can_bus.keys import (KeyRing, derive_keys, generate_keys, load_keys, scenario_keys, sending_nodes,
+from can_bus.keys import (MAX_KEY_FILE_BYTES, KeyRing, derive_keys, generate_keys, load_keys, scenario_keys, sending_nodes,
                           write_keys)
 from can_bus.protection import frame_bits_per_kind, make_protection
 from can_bus.secoc import AUTH_FAILURE, REPLAY, SecuredFrames, cmac_aes128, secure_frame, secured_message
@@ -427,19 +428,64 @@ def test_key_file_round_trip_mode_0600_and_errors(tmp_path):
         write_keys(ring, path)
     with pytest.raises(ValueError, match="not found"):
         load_keys(tmp_path / "none.json")
-    (tmp_path / "bad.json").write_text("{not json")
+    def private(name, text):
+        (tmp_path / name).write_text(text)
+        os.chmod(tmp_path / name, 0o600)
+    private("bad.json", "{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
         load_keys(tmp_path / "bad.json")
-    (tmp_path / "other.json").write_text('{"keys": {}}')
+    private("other.json", '{"keys": {}}')
     with pytest.raises(ValueError, match="not an fmu-setm key file"):
         load_keys(tmp_path / "other.json")
     short = json.loads(path.read_text())
     short["keys"]["ECU_3"] = "00" * 15
-    (tmp_path / "short.json").write_text(json.dumps(short))
+    private("short.json", json.dumps(short))
     with pytest.raises(ValueError, match="ECU_3 must be 32 hex digits"):
         load_keys(tmp_path / "short.json")
     with pytest.raises(ValueError, match="no key for ECU_5"):
         load_keys(path, sending_nodes(5))
+
+
+def test_a_key_file_is_read_only_if_it_is_the_users_own_private_regular_file(tmp_path):
+    """As ssh treats a private key: group- or world-readable (0644, 0666), not a regular
+    file (/dev/zero was read until MemoryError, a FIFO hung), larger than a key file can
+    be, or owned by another user: refused with the rule and the fix, before a byte is read."""
+    ring = generate_keys(NODES)
+    path = write_keys(ring, tmp_path / "keys.json")
+    for mode in (0o644, 0o666, 0o640, 0o604):
+        os.chmod(path, mode)
+        with pytest.raises(ValueError, match=f"has mode {mode:04o}: group or others may read or change it; "
+                                             f"chmod 600"):
+            load_keys(path)
+    os.chmod(path, 0o600)
+    assert dict(load_keys(path)) == dict(ring)
+    with pytest.raises(ValueError, match="is not a regular file"):
+        load_keys("/dev/zero")
+    fifo = tmp_path / "fifo"
+    os.mkfifo(fifo)
+    with pytest.raises(ValueError, match="is not a regular file"):
+        load_keys(fifo)                       # at once: nothing writes to it
+    big = tmp_path / "big.json"
+    big.write_bytes(b" " * (MAX_KEY_FILE_BYTES + 1))
+    os.chmod(big, 0o600)
+    with pytest.raises(ValueError, match="more than a key file's"):
+        load_keys(big)
+    if os.geteuid() == 0:                     # only root can give a file away
+        os.chown(path, 4242, -1)
+        with pytest.raises(ValueError, match="belongs to user id 4242, not to this user"):
+            load_keys(path)
+
+
+def test_keys_generate_never_follows_a_symlink(tmp_path):
+    from fmu_setm.cli import main
+    victim = tmp_path / "victim.txt"
+    victim.write_text("not yours to overwrite")
+    link = tmp_path / "keys.json"
+    link.symlink_to(victim)
+    assert main(["keys", "generate", "paper", "--out", str(link), "--force"]) == 2
+    assert victim.read_text() == "not yours to overwrite"
+    with pytest.raises(ValueError, match="is a symbolic link; not following it"):
+        write_keys(generate_keys(NODES), link, overwrite=True)
 
 
 def test_derived_keys_are_for_tests_reproducible_and_distinct():
