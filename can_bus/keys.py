@@ -9,7 +9,8 @@ keys.json`, keys from the operating system's random source):
 
 derive_keys(seed, nodes) makes keys from a scenario's seed with HKDF-SHA256 (the
 cryptography package): FOR TESTS AND REPRODUCIBLE STUDIES ONLY, since anyone who has the
-scenario has the keys. A scenario's `[security] key_file = ""` means exactly that.
+scenario has the keys. A scenario gets them only with `[security] derived_keys = true`
+(fmu_setm.scenario.model.SecuritySection), never on a real bus.
 
 Nothing here puts key bytes in a repr, a str or an exception message; error messages
 name the node and the rule, never the value.

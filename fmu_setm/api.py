@@ -23,6 +23,7 @@ from .results.security import SECURITY_MODES, security_row
 from .results.summary import summarize
 from .results.trace import write_trace
 from .scenario import Scenario, load_scenario, with_trigger_mode
+from .nodes.security import refuse_derived_keys_on
 from .sim.buses import bus_settings, parse_bus
 from .sim.run import run_scenario
 
@@ -120,6 +121,7 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     # a sample period longer than the run samples t = 0 and nothing else
     every = max(min(int(round(every_s / sc.step_s)), sc.n_steps + 1), 1)
     bus_spec = parse_bus(bus)
+    refuse_derived_keys_on(sc, bus_settings(sc, bus_spec)["interface"])
     _prepare(out)
     fmu_dir = _plant_fmu_dir(fmu_dir, out)
     result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec,
@@ -293,7 +295,11 @@ def compare_security(scenario="fault-forge-cmd", out_dir=None, *, modes=SECURITY
     fmu_dir = Path(fmu_dir) if fmu_dir else out / "fmus"
     rows = {}
     for m in names:
-        variant = dataclasses.replace(sc, security=dataclasses.replace(sc.security, mode=m))
+        # secoc for a campaign without a key file: keys derived from its seed (the row's
+        # summary says so), as the built-in *-secoc campaigns ask for
+        sec = dataclasses.replace(sc.security, mode=m,
+                                  derived_keys=m == "secoc" and not str(sc.security.key_file))
+        variant = dataclasses.replace(sc, security=sec)
         progress = progress_factory(m) if progress_factory else None
         rows[m] = security_row(m, run(variant, out / m, figures=False, fmu_dir=fmu_dir, progress=progress))
     result = {"scenario": sc.name, "faults": FaultPlan.from_scenario(sc).describe(), "modes": rows}
@@ -357,6 +363,7 @@ def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = No
     check_realtime(speed)
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "rig"
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
+    refuse_derived_keys_on(sc, bus_cfg["interface"])
     if ecu_reports is not None and not Path(ecu_reports).is_dir():
         raise InputError("ecu_reports", f"no folder {ecu_reports}; create it and have every ECU "
                                          f"write its report to {Path(ecu_reports) / 'ecu_N.json'}")
@@ -384,6 +391,7 @@ def ecu(scenario="paper", vehicle: int = 1, *, bus: str, sensor_bus: str | None 
     from .sim.ecu_process import run_ecu
     sc = scenario_with(scenario)
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
+    refuse_derived_keys_on(sc, bus_cfg["interface"])
     kw = {"log": log} if log is not None else {}
     result = run_ecu(sc, vehicle, bus=bus_cfg, sensor_bus=sensor_cfg, stop=stop, **kw)
     if report is not None:

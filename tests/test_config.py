@@ -56,6 +56,11 @@ BAD = {
                                         "trigger.max_silence_s", "shorter than bus.state_timeout_s"),
     "unknown spacing barrier": ('spacing_barrier = "near-bounds"', 'spacing_barrier = "soft"',
                                 "controller.spacing_barrier", "must be one of"),
+    # SecOC's keys: named, never silently derived from the seed
+    "secoc without keys": ("[plant]", '[security]\nmode = "secoc"\n\n[plant]', "security.key_file",
+                           "protect against nobody who has the scenario"),
+    "secoc with both kinds of keys": ("[plant]", '[security]\nmode = "secoc"\nkey_file = "k.json"\n'
+                                      'derived_keys = true\n\n[plant]', "security.derived_keys", "not both"),
     "unknown learning signal": ('signal = "velocity"', 'signal = "speed"', "controller.rbf.signal", "must be one of"),
     "negative adaptation gain": ("gamma = 0.4", "gamma = -0.4", "controller.rbf.gamma", "must be >= 0"),
     "substeps that would hang": ("substeps = 1", "substeps = 1000000000", "plant.substeps", "must be in 1..1000"),

@@ -280,7 +280,7 @@ def test_under_secoc_the_terminal_carries_can_fd_frames(tmp_path, scenario):
     Transmit operations (a classic terminal would refuse them), with bit rate switch."""
     text, _ = scenario
     assert "\n[security]" not in text
-    secoc = text + '\n[security]\nmode = "secoc"          # keys derived from the seed (tests only)\n'
+    secoc = text + '\n[security]\nmode = "secoc"\nderived_keys = true    # keys derived from the seed (tests only)\n'
     path = lsbus_fmu.build_ecu_fmu3(tmp_path, secoc)
     unzipped, md, vr = extracted(path, tmp_path / "unzipped")
     slave, log, vr = started((path, unzipped, md, vr), (secoc, parse_scenario(secoc, "secoc")))

@@ -63,7 +63,7 @@ def _scenario_file(folder, builtin, duration_s, extra="", replace=()):
 
 STRESSES = {
     # SecOC: 16-byte CAN FD frames with BRS, the gateway checks each command's MAC
-    "secoc": ("paper", 1.5, '\n[security]\nmode = "secoc"\n', ()),
+    "secoc": ("paper", 1.5, '\n[security]\nmode = "secoc"\nderived_keys = true\n', ()),
     # AV3's ECU dies at 0.6 s: its actuator times out (1 s) into the safe stop
     "dead ECU": ("fault-ecu-dead", 3.0, "", (("from_s = 10.0", "from_s = 0.6"),)),
 }

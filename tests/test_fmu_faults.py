@@ -68,7 +68,7 @@ def _secoc_paper(tmp_path, duration_s):
     text, _ = scenario_text("paper-published")   # the paper's rule: traffic enough for 500 FD frames
     assert "[security]" not in text
     text = text.replace('name = "paper-published"', 'name = "paper-secoc"', 1)
-    text = text.replace("[reference]", '[security]\nmode = "secoc"\n\n[reference]', 1)
+    text = text.replace("[reference]", '[security]\nmode = "secoc"\nderived_keys = true\n\n[reference]', 1)
     text = text.replace("duration_s = ", f"duration_s = {duration_s!r}  # was ", 1)
     path = tmp_path / "paper-secoc.toml"
     path.write_text(text, encoding="utf-8")
@@ -383,7 +383,7 @@ def keyed(tmp_path_factory):
     assert out["gen"].returncode == 0, out["gen"].stderr
     ring = load_keys(d / "secret" / "keys.json", sending_nodes(4))
     _scenario_file(d, "fault-wrong-counter-secoc", 1.0,
-                   [("[security]\n", '[security]\nkey_file = "secret/keys.json"\n')])
+                   [("[security]\n", '[security]\nkey_file = "secret/keys.json"\n'), ("derived_keys = true\n", "")])
     out["export"] = _cli("export", "fault-wrong-counter-secoc.toml", "--out", "out", "--no-cross-check", cwd=d)
     assert out["export"].returncode == 0, out["export"].stderr
     out["run"] = _cli("run", "fault-wrong-counter-secoc.toml", "--out", "inproc", "--no-figures", cwd=d)
@@ -474,7 +474,8 @@ def test_an_fmu_without_its_key_file_refuses_to_initialise_in_one_line(keyed):
 
 
 def test_export_refuses_a_missing_key_file_in_one_line(tmp_path):
-    _scenario_file(tmp_path, "fault-replay-secoc", 1.0, [("[security]\n", '[security]\nkey_file = "nokeys.json"\n')])
+    _scenario_file(tmp_path, "fault-replay-secoc", 1.0, [("[security]\n", '[security]\nkey_file = "nokeys.json"\n'),
+                                                          ("derived_keys = true\n", "")])
     proc = _cli("export", "fault-replay-secoc.toml", "--out", "out", cwd=tmp_path)
     assert proc.returncode == 2
     assert "security.key_file" in proc.stderr and "nokeys.json" in proc.stderr

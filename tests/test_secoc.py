@@ -612,3 +612,48 @@ def test_the_rig_and_gateway_send_classic_frames_under_secoc():
     assert prot.receiver().receive(m, 0.0) is not None
     with pytest.raises(ValueError, match="no SecOC key"):
         prot.sender("ATTACKER")
+
+
+# ---- keys derived from the seed: asked for, said, never on a real bus -----------------------
+
+def test_derived_keys_are_said_in_the_run_and_kept_in_its_summary(tmp_path):
+    """A run with [security] derived_keys = true says what such keys protect against in
+    its output, and summary.json keeps the line; a run with a key file says nothing."""
+    import dataclasses
+
+    from fmu_setm.scenario import load_scenario
+    sc = dataclasses.replace(load_scenario("fault-forge-cmd-secoc"), duration_s=0.05)
+    assert sc.security.derived_keys and not sc.security.key_file
+    toml = tmp_path / "short.toml"
+    from fmu_setm.scenario import scenario_text
+    text, _ = scenario_text("fault-forge-cmd-secoc")
+    toml.write_text(text.replace("duration_s = 25.0", "duration_s = 0.05"))
+    proc = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(toml), "--out", str(tmp_path / "o"),
+                           "--no-figures"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    note = "keys derived from the scenario's seed: they protect against nobody who has the scenario"
+    assert note in " ".join(proc.stdout.split())
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    assert summary["security"]["keys_note"] == note
+    write_keys(derive_keys(1, sending_nodes(4)), tmp_path / "keys.json")
+    keyed = tmp_path / "keyed.toml"
+    keyed.write_text(toml.read_text().replace("derived_keys = true\n", 'key_file = "keys.json"\n'))
+    proc = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(keyed), "--out", str(tmp_path / "k"),
+                           "--no-figures"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "keys derived from" not in proc.stdout
+    assert json.loads((tmp_path / "k" / "summary.json").read_text())["security"]["keys_note"] is None
+
+
+@pytest.mark.parametrize("call", ["run", "rig", "ecu"])
+def test_no_run_on_a_real_bus_takes_keys_derived_from_the_seed(tmp_path, call):
+    """In process, the rig and an ECU process on SocketCAN (a real bus) refuse SecOC with
+    keys anyone with the scenario can derive, before they open the bus; exit 2, one line."""
+    argv = {"run": ["run", "fault-forge-cmd-secoc", "--bus", "socketcan:vcan0", "--out", str(tmp_path / "o")],
+            "rig": ["rig", "fault-forge-cmd-secoc", "--bus", "socketcan:vcan0", "--out", str(tmp_path / "o")],
+            "ecu": ["ecu", "fault-forge-cmd-secoc", "--vehicle", "1", "--bus", "socketcan:vcan0"]}[call]
+    proc = subprocess.run([sys.executable, "-m", "fmu_setm", *argv], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.strip().splitlines() if not ln.startswith("fmu-setm: note:")]
+    assert len(lines) == 1 and "security.derived_keys" in lines[0] and "refused on a real bus (socketcan)" in lines[0], \
+        proc.stderr

@@ -44,7 +44,7 @@ class Split:
 def scenario(duration_s: float, faults, mode: str = "e2e"):
     sc = load_scenario(HIL)
     return dataclasses.replace(sc, name=f"hil-{mode}", duration_s=duration_s, faults=list(faults),
-                               security=dataclasses.replace(sc.security, mode=mode))
+                               security=dataclasses.replace(sc.security, mode=mode, derived_keys=mode == "secoc"))
 
 
 def split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api: bool = True, reports: bool = True) -> Split:

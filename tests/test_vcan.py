@@ -196,7 +196,10 @@ def test_killing_one_ecu_is_noticed_and_survived(can_rig, tmp_path, monkeypatch,
 SECOC_FORGE = """
 
 [security]
-mode = "secoc"          # keys derived from the seed (tests only)
+mode = "secoc"
+# written beside the scenario by forge_scenario: the seed-1 keys as a key file, so the
+# host's reference and the guest's run share them (a real bus takes no derived keys)
+key_file = "keys.json"
 
 [[faults]]
 kind = "forge"
@@ -218,6 +221,8 @@ def forge_scenario(folder: Path) -> Path:
     assert "\n[security]" not in text and "[[faults]]" not in text
     path = folder / "forge.toml"
     path.write_text(text + SECOC_FORGE)
+    from can_bus.keys import derive_keys, sending_nodes, write_keys
+    write_keys(derive_keys(1, sending_nodes(4)), folder / "keys.json", overwrite=True)
     return path
 
 

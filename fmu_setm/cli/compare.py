@@ -213,6 +213,8 @@ def security_report(res: dict) -> str:
              r["load_pct_plain"]] for m, r in res["modes"].items()]
     out = [wrap(f"scenario {res['scenario']}: " + ("; ".join(res["faults"]) or "no [[faults]]")), "",
            render(SECURITY_HEADERS, rows), "", wrap(SECURITY_LEGEND)]
+    notes = {r.get("keys_note") for r in res["modes"].values()} - {None}
+    out += [""] + [wrap(f"note (secoc): {n}") for n in sorted(notes)] if notes else []
     return "\n".join(out)
 
 

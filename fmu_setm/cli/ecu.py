@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 
 from fmu_setm import api
@@ -30,6 +31,10 @@ def add_parser(sub):
 def main(args) -> int:
     if args.report is not None:
         check_writable(args.report, "--report")
+    from fmu_setm.nodes.security import keys_note
+    note = keys_note(api.scenario_with(args.scenario))
+    if note:
+        print(f"fmu-setm: note: {note}", file=sys.stderr)
     r = api.ecu(args.scenario, args.vehicle, bus=args.bus, sensor_bus=args.sensor_bus, report=args.report)
     print(json.dumps({k: r[k] for k in ("vehicle", "events", "frames_sent", "ended")}))
     return 0

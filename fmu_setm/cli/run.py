@@ -8,6 +8,7 @@ from pathlib import Path
 
 from fmu_setm import api
 from fmu_setm.errors import InputError
+from fmu_setm.nodes.security import refuse_derived_keys_on
 from fmu_setm.sim.buses import parse_bus
 from fmu_setm.cli.progress import ProgressBar
 from fmu_setm.cli.table import alarm_lines, fmt, render, wrap
@@ -39,6 +40,9 @@ def main(args) -> int:
     every = sc.step_s if args.trace_every_step else args.trace_every
     out = args.out or api.default_out_dir(sc)
     bus_spec = parse_bus(args.bus)   # a bad spec is the only line, not after the note below
+    if bus_spec is not None:
+        # before the bus is probed: keys anyone can derive are refused on a real one
+        refuse_derived_keys_on(sc, bus_spec[0])
     api.check_realtime(args.realtime)
     if bus_spec is not None and bus_spec[0] not in ("simbus", "virtual"):
         probe_bus(sc, bus_spec)   # an interface that will not open: its line alone, not after the note
@@ -148,6 +152,8 @@ def report(s: dict) -> str:
                            f"{sum(1 for c in sec['safe_states'] if c['entered'])}")]
         lines += [wrap("fault " + line) for line in sec["faults"]["plan"]]
         lines += alarm_lines(sec["alarms"])
+    if sec is not None and sec.get("keys_note"):
+        lines += [wrap(f"note: {sec['keys_note']}")]
     return "\n".join(lines)
 
 

@@ -6,11 +6,31 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from can_bus.bus import SIMULATED_INTERFACES
 from can_bus.codec import FrameCodec
 from can_bus.keys import scenario_keys
 from can_bus.protection import Protection, make_protection
 
 from ..errors import InputError
+
+
+def keys_note(sc) -> str | None:
+    """The line a run with keys derived from the seed says (summary.json keeps it), else None."""
+    from ..scenario.model import DERIVED_KEYS_NOTE
+    sec = sc.security
+    return DERIVED_KEYS_NOTE if sec.mode == "secoc" and sec.derived_keys and not str(sec.key_file) else None
+
+
+def refuse_derived_keys_on(sc, interface: str | None) -> None:
+    """InputError when keys derived from the seed would secure a real bus (SocketCAN, a
+    hardware interface): only a key file does there."""
+    # a bus in this process (simbus, virtual): a key anyone can derive is no worse there
+    # than the scenario file it comes from
+    if keys_note(sc) is not None and interface not in SIMULATED_INTERFACES:
+        raise InputError("security.derived_keys", f"keys derived from the scenario's seed are refused on a real bus "
+                                                  f"({interface}): anyone with the scenario has them; give a key file "
+                                                  "(fmu-setm keys generate SCENARIO --out keys.json, key_file = "
+                                                  "\"keys.json\")")
 
 
 def protection_of(sc, codec: FrameCodec | None = None, base_dir: str | Path | None = None) -> Protection:
@@ -19,6 +39,9 @@ def protection_of(sc, codec: FrameCodec | None = None, base_dir: str | Path | No
     sec = sc.security
     keys = None
     if sec.mode == "secoc":
+        if not str(sec.key_file) and not sec.derived_keys:
+            raise InputError("security.key_file", "SecOC needs its keys: a key file (fmu-setm keys generate SCENARIO "
+                                                  "--out FILE) or [security] derived_keys = true")
         try:
             keys = scenario_keys(len(sc.vehicles), sec.key_file, sc.seed, base_dir)
         except ValueError as exc:

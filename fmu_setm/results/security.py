@@ -12,6 +12,7 @@ SECURITY_MODES = ("none", "e2e", "secoc")
 
 class SecurityRow(TypedDict):
     mode: str
+    keys_note: str | None           # secoc with keys derived from the seed: what they protect against
     attacker_frames: int            # frames the attacker put on the wire
     forged_applied: int             # commands applied beyond what the vehicles' own ECUs sent
     rejected: int                   # frames the receivers refused (CRC, counter, MAC, replay)
@@ -34,6 +35,7 @@ def security_row(mode: str, s: dict) -> SecurityRow:
         kinds[a["kind"]] = kinds.get(a["kind"], 0) + 1
     return {
         "mode": mode,
+        "keys_note": sec.get("keys_note"),
         "attacker_frames": int(sum(sec["frames_by_sender"].get(ATTACKER_NODE, {}).values())),
         "forged_applied": int(sum(max(applied.get(name, 0) - n, 0) for name, n in own.items())),
         "rejected": int(gw.get("drops_crc", 0) + gw.get("drops_counter", 0) + gw.get("auth_failures", 0)

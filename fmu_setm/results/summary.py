@@ -17,6 +17,7 @@ from can_bus.interfaces.simbus import IFS_BITS
 from can_bus.timing import fd_frame_bits, frame_bits
 
 from ..faults import ATTACKER_NODE, FaultPlan
+from ..nodes.security import keys_note
 from ..scenario import Scenario
 from .bus_metrics import own_frame_indices, vehicle_bus_metrics
 from .record import RunResult
@@ -255,6 +256,9 @@ class SecuritySummary(TypedDict):
     cost. In a run without faults, protection or detector: the mode, no alarms, the E2E
     rejections, frames per sender."""
     mode: str                     # [security].mode: none | e2e | secoc
+    # secoc with [security] derived_keys: the line saying what such keys protect against;
+    # else None
+    keys_note: str | None
     alarms: list[Alarm]
     auth_failures: int            # frames the receivers rejected as not authentic (bad MAC)
     replays: int                  # frames rejected as replayed (stale freshness)
@@ -669,6 +673,7 @@ def security_summary(r: RunResult, senders: list[str] | None = None) -> Security
     rx = _receiver_stats(r)
     return {
         "mode": r.security_mode or sc.security.mode,
+        "keys_note": keys_note(sc),
         "alarms": [{"t_s": float(a["t_s"]), "id": str(a["id"]), "kind": str(a["kind"]), "node": str(a["node"]),
                     "vehicle": None if a.get("vehicle") is None else int(a["vehicle"])} for a in r.alarms],
         "auth_failures": _sum_stat(rx, "auth_failures"),

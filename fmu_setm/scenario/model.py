@@ -408,6 +408,8 @@ class BusSection:
 
 
 SECURITY_MODES = ("none", "e2e", "secoc")
+# the line every run with [security] derived_keys = true says (and summary.json keeps)
+DERIVED_KEYS_NOTE = "keys derived from the scenario's seed: they protect against nobody who has the scenario"
 
 
 @dataclass
@@ -420,9 +422,12 @@ class SecuritySection:
     the frame carrying a truncated freshness value and MAC (CAN FD frames, can_bus.dbc)."""
     mode: str = "e2e"
     # the keys file `fmu-setm keys generate` writes (secoc; relative to the scenario
-    # file's folder); empty: keys derived from the scenario's seed (for tests and
-    # reproducible studies only: anyone with the scenario has them)
+    # file's folder)
     key_file: str = ""
+    # secoc without a key file: keys derived from the scenario's seed, only when asked for
+    # here (tests and reproducible studies: anyone with the scenario has them; every run
+    # that uses them says so, and no ECU process or rig on a real bus takes them)
+    derived_keys: bool = False
     # E2E: the largest counter step accepted as "OK, some lost" (1..14): after a loss the
     # newest valid frame is taken if its counter moved by at most this
     max_delta: int = 2
@@ -445,6 +450,14 @@ class SecuritySection:
         if not 1 <= self.resync_window <= 1 << 16:
             raise InputError("security.resync_window", f"must be in 1..65536 (got {self.resync_window})")
         _positive("security.max_rate_hz", self.max_rate_hz)
+        if self.mode == "secoc":
+            if not str(self.key_file) and not self.derived_keys:
+                raise InputError("security.key_file", "SecOC needs its keys: a key file (fmu-setm keys generate "
+                                                      "SCENARIO --out keys.json, then key_file = \"keys.json\"), or "
+                                                      f"derived_keys = true: {DERIVED_KEYS_NOTE}")
+            if str(self.key_file) and self.derived_keys:
+                raise InputError("security.derived_keys", "a key file or keys derived from the seed, not both; "
+                                                          "drop one of key_file and derived_keys")
 
 
 FAULT_KINDS = ("loss", "corrupt", "forge", "spoof_state", "replay", "flood", "silent")
