@@ -196,7 +196,7 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
         raise InputError("stop_time_s", f"must be a number of seconds > 0 (got {stop_time_s!r})")
     steps = stop / h
     if not steps <= MAX_STEPS:
-        raise InputError("--stop-time", f"{stop:g} s at the scenario's step {h:g} s is {steps:.3g} steps; "
+        raise InputError("stop_time_s", f"{stop:g} s at the scenario's step {h:g} s is {steps:.3g} steps; "
                                         f"at most {MAX_STEPS:.0e}")
     n_steps = int(round(steps))
     monitor = Monitor(str(log_path), keep=False, log_epoch_s=DEFAULT_LOG_EPOCH_S) if log_path else None
