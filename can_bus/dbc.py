@@ -309,8 +309,10 @@ def dbc_text(max_vehicles: int = DBC_VEHICLES) -> str:
 
 def is_secured_name(name: str) -> bool:
     """True for the messages mode secoc carries as secured CAN FD frames: what an ECU
-    sends (the rig has no key: its frames stay classic)."""
-    return name.startswith(("ActuatorCmd_", "VehicleState_", "IdsAlarm_"))
+    sends, and the rig's alarm (an alarm anyone could forge would let anyone make every
+    ECU distrust its neighbours); the rig's sensor and clock frames stay classic, E2E
+    checked (the sensor bus is the rig's own wiring)."""
+    return name.startswith(("ActuatorCmd_", "VehicleState_", "IdsAlarm_")) or name == RIG_ALARM_NAME
 
 
 def _secured(message: Message) -> Message:

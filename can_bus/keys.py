@@ -1,5 +1,6 @@
-"""The SecOC keys: one AES-128 key per sending node (ECU_n signs ActuatorCmd_n and
-VehicleState_n), held in a KeyRing that never shows them.
+"""The SecOC keys: one AES-128 key per sending node (ECU_n signs ActuatorCmd_n,
+VehicleState_n and IdsAlarm_n; the rig, RIG, its RigAlarm), held in a KeyRing that
+never shows them.
 
 A key file is JSON, written with mode 0600 (`fmu-setm keys generate SCENARIO --out
 keys.json`, keys from the operating system's random source):
@@ -28,7 +29,7 @@ from typing import Iterable, Iterator, Mapping
 from cryptography.hazmat.primitives import hashes
 from cryptography.hazmat.primitives.kdf.hkdf import HKDF
 
-from .dbc import ecu_node
+from .dbc import RIG_NODE, ecu_node
 
 KEY_BYTES = 16        # AES-128
 KEY_FILE_FORMAT = "fmu-setm-keys"
@@ -44,10 +45,11 @@ _KDF_INFO_PREFIX = b"fmu-setm secoc test key v1 "
 
 
 def sending_nodes(n_vehicles: int) -> list[str]:
-    """The nodes that send secured frames in a platoon of n_vehicles: ECU_1..ECU_n."""
+    """The nodes that send secured frames in a platoon of n_vehicles: ECU_1..ECU_n, and
+    the rig (RIG), which signs its alarm frame (RigAlarm)."""
     if n_vehicles < 1:
         raise ValueError(f"n_vehicles must be >= 1, got {n_vehicles}")
-    return [ecu_node(n) for n in range(1, n_vehicles + 1)]
+    return [ecu_node(n) for n in range(1, n_vehicles + 1)] + [RIG_NODE]
 
 
 class KeyRing(Mapping[str, bytes]):

@@ -16,8 +16,9 @@ Modes ([security] mode of a scenario):
   Protects against random faults only.
 - "secoc": AUTOSAR SecOC (can_bus.secoc): ActuatorCmd_n and VehicleState_n as 16-byte
   CAN FD frames with bit-rate switch carrying the E2E frame, a truncated freshness
-  value and a truncated AES-128-CMAC; keys per sending node (can_bus.keys). Other ids
-  (the rig's) stay classic and E2E-checked.
+  value and a truncated AES-128-CMAC; keys per sending node (can_bus.keys). The rig's
+  RigAlarm is secured with the rig's key; its sensor and clock frames stay classic and
+  E2E-checked.
 
 The inner PDU is the same in every mode (the codec's frame, alive counter and CRC
 included), so the sender's code does not change with the mode.
@@ -124,13 +125,15 @@ class Protection:
     """What make_protection returns: .sender(node) and .receiver() of one mode."""
 
     def __init__(self, mode: str, codec: FrameCodec, keys, max_delta: int, freshness_timeout_s: float,
-                 resync_window: int):
+                 resync_window: int, freshness: str = "time", freshness_window_s: float = 0.5):
         self.mode = mode
         self.codec = codec
         self._keys = keys
         self.max_delta = max_delta
         self.freshness_timeout_s = float(freshness_timeout_s)
         self.resync_window = resync_window
+        self.freshness = freshness
+        self.freshness_window_s = float(freshness_window_s)
         self._frames = None
         if mode == SECOC:
             from .secoc import SecuredFrames
@@ -141,8 +144,10 @@ class Protection:
 
     def sender(self, node: str):
         """The sender of node (e.g. "ECU_1"): .message(frame_id, pdu, t_s) -> can.Message.
-        secoc: ValueError when the key ring has no key for node, except for the rig and
-        the gateway (RIG, GW), which send no secured frame: their sender is classic."""
+        secoc: ValueError when the key ring has no key for node, except for the gateway
+        (GW), which sends no secured frame (its sender is classic), and the rig (RIG)
+        of a key ring made before the rig signed its alarm: classic too, so its alarm
+        is refused by every receiver."""
         if self.mode != SECOC:
             return PlainSender(node)
         from .secoc import SecocSender
@@ -150,7 +155,7 @@ class Protection:
             if node in (RIG_NODE, GATEWAY_NODE):
                 return PlainSender(node)   # they send no secured frame: nothing to sign
             raise ValueError(f"no SecOC key for node {node}")
-        return SecocSender(node, self._keys[node], self._frames)
+        return SecocSender(node, self._keys[node], self._frames, self.freshness)
 
     def receiver(self):
         """A fresh receiver (its own counters): .receive(msg, t_s=None),
@@ -162,13 +167,17 @@ class Protection:
             return _E2EWithAlarms(self.codec, self.max_delta, freshness_timeout_s=self.freshness_timeout_s)
         from .secoc import SecocReceiver
         return SecocReceiver(self._keys, self.codec, frames=self._frames, resync_window=self.resync_window,
-                             max_delta=self.max_delta, freshness_timeout_s=self.freshness_timeout_s)
+                             max_delta=self.max_delta, freshness_timeout_s=self.freshness_timeout_s,
+                             freshness=self.freshness, window_s=self.freshness_window_s)
 
 
 def make_protection(mode: str, *, codec: FrameCodec | None = None, keys: Mapping[str, bytes] | None = None,
-                    max_delta: int = 2, freshness_timeout_s: float = 0.0, resync_window: int = 16) -> Protection:
+                    max_delta: int = 2, freshness_timeout_s: float = 0.0, resync_window: int = 16,
+                    freshness: str = "time", freshness_window_s: float = 0.5) -> Protection:
     """The protection of security mode `mode` (none | e2e | secoc). keys (secoc only,
-    required there): node -> 16-byte key, a can_bus.keys.KeyRing."""
+    required there): node -> 16-byte key, a can_bus.keys.KeyRing. freshness (secoc):
+    "time" (time-based freshness values, a receiver takes a frame no older than
+    freshness_window_s) or "counter" (can_bus.secoc)."""
     if mode not in MODES:
         raise ValueError(f"unknown security mode {mode!r}; use one of {', '.join(MODES)}")
     if not 1 <= max_delta <= 14:
@@ -179,8 +188,12 @@ def make_protection(mode: str, *, codec: FrameCodec | None = None, keys: Mapping
         raise ValueError(f"resync_window must be in 1..65536, got {resync_window}")
     if mode == SECOC and not keys:
         raise ValueError("security mode secoc needs keys (can_bus.keys)")
+    if freshness not in ("time", "counter"):
+        raise ValueError(f"freshness must be 'time' or 'counter', got {freshness!r}")
+    if not 0.0 < freshness_window_s < 2.048:
+        raise ValueError(f"freshness_window_s must be in (0, 2.048) s, got {freshness_window_s}")
     return Protection(mode, codec if codec is not None else FrameCodec(), keys, max_delta,
-                      freshness_timeout_s, resync_window)
+                      freshness_timeout_s, resync_window, freshness, freshness_window_s)
 
 
 def _typical_pdus(codec: FrameCodec, vehicle: int) -> dict[str, tuple[int, bytes]]:

@@ -16,10 +16,26 @@ data id (16 bits: the frame id) || the 8-byte authentic PDU || the full 64-bit
 freshness value. The packing, truncation and comparison are cantools.autosar.secoc's
 (compute/apply authenticator) on cantools Messages given AUTOSAR SecOC properties.
 
-Sender (SecocSender): per frame id a freshness counter, the first frame carrying 1.
+Freshness: time-based by default (freshness="time", AUTOSAR's time-based freshness
+value): FV = (the sender's time in ticks of FRESHNESS_TICK_S) * 2**FRESHNESS_SEQ_BITS + a
+sequence number within the tick, kept strictly increasing per frame id (a sender that
+sends more than 2**FRESHNESS_SEQ_BITS frames of an id in one tick runs a few ticks
+ahead). The frame carries the low 16 bits: the tick modulo 2**12 (4.096 s) and the
+sequence. The receiver rebuilds the tick from its own clock (the simulation time a
+frame is read at: every runtime's senders and receivers share it): the latest tick at
+most window_s ahead of its own whose low 12 bits are the frame's. A frame that verifies
+there is fresh if it is no older than window_s and its FV is above the last accepted
+one; one that verifies but is older (a genuine frame recorded and sent again later, the
+frames a receiver missed included) is a replay. So a loss of any number of frames needs
+no resynchronisation, and what a receiver did not hear in time it never takes.
+freshness="counter" is the counter-only scheme below (a receiver called without a time
+uses it too).
 
-Receiver (SecocReceiver), per frame id with the last accepted freshness value L (0
-before any): the candidates are the values > L whose low 16 bits are those carried,
+Sender (SecocSender), counter freshness: per frame id a freshness counter, the first
+frame carrying 1.
+
+Receiver (SecocReceiver), counter freshness, per frame id with the last accepted
+freshness value L (0 before any): the candidates are the values > L whose low 16 bits are those carried,
 smallest first, v, v + 2**16, ...; up to resync_window of them are tried (so a loss of
 any number of frames up to resync_window * 2**16 - 1 is resynchronised). The first that
 verifies is accepted and becomes L. A frame none verifies for is an auth failure unless
@@ -61,6 +77,26 @@ FRESHNESS_TX_MODULO = 1 << SECOC_FRESHNESS_TX_BITS
 FRESHNESS_MAX = (1 << SECOC_FRESHNESS_BITS) - 1
 AUTH_FAILURE = "auth_failure"
 REPLAY = "replay"
+TIME = "time"
+COUNTER = "counter"
+FRESHNESS_SCHEMES = (TIME, COUNTER)
+FRESHNESS_TICK_S = 0.001            # the time-based freshness value's tick
+FRESHNESS_SEQ_BITS = 4              # frames of one id within a tick
+_TICK_WRAP = 1 << (SECOC_FRESHNESS_TX_BITS - FRESHNESS_SEQ_BITS)
+# how old a fresh frame may be [s]: the clocks of a split run's ECUs (each follows the
+# rig's clock frames) were measured up to 0.15 s apart on a loaded host; a genuine frame
+# a receiver missed and an attacker sends a second later is still refused
+DEFAULT_FRESHNESS_WINDOW_S = 0.5
+
+
+def freshness_tick(t_s: float) -> int:
+    """The tick of simulation (or bus) time t_s [s] (time-based freshness)."""
+    return max(int(t_s / FRESHNESS_TICK_S + 1e-6), 0)
+
+
+def time_freshness(t_s: float) -> int:
+    """The smallest time-based freshness value of t_s [s]."""
+    return freshness_tick(t_s) << FRESHNESS_SEQ_BITS
 ALARM_KINDS = (AUTH_FAILURE, REPLAY)
 
 
@@ -213,10 +249,13 @@ def _secure(spec: _Secured, fn: _Mac, pdu: bytes, freshness: int) -> bytes:
 class SecocSender:
     """Secures the frames of one node: per frame id a 64-bit freshness counter."""
 
-    def __init__(self, node: str, key: bytes, frames: SecuredFrames):
+    def __init__(self, node: str, key: bytes, frames: SecuredFrames, freshness: str = TIME):
+        if freshness not in FRESHNESS_SCHEMES:
+            raise ValueError(f"freshness must be one of {', '.join(FRESHNESS_SCHEMES)}, not {freshness!r}")
         self.node = node
         self._fn = _authenticator(bytes(key))
         self.frames = frames
+        self.time_based = freshness == TIME
         self._next: dict[int, int] = {}
 
     def __repr__(self) -> str:
@@ -231,14 +270,17 @@ class SecocSender:
         (tests, fault injection)."""
         self._next[frame_id] = self.freshness(frame_id) + int(n)
 
-    def secure(self, frame_id: int, pdu: bytes) -> bytes:
-        """The 16 secured bytes of pdu, with the next freshness value of frame_id."""
+    def secure(self, frame_id: int, pdu: bytes, t_s: float | None = None) -> bytes:
+        """The 16 secured bytes of pdu, with the next freshness value of frame_id (sent at
+        t_s: time-based freshness takes at least t_s's; None: the next counter value)."""
         spec = self.frames.get(frame_id)
         if spec is None:
             raise ValueError(f"frame {frame_id:#x} is not a secured frame")
         if spec.node != self.node:
             raise ValueError(f"frame {frame_id:#x} is sent by {spec.node}, not {self.node}")
         fv = self.freshness(frame_id)
+        if self.time_based and t_s is not None:
+            fv = max(fv, time_freshness(t_s))
         data = _secure(spec, self._fn, pdu, fv)
         self._next[frame_id] = fv + 1
         return data
@@ -249,7 +291,7 @@ class SecocSender:
         can_bus.bus.make_message makes it."""
         if self.frames.get(frame_id) is None:
             return make_message(frame_id, bytes(pdu), t_s)
-        return can.Message(arbitration_id=frame_id, data=self.secure(frame_id, pdu), timestamp=t_s,
+        return can.Message(arbitration_id=frame_id, data=self.secure(frame_id, pdu, t_s), timestamp=t_s,
                            is_extended_id=False, is_fd=True, bitrate_switch=True)
 
 
@@ -261,9 +303,21 @@ class SecocReceiver:
 
     def __init__(self, keys: Mapping[str, bytes], codec: FrameCodec | None = None, *,
                  frames: SecuredFrames | None = None, resync_window: int = 16, max_delta: int = 2,
-                 freshness_timeout_s: float = 0.0):
+                 freshness_timeout_s: float = 0.0, freshness: str = TIME,
+                 window_s: float = DEFAULT_FRESHNESS_WINDOW_S):
+        """freshness: TIME or COUNTER (module docstring); window_s: time-based freshness,
+        how old a frame may be and still be fresh, and how far ahead of this receiver's
+        clock a sender's may run [s]; resync_window: counter freshness (and how many
+        4.096 s wraps back a time-based replay is recognised)."""
         if not 1 <= resync_window <= FRESHNESS_TX_MODULO:
             raise ValueError(f"resync_window must be in 1..{FRESHNESS_TX_MODULO}, got {resync_window}")
+        if freshness not in FRESHNESS_SCHEMES:
+            raise ValueError(f"freshness must be one of {', '.join(FRESHNESS_SCHEMES)}, not {freshness!r}")
+        # a window of half the tick's wrap or more could not tell a tick from one 4.096 s older
+        if not 0.0 < window_s < _TICK_WRAP * FRESHNESS_TICK_S / 2:
+            raise ValueError(f"window_s must be in (0, {_TICK_WRAP * FRESHNESS_TICK_S / 2:g}) s, got {window_s}")
+        self.time_based = freshness == TIME
+        self.window_ticks = int(round(window_s / FRESHNESS_TICK_S))
         self.codec = codec if codec is not None else FrameCodec()
         self.frames = frames if frames is not None else SecuredFrames(self.codec)
         self._fn = {}
@@ -284,6 +338,7 @@ class SecocReceiver:
         self.auth_failures = 0
         self.replays = 0
         self.resyncs = 0          # accepted only with a candidate past the first
+        self.stale_frames = 0     # time-based: genuine frames older than the window (replays)
         self.timeouts = 0
         self.no_key = 0           # secured ids whose sender's key this receiver lacks
         self.unknown = 0
@@ -342,6 +397,8 @@ class SecocReceiver:
             return None
         last = self._last.get(frame_id, 0)
         tx = int.from_bytes(data[SECOC_FRESHNESS_BYTE:SECOC_FRESHNESS_BYTE + SECOC_FRESHNESS_TX_BITS // 8], "big")
+        if self.time_based and t_s is not None:
+            return self._accept_timed(spec, fn, frame_id, data, tx, last, t_s)
         first = last + 1 + ((tx - (last + 1)) % FRESHNESS_TX_MODULO)
         for k in range(self.resync_window):
             fv = first + k * FRESHNESS_TX_MODULO
@@ -360,14 +417,36 @@ class SecocReceiver:
         self._alarm(t_s, frame_id, AUTH_FAILURE)
         return None
 
+    def _accept_timed(self, spec, fn, frame_id, data, tx, last, t_s):
+        now = freshness_tick(t_s)
+        top = now + self.window_ticks
+        low = tx >> FRESHNESS_SEQ_BITS
+        tick = top - ((top - low) % _TICK_WRAP)
+        seq = tx & ((1 << FRESHNESS_SEQ_BITS) - 1)
+        for k in range(self.resync_window):
+            t_k = tick - k * _TICK_WRAP
+            if t_k < 0:
+                break
+            fv = (t_k << FRESHNESS_SEQ_BITS) | seq
+            if self._verifies(spec, fn, data, fv):
+                if now - t_k > self.window_ticks or fv <= last:
+                    # genuine, but older than the window or not newer than the last taken
+                    self.stale_frames += 1
+                    self._alarm(t_s, frame_id, REPLAY)
+                    return None
+                return self._accepted(spec, frame_id, data, fv, last, 0, t_s)
+        self._alarm(t_s, frame_id, AUTH_FAILURE)
+        return None
+
     def _accepted(self, spec, frame_id, data, fv, last, k, t_s):
         if t_s is not None and self.stale(frame_id, t_s):
             self.timeouts += 1
         self._last[frame_id] = fv
         if t_s is not None:
             self._last_accept_s[frame_id] = float(t_s)
-        # frames counted as superseded are not lost a second time
-        gap = fv - last - 1 - self._superseded_pending.pop(frame_id, 0) if last else 0
+        # frames counted as superseded are not lost a second time; a time-based value
+        # does not count the frames between two (its gaps are ticks)
+        gap = fv - last - 1 - self._superseded_pending.pop(frame_id, 0) if last and not self.time_based else 0
         if gap > 0:
             self.lost += gap
             self.ok_some_lost += 1
@@ -432,5 +511,6 @@ class SecocReceiver:
             "by_kind": dict(by_kind),
             "auth_failures": self.auth_failures,
             "replays": self.replays,
+            "stale": self.stale_frames,
             "no_key": self.no_key,
         }

@@ -25,7 +25,8 @@ Hooks (the runtime calls them; nothing here reaches into a runtime):
   (sim.stepper) that forges, spoofs, replays and floods real frames.
 - plan.describe(): one line per fault for the run's header.
 
-The attacker counts its own counter 0, 1, 2, ... (it never reads the victim's): under
+The attacker counts its own counter 0, 1, 2, ..., or with follow_counter reads the
+frame's counter on the bus and sends the next one, as the genuine sender would: under
 E2E alone a forged frame carries a valid CRC, the CRC-8 being public.
 """
 
@@ -42,8 +43,8 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from can_bus.codec import ACTUATOR, STATE, FrameCodec
-from can_bus.dbc import ecu_node
+from can_bus.codec import ACTUATOR, ALARM, STATE, FrameCodec
+from can_bus.dbc import ALARM_KIND_CODES, RIG_NODE, ecu_node
 
 from models.plant import OUTPUT_NAMES
 
@@ -79,6 +80,7 @@ class Fault:
     victim: int | None = None      # the vehicle a forge/spoof/silent fault is about (1-based)
     victim_kind: str | None = None  # ACTUATOR or STATE for forge/spoof_state
     extended: bool = False         # a flood at a 29-bit id
+    about: tuple | None = None     # forge_alarm: (frame id, extended) the alarm names
     rng: np.random.Generator = field(default=None, repr=False)
 
     def active(self, t_s: float) -> bool:
@@ -161,7 +163,7 @@ class FaultPlan:
         self._loss = [f for f in self.faults if f.kind == "loss"]
         self._corrupt = [f for f in self.faults if f.kind == "corrupt"]
         self._silent = [f for f in self.faults if f.kind == "silent"]
-        self.attacks = [f for f in self.faults if f.kind in ("forge", "spoof_state", "replay", "flood")]
+        self.attacks = [f for f in self.faults if f.kind in ("forge", "spoof_state", "forge_alarm", "replay", "flood")]
         # loss: one generator per (fault, receiver), so a receiver's draws do not depend
         # on what other receivers read, nor on the order the runtime serves them in
         self._loss_rng: dict[tuple[int, str], np.random.Generator] = {}
@@ -188,6 +190,20 @@ class FaultPlan:
             if n_vehicles is not None and fault.victim > n_vehicles:
                 raise InputError(f"{key}.frame", f"vehicle {fault.victim} is not in the scenario "
                                                  f"(vehicles 1..{n_vehicles})")
+        if cfg.kind == "forge_alarm":
+            if fault.ids is None or len(fault.ids) != 1:
+                raise InputError(f"{key}.frame", "names one alarm frame (IdsAlarm_n or RigAlarm), not a pattern")
+            dec = self.codec.decode(fault.frame_id, b"")
+            if dec is None or dec.kind != ALARM:
+                raise InputError(f"{key}.frame", "a forge_alarm fault sends an alarm frame: IdsAlarm_n or RigAlarm")
+            fault.victim, fault.victim_kind = int(dec.vehicle or 0), ALARM
+            if n_vehicles is not None and fault.victim > n_vehicles:
+                raise InputError(f"{key}.frame", f"vehicle {fault.victim} is not in the scenario "
+                                                 f"(vehicles 1..{n_vehicles})")
+            about, _, about_ext = resolve_frames(cfg.about, self.codec, f"{key}.about")
+            if about is None or len(about) != 1:
+                raise InputError(f"{key}.about", "names one frame (ActuatorCmd_2, 0x082), not a pattern")
+            fault.about = (next(iter(about)), about_ext)
         if cfg.kind == "flood" and (fault.ids is None or len(fault.ids) != 1):
             raise InputError(f"{key}.frame", "a flood sends one id (e.g. 0x000), not a pattern")
         return fault
@@ -289,14 +305,16 @@ def _frame_text(f: Fault) -> str:
 
 
 def _window_text(f: Fault) -> str:
-    end = "end" if math.isinf(f.to_s) else f"{f.to_s:g} s"
-    return f"{f.from_s:g} s to {end}"
+    if math.isinf(f.to_s):
+        return f"from {f.from_s:g} s"
+    return f"{f.from_s:g} s to {f.to_s:g} s"
 
 
 def _describe(f: Fault) -> str:
     c = f.config
     what = _frame_text(f)
-    rate = "back to back" if c.rate_hz == 0 else f"at {c.rate_hz:g} Hz"
+    rate = ("back to back" if c.rate_hz == 0 else f"at {c.rate_hz:g} Hz" if c.rate_hz >= 1.0
+            else f"every {1.0 / c.rate_hz:.3g} s")
     if f.kind == "loss":
         text = f"{what} lost at every receiver, p = {c.probability:g}"
     elif f.kind == "corrupt":
@@ -307,6 +325,13 @@ def _describe(f: Fault) -> str:
         text = f"{what} replayed {c.delay_s:g} s later"
     elif f.kind == "flood":
         text = f"{what} flooded {rate}"
+    elif f.kind == "forge_alarm":
+        fid, ext = f.about
+        about = f"0x{fid:08X}" if ext else f"0x{fid:03X}"
+        end = "ended" if c.cleared else "started"
+        text = f"{what} {rate}: {c.alarm_kind} of {about} {end}"
+        if c.follow_counter:
+            text += ", counter+1"
     else:
         keys = "victim's key" if c.with_keys else "no key"
         if f.victim_kind == ACTUATOR:
@@ -314,6 +339,8 @@ def _describe(f: Fault) -> str:
         else:
             lie = f"offset ({c.offset_m[0]:g}, {c.offset_m[1]:g}) m"
         text = f"{what} {rate}, {lie}, {keys}"
+        if c.follow_counter:
+            text += ", counter+1"
     return f"{f.key} {f.kind}: {text}, {_window_text(f)}"
 
 
@@ -367,6 +394,12 @@ class RxFaults:
                 continue
             return msg
 
+    def send(self, msg, timeout=None):
+        # the detector's own-id check knows what this node sent (a copy of it is a replay)
+        if self._detector is not None:
+            self._detector.own_sent(self._receiver, msg, self._clock() if self._clock is not None else msg.timestamp)
+        return self._bus.send(msg, timeout)
+
     def __getattr__(self, name):
         return getattr(self._bus, name)
 
@@ -389,7 +422,9 @@ class AttackerStage:
     monitor, which also hears the attacker's own frames: those are told apart and never
     replayed again); after(k, t_s, rows) sends what is due at t_s, stamped t_s:
 
-    - forge ActuatorCmd_n: force_x_n / force_y_n at rate_hz, its own counter 0, 1, 2, ...;
+    - forge ActuatorCmd_n: force_x_n / force_y_n at rate_hz, its own counter 0, 1, 2, ...
+      (follow_counter: the one after the counter last heard on the frame);
+      forge_alarm: the alarm frame of the reporter, about `about`, started or cleared;
       forge (or spoof_state) VehicleState_n: the victim's true state from rows (plant
       outputs, scenario order) with its position moved by offset_m;
     - replay: every frame of `frame` heard, again delay_s after it was heard (only
@@ -415,7 +450,9 @@ class AttackerStage:
         if listen not in ("node", "dispatch"):
             raise ValueError(f"listen must be 'node' or 'dispatch', not {listen!r}")
         self.counters = AttackCounters()
-        self._forges = [f for f in plan.attacks if f.kind in ("forge", "spoof_state")]
+        self._forges = [f for f in plan.attacks if f.kind in ("forge", "spoof_state", "forge_alarm")]
+        # a counter-following forger: fault index -> the alive counter last heard on its frame
+        self._follow = {f.index: None for f in self._forges if f.config.follow_counter}
         self._floods = [f for f in plan.attacks if f.kind == "flood"]
         self._replays = [f for f in plan.attacks if f.kind == "replay"]
         # frames due: per replay fault, (due_s, msg) in hearing order
@@ -456,6 +493,12 @@ class AttackerStage:
         self._hear(msg, t_s)
 
     def _hear(self, msg, t_s: float) -> None:
+        if self._follow:
+            for f in self._forges:
+                if f.index in self._follow and msg.arbitration_id == f.frame_id and not msg.is_extended_id:
+                    counter = self._counter_of(msg)
+                    if counter is not None:
+                        self._follow[f.index] = counter
         if not self._replays:
             return
         t_heard = msg.timestamp if self.bus_time_is_simulation else t_s
@@ -487,12 +530,29 @@ class AttackerStage:
         n_due = int(math.floor((t_s - f.from_s) * rate + 1e-9)) + 1
         return max(n_due - self._tx_counter[f.index], 0)
 
+    def _counter_of(self, msg) -> int | None:
+        """The alive counter a frame carries (a secured frame's in its authentic PDU)."""
+        try:
+            n = self.codec.length_bytes(msg.arbitration_id)
+        except KeyError:
+            return None
+        dec = self.codec.decode(msg.arbitration_id, bytes(msg.data[:n]))
+        return None if dec is None else dec.counter
+
     def _forge(self, f: Fault, t_s: float, rows) -> None:
         for _ in range(self._due(f, t_s)):
             counter = self._tx_counter[f.index]
             self._tx_counter[f.index] += 1
+            if f.index in self._follow:
+                heard = self._follow[f.index]
+                counter = 0 if heard is None else heard + 1
+                self._follow[f.index] = counter
             c = f.config
-            if f.victim_kind == ACTUATOR:
+            if f.victim_kind == ALARM:
+                fid, ext = f.about
+                pdu = self.codec.encode_alarm(f.victim, ALARM_KIND_CODES.index(c.alarm_kind), fid, ext, c.cleared,
+                                              counter)
+            elif f.victim_kind == ACTUATOR:
                 pdu = self.codec.encode_actuator(f.victim, c.force_x_n, c.force_y_n, counter)
             else:
                 row = rows[f.victim - 1]
@@ -504,7 +564,7 @@ class AttackerStage:
         fid = f.frame_id
         if self.factory is None:
             return can.Message(arbitration_id=fid, data=pdu, timestamp=t_s, is_extended_id=False)
-        victim = ecu_node(f.victim)
+        victim = RIG_NODE if f.victim_kind == ALARM and f.victim == 0 else ecu_node(f.victim)
         node = victim if f.config.with_keys else ATTACKER_NODE
         sender = self._sender(node)
         garbage = False

@@ -544,8 +544,8 @@ def test_a_dead_ecu_in_the_split_rig_brakes_instead_of_coasting(tmp_path, fmu_di
 def test_distrusted_commands_are_ignored_and_end_in_the_safe_state():
     """nodes.ids distrusts ActuatorCmd_j on a bus without authentication: the gateway
     ignores it, j's heartbeats (perhaps a healthy ECU beside the forger) no longer keep
-    the actuator alive, and the safe state follows command_timeout_s after the last
-    command it took; trusted again, the next command ends it."""
+    the actuator alive, and the safe state comes at once (the held command may be the
+    forger's), not command_timeout_s later; only trust() ends it: the next command then."""
     forces, said = {}, []
     gw = Gateway(1, lambda i, fx, fy: forces.__setitem__(i, fx), codec=CODEC, command_timeout_s=1.0,
                  say=said.append)
@@ -557,7 +557,7 @@ def test_distrusted_commands_are_ignored_and_end_in_the_safe_state():
         gw.on_frame(make_message(state_frame_id(1), CODEC.encode_state(1, 0.0, 0.0, 12.0, 0.0, k), t), t)
         gw.check_timeouts(t)
     assert forces[0] == 0.0                # no sensors given: the safe state is 0 N here
-    assert gw.safe[0] and gw.transitions[0][0] == pytest.approx(1.1)
+    assert gw.safe[0] and gw.transitions == [(0.2, 0, True)]
     assert gw.stats()["ignored_distrusted"] == 10 and gw.applied == [(0.0, 0)]
     gw.trust(1, 1.3)
     gw.on_frame(make_message(actuator_frame_id(1), CODEC.encode_actuator(1, 700.0, 0.0, 11), 1.4), 1.4)

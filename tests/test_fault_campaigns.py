@@ -35,8 +35,9 @@ def alarms_of(s, kind, frame_id=None):
 @pytest.mark.slow
 def test_forged_commands_under_secoc_are_all_refused_and_alarmed_at_once(tmp_path):
     """>= 10,000 forged ActuatorCmd_2 (own counter, no key) from 10 s: none reaches the
-    plant, every one is an authentication failure at the gateway, ECU_2 raises a
-    spoofing alarm within one frame of the first, and no bound is violated."""
+    plant, every one is an authentication failure at the gateway, ECU_2's own-id check
+    raises an auth_failure alarm at the first (not spoofing: without the key they prove
+    nothing against AV2), and no bound is violated."""
     s = run("fault-forge-cmd-secoc", tmp_path)
     sec = s["security"]
     fid = actuator_frame_id(2)
@@ -52,25 +53,26 @@ def test_forged_commands_under_secoc_are_all_refused_and_alarmed_at_once(tmp_pat
     assert on_wire >= 10_000 and len(forged) >= on_wire
     assert s["bus"]["gateway"]["auth_failures"] == on_wire
     assert sec["commands_applied"]["AV2"] == own   # only ECU_2's own commands reached AV2
-    [spoof] = alarms_of(s, "spoofing", fid)
-    assert spoof["node"] == "ECU_2" and 10.0 <= spoof["t_s"] <= 10.0 + 2 * s["step_s"]
+    assert alarms_of(s, "spoofing") == []
+    [auth] = alarms_of(s, "auth_failure", fid)
+    assert auth["node"] == "ECU_2" and 10.0 <= auth["t_s"] <= 10.0 + 2 * s["step_s"]
     assert s["constraints"]["violations"] == 0
-    assert sec["safe_states"] == []                  # authentication kept AV2 in control
+    assert sec["safe_states"] == [] and sec["degraded"] == []   # authentication kept AV2 in control
 
 
 def test_forged_commands_under_e2e_send_the_victim_to_its_safe_state(tmp_path):
     """Without authentication the public CRC lets forgeries through; the spoofing alarm
     makes the gateway ignore every ActuatorCmd_2 and AV2's actuator brakes in its safe
-    state one command timeout later, its neighbours watch it by their own sensors."""
+    state at once (the held command may be the forger's) for the rest of the run, its
+    neighbours watch it by their own sensors."""
     s = run("fault-forge-cmd", tmp_path, duration_s=14.0)
     sec = s["security"]
     fid = actuator_frame_id(2)
     [spoof] = alarms_of(s, "spoofing", fid)
     assert 10.0 <= spoof["t_s"] <= 10.0 + 2 * s["step_s"]
     assert s["bus"]["gateway"]["ignored_distrusted"] > 3000
-    entered = [c for c in sec["safe_states"] if c["vehicle"] == "AV2" and c["entered"]]
-    timeout = load_scenario("fault-forge-cmd").bus.command_timeout_s
-    assert entered and spoof["t_s"] < entered[0]["t_s"] <= spoof["t_s"] + timeout + 2 * s["step_s"]
+    av2 = [c for c in sec["safe_states"] if c["vehicle"] == "AV2"]
+    assert [c["entered"] for c in av2] == [True] and av2[0]["t_s"] == spoof["t_s"]
     assert {(d["ecu"], d["neighbour"]) for d in sec["degraded"]} >= {("AV1", "AV2"), ("AV3", "AV2")}
     assert s["constraints"]["violations"] == 0
     # alarms, safe states, degraded neighbours and the gateway's distrust: all declared
@@ -145,12 +147,15 @@ def test_replays_under_secoc_are_refused_and_flagged(tmp_path):
 
 @pytest.mark.slow
 def test_spoofed_states_under_secoc_never_become_an_estimate(tmp_path):
-    """Two attackers lie about AV1's and AV2's positions: every lie fails authentication
-    at the ECUs, both are flagged as spoofing by their victims, no bound violated."""
+    """Two attackers without the keys lie about AV1's and AV2's positions: every lie fails
+    authentication at the ECUs, its victim's own-id check too (an auth failure on its id,
+    not a spoofing: nobody distrusts AV1 or AV2), no bound violated."""
     s = run("fault-spoof-state-secoc", tmp_path)
     sec = s["security"]
     sent = sum(sec["frames_by_sender"]["ATTACKER"].values())
-    assert {int(a["id"], 16) for a in alarms_of(s, "spoofing")} == {state_frame_id(1), state_frame_id(2)}
+    assert alarms_of(s, "spoofing") == [] and sec["degraded"] == [] and sec["safe_states"] == []
+    assert {(int(a["id"], 16), a["node"]) for a in alarms_of(s, "auth_failure")} == {
+        (state_frame_id(1), "ECU_1"), (state_frame_id(2), "ECU_2")}
     # each forged state reaches every ECU but its victim, which drops it as its own id
     assert sec["auth_failures"] >= 2 * sent
     assert s["constraints"]["violations"] == 0

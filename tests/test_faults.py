@@ -381,8 +381,79 @@ FAULT_SCENARIOS = sorted(p.stem for p in builtin_path("paper").parent.glob("faul
 
 def test_there_is_a_scenario_for_every_row_of_the_table():
     for name in ("fault-forge-cmd", "fault-forge-cmd-secoc", "fault-spoof-state", "fault-replay",
-                 "fault-wrong-counter", "fault-loss20", "fault-loss50", "fault-babble", "fault-ecu-dead"):
+                 "fault-wrong-counter", "fault-loss20", "fault-loss50", "fault-babble", "fault-ecu-dead",
+                 "fault-forge-pulse", "fault-forge-alarm"):
         assert name in FAULT_SCENARIOS
+
+
+# ---- an attacker who reads the bus ----------------------------------------------------------
+
+def test_a_counter_following_forger_sends_the_next_counter_after_the_victims(channel):
+    """follow_counter: the forged frame carries the counter after the one last heard on
+    its id (so under E2E it lines up with the genuine stream); the attacker's own frames
+    move it on too; before it heard any, it starts at 0."""
+    from can_bus.e2e import E2EReceiver
+    name, node = channel
+    victim, mon = node("ECU_2"), node("monitor")
+    plan = plan_of(dict(kind="forge", frame="ActuatorCmd_2", rate_hz=100.0, from_s=0.02, force_x_n=-9000.0,
+                        follow_counter=True))
+    stage = AttackerStage(plan, node(ATTACKER_NODE), codec=CODEC)
+    sim = SimChannel.get(name)
+    rx = E2EReceiver(CODEC)
+    seen = []
+    for k in range(50):
+        t = k * 0.001
+        stage.before(k, t)
+        if k in (0, 5, 10):       # the victim's genuine commands, counters 9, 10, 11
+            victim.send(actuator(2, 100.0, 9 + k // 5, t))
+        stage.after(k, t, rows_at(t))
+        sim.advance(t + 0.001)
+        for m in drain(mon):
+            dec = CODEC.decode(m.arbitration_id, bytes(m.data))
+            seen.append((dec.counter, dec.values["force_x_n"], rx.receive(m, t) is not None))
+    forged = [c for c, f, _ in seen if f < 0]
+    assert forged[:3] == [12, 13, 14]             # after the genuine 11: the next ones
+    assert all(ok for _, _, ok in seen)           # every frame passes E2E: counter and CRC line up
+
+
+def test_a_forged_alarm_is_the_reporters_frame_with_its_next_counter(channel):
+    name, node = channel
+    ecu2, mon = node("ECU_2"), node("monitor")
+    from can_bus.dbc import alarm_frame_id
+    from can_bus.bus import make_message
+    plan = plan_of(dict(kind="forge_alarm", frame="IdsAlarm_2", about="ActuatorCmd_2", cleared=True,
+                        rate_hz=10.0, from_s=0.005, to_s=0.005, follow_counter=True))
+    stage = AttackerStage(plan, node(ATTACKER_NODE), codec=CODEC)
+    sim = SimChannel.get(name)
+    ecu2.send(make_message(alarm_frame_id(2), CODEC.encode_alarm(2, 0, 0x082, False, False, 4), 0.0))
+    got = []
+    for k in range(10):
+        t = k * 0.001
+        stage.before(k, t)
+        stage.after(k, t, rows_at(t))
+        sim.advance(t + 0.001)
+        got += drain(mon)
+    (genuine, forged) = got
+    dec = CODEC.decode(forged.arbitration_id, bytes(forged.data))
+    assert forged.arbitration_id == alarm_frame_id(2) and dec.crc_ok and dec.counter == 5
+    assert dec.values["cleared"] == 1 and dec.values["alarm_id"] == 0x082 and dec.values["kind_code"] == 0
+    assert "IdsAlarm_2" in plan.describe()[0] and "ended" in plan.describe()[0]
+
+
+@pytest.mark.parametrize("fault, key", [
+    (dict(kind="forge_alarm", frame="ActuatorCmd_2", about="ActuatorCmd_2"), "faults[0].frame"),
+    (dict(kind="forge_alarm", frame="IdsAlarm_2", about=""), "faults[0].about"),
+    (dict(kind="forge_alarm", frame="IdsAlarm_2", about="ActuatorCmd_*"), "faults[0].about"),
+    (dict(kind="forge_alarm", frame="IdsAlarm_2", about="ActuatorCmd_2", alarm_kind="panic"), "faults[0].alarm_kind"),
+    (dict(kind="forge_alarm", frame="IdsAlarm_9", about="ActuatorCmd_2"), "faults[0].frame"),
+])
+def test_a_bad_forged_alarm_names_its_key(fault, key):
+    from fmu_setm.errors import InputError
+    with pytest.raises(InputError) as err:
+        cfg = FaultConfig(**fault)
+        cfg.validate("faults[0]")
+        plan_of(fault)
+    assert err.value.key == key
 
 
 @pytest.mark.parametrize("name", FAULT_SCENARIOS)

@@ -6,6 +6,7 @@ plant FMUs' outputs."""
 
 import dataclasses
 import json
+import math
 import os
 import re
 import stat
@@ -177,13 +178,14 @@ def test_a_dead_ecu_s_actuator_brakes_in_the_exported_system(tmp_path):
 def test_forged_commands_under_secoc_in_the_exported_system(tmp_path):
     """fault-forge-cmd-secoc: the attacker on the bus FMU's medium sends forged
     ActuatorCmd_2 at 1 kHz from 10 s; the gateway refuses every one (auth_failure),
-    ECU_2's own-id check raises spoofing at the first; no safe state, no violation; the
+    as does ECU_2's own-id check, at the first (no MAC: not a spoofing of AV2, nobody
+    distrusts it); no safe state, no violation; the
     alarms, the refusals and the log are the in-process run's (whose whole 15 s of
     forgeries, >= 10,000, tests/test_fault_campaigns.py counts)."""
     sc, result, fmu_log, report, s, log, safe = _same_campaign("fault-forge-cmd-secoc", tmp_path)
     assert report["alarms"] == s["security"]["alarms"]
     kinds = sorted((a["kind"], a["node"]) for a in report["alarms"])
-    assert kinds == [("auth_failure", "GW"), ("spoofing", "ECU_2")]
+    assert kinds == [("auth_failure", "ECU_2")]
     refused = int(result[f"{BUS_COMPONENT}.auth_failures"][-1])
     assert refused >= 0.95 * (sc.duration_s - 10.0) * 1000 and refused == s["bus"]["gateway"]["auth_failures"]
     assert report["fault_stats"]["attacker"]["sent"]["faults[0]"] >= refused
@@ -249,23 +251,24 @@ CAMPAIGNS = {
     # half of the frames lost at every receiver: no alarm, the first safe states at 6.4 s
     # and 6.9 s (AV3, AV1) and their ends
     "fault-loss50": ("fault-loss50", 7.5, (), set(), {"AV1", "AV3"}),
-    # forged VehicleState_1 and _2 from 10 s: the ECUs' own-id checks, and the receivers
-    # of ECU_1 and ECU_2 refuse each other's forged state (auth_failure: raised inside
-    # the ECU FMUs, listed by the bus's detector)
+    # forged VehicleState_1 and _2 from 10 s, no key: the ECUs' own-id checks see frames
+    # that do not authenticate (auth_failure, not spoofing: nobody is distrusted); the
+    # receivers' refusals of the same ids join those episodes
     "fault-spoof-state-secoc": ("fault-spoof-state-secoc", 10.5, (),
-                                {("spoofing", "ECU_1"), ("spoofing", "ECU_2"),
-                                 ("auth_failure", "ECU_1"), ("auth_failure", "ECU_2")}, set()),
-    # the gateway refuses the replayed commands (its receiver's replay alarm)
-    "fault-replay-secoc": ("fault-replay-secoc", 6.0, (), {("spoofing", "ECU_2"), ("replay", "GW")}, set()),
-    # the gateway refuses the forged commands (auth_failure)
-    "fault-wrong-counter-secoc": ("fault-wrong-counter-secoc", 2.0, (),
-                                  {("spoofing", "ECU_3"), ("auth_failure", "GW")}, set()),
-    # fault-replay-secoc at VehicleState_2: the replay alarm is raised by an ECU's
-    # receiver (ECU_1's, the first to hear one), not the gateway's
-    "replay-state-secoc": ("fault-replay-secoc", 6.0, _REPLAY_STATE,
-                           {("spoofing", "ECU_2"), ("replay", "ECU_1")}, set()),
+                                {("auth_failure", "ECU_1"), ("auth_failure", "ECU_2")}, set()),
+    # ECU_2's own commands sent again: its own-id check knows them (a replay), the
+    # gateway's receiver refuses them too (the same episode)
+    "fault-replay-secoc": ("fault-replay-secoc", 6.0, (), {("replay", "ECU_2")}, set()),
+    # the forged commands do not authenticate: ECU_3's own-id check and the gateway
+    "fault-wrong-counter-secoc": ("fault-wrong-counter-secoc", 2.0, (), {("auth_failure", "ECU_3")}, set()),
+    # fault-replay-secoc at VehicleState_2: ECU_2's own-id check first, the receivers'
+    # replay alarms in its episode
+    "replay-state-secoc": ("fault-replay-secoc", 6.0, _REPLAY_STATE, {("replay", "ECU_2")}, set()),
 }
 _SHORT = {"fault-wrong-counter", "fault-wrong-counter-secoc"}
+# campaigns whose forged states share a bus step with genuine ones while nobody distrusts
+# the victim (SecOC refuses them): the FMI 2.0 bus's one-frame slot differs from here on
+_MAILBOX = {"fault-spoof-state-secoc"}
 
 
 @dataclasses.dataclass
@@ -312,9 +315,38 @@ def campaign(request, tmp_path_factory):
     return Campaign(name, sc, result, fmu_log, report, s, log, safe)
 
 
+def _first_shared_mailbox(lines, sc):
+    """The number of log lines up to the end of the first bus step in which two frames
+    of one VehicleState id were delivered (None: no such step). The FMI 2.0 bus hands
+    each ECU FMU one frame per state id and step (its slot): of two, the ECUs see the
+    later only, where the in-process ECUs read both."""
+    from can_bus.dbc import state_frame_id
+    from can_bus.log import DEFAULT_LOG_EPOCH_S
+    states = {state_frame_id(v) for v in range(1, len(sc.vehicles) + 1)}
+    seen, shared_step = set(), None
+    for n, line in enumerate(lines):
+        t = float(line.split(")")[0][1:]) - DEFAULT_LOG_EPOCH_S
+        fid = int(line.split()[2].split("#")[0], 16)
+        step = math.ceil(t / sc.step_s - 1e-6)
+        if shared_step is not None and step > shared_step:
+            return n
+        if fid in states:
+            if (fid, step) in seen and shared_step is None:
+                shared_step = step
+            seen.add((fid, step))
+    return len(lines) if shared_step is not None else None
+
+
 def test_a_campaign_in_the_exported_system_puts_the_in_process_frames_on_the_bus(campaign):
     assert len(campaign.fmu_log) > 1000 * campaign.sc.duration_s / 10
-    assert campaign.fmu_log == campaign.log
+    shared = _first_shared_mailbox(campaign.log, campaign.sc)
+    if campaign.name in _MAILBOX:
+        # a forged state and its victim's genuine one in one step: the ECU FMUs see the
+        # forgery only (docs/method.md "Known issues"); the same frames until then
+        assert shared is not None and shared < len(campaign.log)
+        assert campaign.fmu_log[:shared] == campaign.log[:shared]
+    else:
+        assert campaign.fmu_log == campaign.log
     if campaign.secured:
         # every ActuatorCmd and VehicleState a 16-byte CAN FD frame with bit rate switch
         assert any("##1" in line for line in campaign.fmu_log)
@@ -340,8 +372,10 @@ def test_every_frame_a_receiver_refused_with_an_alarm_is_counted_as_in_process(c
     gw = campaign.report["protection_stats"]["GW"]
     refused = sum(by_ecu.values()) + int(gw.get("auth_failures", 0) or 0) + int(gw.get("replays", 0) or 0)
     assert refused == sec["auth_failures"] + sec["replays"]
+    from fmu_setm.nodes.ids import own_ids
     for a in campaign.report["alarms"]:
-        if a["kind"] in ("replay", "auth_failure") and a["node"] != "GW":
+        own = int(a["id"], 16) in own_ids(a["node"], n)   # raised by the node's own-id check, in the bus
+        if a["kind"] in ("replay", "auth_failure") and a["node"] != "GW" and not own:
             assert by_ecu[a["node"]] > 0 and r[f"{a['node']}.alarms"][-1] > 0
     if not campaign.secured:
         assert refused == 0   # E2E raises no receiver alarm
@@ -407,7 +441,7 @@ def test_the_exported_system_runs_without_its_key_file_from_any_folder(keyed):
     report = json.loads((d / "elsewhere" / "bus.security.json").read_text())
     summary = json.loads((d / "inproc" / "summary.json").read_text())
     assert report["alarms"] == summary["security"]["alarms"]
-    assert {(a["kind"], a["node"]) for a in report["alarms"]} == {("spoofing", "ECU_3"), ("auth_failure", "GW")}
+    assert {(a["kind"], a["node"]) for a in report["alarms"]} == {("auth_failure", "ECU_3")}
     assert report["protection_stats"]["GW"]["auth_failures"] > 100
 
 

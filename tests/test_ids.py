@@ -108,18 +108,21 @@ def test_one_alarm_per_episode_and_a_new_one_after_it_ends(channel):
         ecu(k, t)
         ids.poll(t)
 
-    sim = run(name, 3.5, (att,), each)
+    sim = run(name, 4.0, (att,), each)
     forged = [tr for tr in sim.stats.delivered if tr.sender == ATTACKER_NODE]
     assert len(forged) == 161 + 101
     assert [(a["kind"], a["id"]) for a in ids.alarms] == [("spoofing", "0x102")] * 2
     first, second = ids.alarms
     assert first["t_s"] == forged[0].delivered_s
     assert second["t_s"] == min(tr.delivered_s for tr in forged if tr.start_s >= 2.0)
-    # the first episode ended once 0.5 s passed without a forged frame; the second at 3.0 s
-    assert [a is first for a, _ in cleared][:1] == [True]
+    # the first episode ended once 0.5 s passed without a forged frame; the second, the
+    # same attacker back, only after twice that (a pulsed forger keeps it open longer)
+    assert [a is first for a, _ in cleared] == [True, False]
     last_of_first = max(tr.delivered_s for tr in forged if tr.start_s < 2.0)
+    last_of_second = max(tr.delivered_s for tr in forged)
     assert 0.5 < cleared[0][1] - last_of_first <= 0.5 + STEP_S
-    assert len(cleared) == 2 and not ids.open_episodes()
+    assert 1.0 < cleared[1][1] - last_of_second <= 1.0 + STEP_S
+    assert not ids.open_episodes()
 
 
 def test_flooding_alarm_within_the_window_and_none_for_traffic_at_one_frame_per_step(channel):
@@ -209,7 +212,9 @@ class FakeEcu:
 
 
 @pytest.mark.parametrize("authenticated", [False, True])
-def test_the_policy_distrusts_the_vehicle_concerned_until_every_episode_ends(authenticated):
+def test_the_policy_distrusts_the_vehicle_concerned_for_the_rest_of_the_run(authenticated):
+    """The episodes end (the forger paused); nobody trusts vehicle 2 again: the gateway
+    cannot know which command was forged, the neighbours not when the next will come."""
     # the paper's ring: 1-2, 2-3, 3-4, 4-1
     ecus = [FakeEcu(1, [2, 4]), FakeEcu(2, [1, 3]), FakeEcu(3, [2, 4]), FakeEcu(4, [3, 1])]
     gw = FakeEcu(0, [])
@@ -221,18 +226,18 @@ def test_the_policy_distrusts_the_vehicle_concerned_until_every_episode_ends(aut
     assert ids.own_frame("ECU_2", spoofed_cmd, 1.0) and ids.own_frame("ECU_2", spoofed_state, 1.2)
     ids.poll(1.6)          # the first episode has ended, the second not yet
     ids.poll(1.8)
+    assert not ids.open_episodes() and policy.cleared == 2
     assert [e.log for e in ecus] == [
-        [("distrust", 2, 1.0, "spoofing of 0x082"), ("trust", 2, 1.8)], [],
-        [("distrust", 2, 1.0, "spoofing of 0x082"), ("trust", 2, 1.8)], []]
+        [("distrust", 2, 1.0, "spoofing of 0x082")], [], [("distrust", 2, 1.0, "spoofing of 0x082")], []]
     if authenticated:
         assert gw.log == []
     else:
-        assert gw.log == [("distrust", 2, 1.0, "spoofing of 0x082"), ("trust", 2, 1.6)]
+        assert gw.log == [("distrust", 2, 1.0, "spoofing of 0x082")]
     # replays and bad MACs were rejected by their receiver: reported, nobody distrusted
     receiver = types.SimpleNamespace(alarms=[(2.0, 0x104, "replay"), (2.0, 0x084, "auth_failure")])
     ids.watch("GW", receiver)
     ids.poll(2.0)
-    assert len(ids.alarms) == 4 and all(len(e.log) == 2 for e in ecus if e.log)
+    assert len(ids.alarms) == 4 and all(len(e.log) == 1 for e in ecus if e.log)
 
 
 def test_detector_from_scenario_uses_the_security_section():
@@ -244,9 +249,10 @@ def test_detector_from_scenario_uses_the_security_section():
 
 def test_alarm_frames_carry_an_episode_to_a_listener_that_acts_on_it():
     """nodes.alarms: a detector's episode goes out as two frames (start, end) and a
-    listener on another node raises and clears the same alarm, which its policy acts
-    on; a frame with a bad CRC, an undecodable kind and the listener's own alarm id are
-    not taken; a repeated start is one episode."""
+    listener on another node raises the same alarm, which its policy acts on; the end is
+    heard and counted but trusts nobody again (it is what a forger would send); a frame
+    with a bad CRC, an undecodable kind and the listener's own alarm id are not taken;
+    a repeated start is one episode."""
     import can
     from can_bus.codec import FrameCodec
     from can_bus.protection import make_protection
@@ -291,7 +297,7 @@ def test_alarm_frames_carry_an_episode_to_a_listener_that_acts_on_it():
         rx.on_frame(msg, t)
     assert [(a["node"], a["id"], a["kind"], a["vehicle"], a["t_s"]) for a in rx.alarms] == \
         [("ECU_2", "0x102", "spoofing", 2, 1.7)]
-    assert ecu3.calls == [("distrust", 2, 1.7, "spoofing of 0x102"), ("trust", 2, 2.8)]
+    assert ecu3.calls == [("distrust", 2, 1.7, "spoofing of 0x102")]
     assert rx.stats() == {"heard": 1, "cleared": 1, "ignored": 1}
 
 
@@ -314,3 +320,71 @@ def test_an_id_text_reads_back_as_its_id():
     from fmu_setm.nodes.ids import id_of_text, id_text
     for fid, ext in ((0x000, False), (0x082, False), (0x7FF, False), (0x7FF, True), (0x18DAF110, True)):
         assert id_of_text(id_text(fid, ext)) == (fid, ext)
+
+
+# ---- what a frame on a node's own id proves ------------------------------------------------
+
+def _own_check_frames(mode):
+    """ECU_2's genuine command and state (sent through the detector's own_sent), a copy of
+    each sent again, a bit-flipped copy, a remote frame on its id, a keyless forgery
+    with a good E2E CRC, and (secoc) a forgery signed with ECU_2's key."""
+    from can_bus.keys import derive_keys, sending_nodes
+    from can_bus.protection import make_protection
+    keys = derive_keys(3, sending_nodes(4))
+    prot = make_protection(mode, codec=CODEC, keys=keys if mode == "secoc" else None)
+    from fmu_setm.nodes.ids import OwnFrameCheck
+    tx = prot.sender("ECU_2")
+    fid = actuator_frame_id(2)
+    genuine = tx.message(fid, CODEC.encode_actuator(2, 100.0, 0.0, 0), 1.0)
+    flipped = can.Message(arbitration_id=fid, data=bytearray(genuine.data), timestamp=1.01, is_fd=genuine.is_fd,
+                          bitrate_switch=genuine.bitrate_switch, is_extended_id=False)
+    flipped.data[1] ^= 0x10
+    remote = can.Message(arbitration_id=fid, is_remote_frame=True, dlc=6, timestamp=1.02, is_extended_id=False)
+    keyless = make_protection("e2e", codec=CODEC).sender("ATTACKER").message(
+        fid, CODEC.encode_actuator(2, -9000.0, 0.0, 1), 1.03)
+    copy = can.Message(arbitration_id=fid, data=bytes(genuine.data), timestamp=1.04, is_fd=genuine.is_fd,
+                       bitrate_switch=genuine.bitrate_switch, is_extended_id=False)
+    frames = {"copy": copy, "flipped": flipped, "remote": remote, "keyless": keyless}
+    if mode == "secoc":
+        thief = make_protection("secoc", codec=CODEC, keys=keys).sender("ECU_2")
+        thief.skip(fid, 1 << 12)
+        frames["with_key"] = thief.message(fid, CODEC.encode_actuator(2, -9000.0, 0.0, 2), 1.05)
+    out = {}
+    for name, msg in frames.items():
+        # each on a detector of its own (one episode per id and kind would hide the next)
+        det = IntrusionDetector(4, step_s=STEP_S, codec=CODEC)
+        det.own_check = OwnFrameCheck(prot)
+        det.own_sent("ECU_2", genuine, 1.0)
+        assert det.own_frame("ECU_2", msg, msg.timestamp)      # dropped, whatever it is
+        assert len(det.alarms) <= 1
+        out[name] = det.alarms[0]["kind"] if det.alarms else (
+            "ignored" if det.events["ignored_on_own_id"] == 1 else "nothing")
+    return out
+
+
+def test_under_secoc_only_a_key_holder_on_my_id_is_spoofing():
+    """Item 5: a keyless frame (bad MAC), a bit-flipped copy and a copy of my own frame
+    sent again are refused by every receiver: an auth failure or a replay, reported, not a
+    spoofing that would make my neighbours distrust me; a remote frame carries nothing;
+    only a frame with a valid MAC and fresh freshness (someone holds my key) is spoofing."""
+    kinds = _own_check_frames("secoc")
+    assert kinds == {"copy": "replay", "flipped": "auth_failure", "remote": "ignored",
+                     "keyless": "auth_failure", "with_key": "spoofing"}
+
+
+def test_under_e2e_a_bit_flipped_copy_or_a_remote_frame_is_not_spoofing_a_good_crc_is():
+    """Under e2e anyone computes the CRC: a forgery or a copy with a good one is spoofing
+    (the receivers may take it); a bit-flipped copy fails the CRC every receiver checks
+    (an auth failure), a remote frame carries nothing (ignored)."""
+    kinds = _own_check_frames("e2e")
+    assert kinds["flipped"] == "auth_failure" and kinds["remote"] == "ignored"
+    assert kinds["keyless"] == "spoofing" and kinds["copy"] == "spoofing"
+
+
+def test_a_policy_given_auth_failures_and_replays_on_an_own_id_distrusts_nobody():
+    ecus = [FakeEcu(1, [2, 4]), FakeEcu(3, [2, 4])]
+    gw = FakeEcu(0, [])
+    policy = DegradationPolicy(ecus, gw, authenticated=False)
+    for kind in ("auth_failure", "replay"):
+        policy.on_alarm({"t_s": 1.0, "id": "0x082", "kind": kind, "node": "ECU_2", "vehicle": 2})
+    assert all(e.log == [] for e in ecus) and gw.log == []

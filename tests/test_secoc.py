@@ -38,6 +38,9 @@ DT_S = 0.001
 
 
 def protection(**kw):
+    # the counter scheme: most tests here are about the counter and its resynchronisation;
+    # the time-based freshness (the scenarios' default) has its tests at the end
+    kw.setdefault("freshness", "counter")
     return make_protection("secoc", codec=CODEC, keys=KEYS, **kw)
 
 
@@ -423,7 +426,7 @@ def test_key_file_round_trip_mode_0600_and_errors(tmp_path):
     path = write_keys(ring, tmp_path / "keys.json")
     assert stat.S_IMODE(path.stat().st_mode) == 0o600
     back = load_keys(path, NODES)
-    assert dict(back) == dict(ring) and len({bytes(k) for k in back.values()}) == 4
+    assert dict(back) == dict(ring) and len({bytes(k) for k in back.values()}) == len(NODES) == 5
     with pytest.raises(ValueError, match="exists"):
         write_keys(ring, path)
     with pytest.raises(ValueError, match="not found"):
@@ -491,7 +494,7 @@ def test_keys_generate_never_follows_a_symlink(tmp_path):
 def test_derived_keys_are_for_tests_reproducible_and_distinct():
     a, b = derive_keys(7, NODES), derive_keys(7, NODES)
     assert dict(a) == dict(b) and dict(a) != dict(derive_keys(8, NODES))
-    assert len({a[n] for n in NODES}) == 4
+    assert len({a[n] for n in NODES}) == len(NODES) == 5
     assert "tests only" in repr(a)
     assert dict(scenario_keys(4, "", 7)) == dict(a)
 
@@ -657,3 +660,107 @@ def test_no_run_on_a_real_bus_takes_keys_derived_from_the_seed(tmp_path, call):
     lines = [ln for ln in proc.stderr.strip().splitlines() if not ln.startswith("fmu-setm: note:")]
     assert len(lines) == 1 and "security.derived_keys" in lines[0] and "refused on a real bus (socketcan)" in lines[0], \
         proc.stderr
+
+
+# ---- time-based freshness (the scenarios' default) ---------------------------------------
+
+def timed(**kw):
+    kw.setdefault("freshness", "time")
+    return make_protection("secoc", codec=CODEC, keys=KEYS, **kw)
+
+
+def test_time_based_freshness_carries_the_senders_tick_and_a_sequence_within_it():
+    """FV = tick (1 ms) * 16 + the frame's number within the tick; the frame carries the
+    low 16 bits: the tick modulo 4096 and the sequence."""
+    tx = timed().sender("ECU_2")
+    a = tx.message(FID, cmd(0), 5.0371)
+    b = tx.message(FID, cmd(1), 5.0371)
+    c = tx.message(FID, cmd(2), 5.0400)
+    carried = [int.from_bytes(m.data[8:10], "big") for m in (a, b, c)]
+    assert carried == [((5037 % 4096) << 4) | 0, ((5037 % 4096) << 4) | 1, ((5040 % 4096) << 4) | 0]
+    assert tx.freshness(FID) == (5040 << 4) + 1
+
+
+@pytest.mark.parametrize("loss", [0.0, 0.2, 0.9])
+def test_no_genuine_frame_refused_under_loss_across_tick_wraps(loss):
+    """12 s of one frame per 1 ms step (the tick wraps every 4.096 s), read 0.2 to 3 ms
+    after it was sent, each lost with probability `loss`: every frame that arrives is
+    taken, none is called a replay; nothing needs resynchronising."""
+    rng = random.Random(int(loss * 100) + 3)
+    prot = timed()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    got = 0
+    for k in range(12_000):
+        t = k * DT_S
+        msg = tx.message(FID, cmd(k), t)
+        if rng.random() < loss:
+            continue
+        assert rx.receive(msg, t + rng.uniform(0.0002, 0.003)) is not None, k
+        got += 1
+    st = rx.stats()
+    assert st["accepted"] == got and st["replays"] == 0 and st["auth_failures"] == 0 and rx.alarms == []
+    assert got > (1 - loss) * 12_000 * 0.95
+
+
+def test_genuine_frames_a_receiver_missed_are_replays_when_sent_again_a_second_later():
+    """The issue's case: the gateway misses ECU_2's commands from 10 to 11 s (60 frames);
+    an attacker who recorded them sends each again 1 s later, among ECU_2's new ones
+    (one every 50 ms). Time-based freshness: 0 of 60 taken, each a replay; the counter
+    scheme takes those that come before the next genuine frame."""
+    def attack(prot):
+        rng = random.Random(5)
+        tx, rx = prot.sender("ECU_2"), prot.receiver()
+        for k in range(200):                          # 0 .. 10 s, every 50 ms: heard
+            assert rx.receive(tx.message(FID, cmd(k), k * 0.05), k * 0.05 + 0.001) is not None
+        missed = sorted(rng.uniform(10.0, 11.0) for _ in range(60))
+        recorded = [tx.message(FID, cmd(1000 + i), t) for i, t in enumerate(missed)]
+        events = [(t + 1.0, m) for t, m in zip(missed, recorded)]          # replayed 1 s late
+        events += [(t, tx_msg) for t, tx_msg in ((11.0 + 0.05 * k, None) for k in range(1, 21))]
+        taken = 0
+        for t, msg in sorted(events, key=lambda e: e[0]):
+            if msg is None:                                                 # ECU_2 goes on sending
+                assert rx.receive(tx.message(FID, cmd(int(t * 1000)), t), t + 0.001) is not None
+            elif rx.receive(msg, t) is not None:
+                taken += 1
+        return taken, rx.stats()
+
+    taken, st = attack(timed())
+    assert taken == 0 and st["replays"] == 60 and st["stale"] == 60 and st["auth_failures"] == 0
+    taken_counter, _ = attack(protection())
+    assert taken_counter > 0                          # what the counter scheme let through
+
+
+def test_a_frame_repeated_within_the_window_and_one_4096_ms_later_are_replays():
+    prot = timed()
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    msg = tx.message(FID, cmd(0), 1.0)
+    assert rx.receive(msg, 1.001) is not None
+    assert rx.receive(msg, 1.002) is None                        # the same value again
+    assert rx.receive(tx.message(FID, cmd(1), 2.0), 2.001) is not None
+    # the same low bits 4.096 s on: recognised in the wrap before, and too old
+    assert rx.receive(msg, 1.001 + 4.096) is None
+    st = rx.stats()
+    assert st["replays"] == 2 and st["auth_failures"] == 0 and [a.kind for a in rx.alarms] == [REPLAY, REPLAY]
+
+
+def test_a_sender_may_run_ahead_within_the_window_not_beyond_and_a_burst_in_one_tick_is_taken():
+    prot = timed(freshness_window_s=0.05)
+    tx, rx = prot.sender("ECU_2"), prot.receiver()
+    burst = [tx.message(FID, cmd(k), 3.0) for k in range(40)]    # 40 frames in one tick: 2.5 ticks of values
+    assert all(rx.receive(m, 3.0005) is not None for m in burst)
+    ahead = tx.message(FID, cmd(50), 3.040)                      # the sender's clock 40 ms ahead
+    assert rx.receive(ahead, 3.0006) is not None
+    far = tx.message(FID, cmd(51), 3.200)                        # 200 ms ahead: not taken
+    assert rx.receive(far, 3.0007) is None
+    forged = bytearray(tx.message(FID, cmd(52), 3.3).data)
+    forged[-1] ^= 1
+    assert rx.accept(FID, bytes(forged), 3.3) is None
+    st = rx.stats()
+    assert st["accepted"] == 41 and st["auth_failures"] + st["replays"] == 2
+
+
+@pytest.mark.parametrize("bad", [{"freshness": "clock"}, {"freshness_window_s": 0.0},
+                                 {"freshness_window_s": 2.5}])
+def test_bad_freshness_settings_are_refused(bad):
+    with pytest.raises(ValueError, match="freshness"):
+        timed(**bad)

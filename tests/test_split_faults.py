@@ -20,7 +20,9 @@ from pathlib import Path
 import can
 import pytest
 
-from can_bus.dbc import actuator_frame_id, state_frame_id
+import numpy as np
+
+from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 from fmu_setm import api
 from fmu_setm.nodes.security import protection_of
 from fmu_setm.scenario import load_scenario, neighbours_of
@@ -159,8 +161,8 @@ def test_forged_commands_under_secoc_never_reach_the_actuator(tmp_path, fmu_dir,
     counter, no key): every forgery is a CAN FD frame on the wire, every one the rig's
     gateway read is an authentication failure (checked against an independent SecOC
     receiver on the bus's own record), only ECU_2's commands are applied, ECU_2's own
-    process raises the spoofing alarm, the gateway an auth_failure alarm, no safe state
-    and no violated bound."""
+    process and the gateway raise auth_failure alarms (no MAC: nothing against AV2, so
+    no spoofing and nobody distrusted), no safe state and no violated bound."""
     from_s = 1.5
     sc = scenario(3.0, [FaultConfig(kind="forge", frame="ActuatorCmd_2", from_s=from_s, rate_hz=1000.0,
                                     force_x_n=-9000.0, force_y_n=0.0, with_keys=False)], mode="secoc")
@@ -172,7 +174,8 @@ def test_forged_commands_under_secoc_never_reach_the_actuator(tmp_path, fmu_dir,
     assert all(m.is_fd and len(m.data) == 16 for m in wire)
     # an independent receiver of the scenario's keys: what on the wire is ECU_2's
     check = protection_of(sc).receiver()
-    forged = collections.Counter(bytes(m.data) for m in wire if check.receive(m, 0.0) is None)
+    # (read without a time: by the freshness counter alone, in the order sent)
+    forged = collections.Counter(bytes(m.data) for m in wire if check.receive(m) is None)
     genuine = len(wire) - sum(forged.values())
     assert genuine == run.ecus[2]["events"]
     sent = sec["faults"]["attacker_sent"]["faults[0]"]
@@ -189,8 +192,11 @@ def test_forged_commands_under_secoc_never_reach_the_actuator(tmp_path, fmu_dir,
     assert sec["commands_applied"]["AV2"] <= gw["accepted"]
     n_genuine = sum(1 for t, d in read if d not in forged)
     assert sec["commands_applied"]["AV2"] <= n_genuine <= run.ecus[2]["events"]
-    # the alarms: ECU_2 sees its own id from someone else, the gateway bad MACs
-    spoofs = [a for a in run.ecus[2]["alarms"] if a["kind"] == "spoofing"]
+    # the alarms: ECU_2 sees its own id from someone else, without its MAC; the gateway
+    # bad MACs; no spoofing, no distrust
+    assert not any(a["kind"] == "spoofing" for a in sec["alarms"])
+    assert all(run.ecus[v]["distrusts"] == [] for v in VEHICLES)
+    spoofs = [a for a in run.ecus[2]["alarms"] if a["kind"] == "auth_failure"]
     assert [(a["id"], a["node"], a["vehicle"]) for a in spoofs] == [("0x082", "ECU_2", 2)], run.logs[2]
     # at the simulation time ECU_2 read it: its own clock, a few steps either side of
     # the rig's when the threads run late
@@ -199,7 +205,7 @@ def test_forged_commands_under_secoc_never_reach_the_actuator(tmp_path, fmu_dir,
     auth = [a for a in sec["alarms"] if a["kind"] == "auth_failure" and a["node"] == "GW"]
     assert [a["id"] for a in auth] == ["0x082"] and auth[0]["t_s"] >= from_s
     # ECU_1 and ECU_3 never read ActuatorCmd_2 (their kernel filters), nor does ECU_4
-    assert all(run.ecus[v]["alarms"] == [] for v in (1, 3, 4))
+    assert all(run.ecus[v]["alarms"] == [] for v in (1, 3, 4)), {v: run.ecus[v]["alarms"] for v in (1, 3, 4)}
     assert sec["safe_states"] == []
     assert s["constraints"]["violations"] == 0
 
@@ -261,11 +267,13 @@ def alarm_frames(run, vehicle: int):
     [(kind, about id, cleared), ...] in order."""
     from can_bus.codec import FrameCodec
     from can_bus.dbc import ALARM_KIND_CODES, alarm_frame_id
-    codec, rx = FrameCodec(), protection_of(run.sc).receiver()
+    codec = FrameCodec()
     out = []
     for m in run.on_bus.get(alarm_frame_id(vehicle), []):
-        dec = rx.receive(m, 0.0)
-        assert dec is not None and dec.kind == "alarm", m
+        # the inner E2E frame (a SecOC frame's first bytes): every one on the wire is
+        # well formed, an attacker's too (the CRC is public)
+        dec = codec.decode(m.arbitration_id, bytes(m.data[:codec.length_bytes(m.arbitration_id)]))
+        assert dec is not None and dec.crc_ok and dec.kind == "alarm", m
         v = dec.values
         out.append((ALARM_KIND_CODES[int(v["kind_code"])], int(v["alarm_id"]), bool(v["cleared"])))
     return out
@@ -275,7 +283,7 @@ def test_forged_commands_under_e2e_reach_the_rig_as_the_victims_alarm_frame(tmp_
     """Without authentication only ECU_2 can tell a forged ActuatorCmd_2 (public CRC, the
     attacker's own counter) from its own: it sends its spoofing alarm as an IdsAlarm_2
     frame, on which the rig's gateway ignores every ActuatorCmd_2 (AV2 goes to its safe
-    state one command timeout after its last accepted command) and ECU_1 and ECU_3, its
+    state as the alarm is heard, for the rest of the run) and ECU_1 and ECU_3, its
     neighbours, distrust vehicle 2 and keep the spacing from their own sensors. The
     in-process run's reaction, over the bus; here without ECU reports: the rig's summary
     lists ECU_2's alarm as it heard it."""
@@ -296,8 +304,8 @@ def test_forged_commands_under_e2e_reach_the_rig_as_the_victims_alarm_frame(tmp_
     assert "ECU_2 reports a spoofing alarm on 0x082" in run.rig_log
     gw = s["bus"]["gateway"]
     assert gw["ignored_distrusted"] > 500, gw        # the forger's 1 kHz for the rest of the run
-    entered = [c for c in sec["safe_states"] if c["vehicle"] == "AV2" and c["entered"]]
-    assert entered and heard["t_s"] < entered[0]["t_s"] <= heard["t_s"] + sc.bus.command_timeout_s + 0.05
+    av2 = [c for c in sec["safe_states"] if c["vehicle"] == "AV2"]
+    assert [c["entered"] for c in av2] == [True] and av2[0]["t_s"] == pytest.approx(heard["t_s"], abs=0.002)
     # ECU_2's neighbours heard the frame and distrust it; the others have no reason to
     for v in (1, 3):
         assert [(a["node"], a["id"], a["kind"]) for a in run.ecus[v]["alarms_heard"]] == \
@@ -344,3 +352,76 @@ def test_a_flooded_state_id_is_distrusted_on_the_rigs_alarm_frame(tmp_path, fmu_
         assert 3 in [d["neighbour"] for d in run.ecus[v]["distrusts"]], run.logs[v]
     assert any(a["kind"] == "spoofing" and a["id"] == "0x103" for a in run.ecus[3]["alarms"])
     assert s["constraints"]["violations"] == 0
+
+
+def test_a_pulsed_counter_aware_forger_and_a_forged_all_clear_get_nothing_under_e2e(tmp_path, fmu_dir,
+                                                                                   monkeypatch):
+    """Issue 23, rows 1 and 3, split: the attacker reads the bus. It forges ActuatorCmd_2
+    with the next alive counter after ECU_2's (full braking), one frame every 1.1 s from
+    1.5 s, and from 1.7 s IdsAlarm_2 frames saying the spoofing of ActuatorCmd_2 is over
+    (Cleared = 1, the next counter after ECU_2's own alarm: they pass E2E). The rig's
+    gateway puts AV2 in its safe state when ECU_2's alarm frame arrives and keeps it
+    there; ECU_1 and ECU_3 hear the forged all-clear frames, count them and keep
+    distrusting vehicle 2; no pulse after the first reaches AV2; no bound is broken.
+    (Before: the gateway trusted ActuatorCmd_2 again 0.1 s after the forged clear.)"""
+    from_s = 1.5
+    sc = scenario(4.5, [
+        FaultConfig(kind="forge", frame="ActuatorCmd_2", from_s=from_s, rate_hz=1 / 1.1, force_x_n=-9000.0,
+                    follow_counter=True),
+        FaultConfig(kind="forge_alarm", frame="IdsAlarm_2", about="ActuatorCmd_2", cleared=True, from_s=1.7,
+                    rate_hz=2.0, follow_counter=True)])
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc)
+    s, sec = run.summary, run.summary["security"]
+    assert sec["faults"]["attacker_sent"] == {"faults[0]": 3, "faults[1]": 6}
+    # ECU_2 raised it on the first forged command and said so on the bus
+    assert alarm_frames(run, 2)[0] == ("spoofing", actuator_frame_id(2), False), run.logs[2]
+    clears = [a for a in alarm_frames(run, 2) if a[2]]
+    assert len(clears) >= 6                 # the attacker's (ECU_2's own episode may end too)
+    # the gateway: safe from ECU_2's alarm on, never back
+    av2 = [c for c in sec["safe_states"] if c["vehicle"] == "AV2"]
+    assert [c["entered"] for c in av2] == [True], sec["safe_states"]
+    assert "trusted again" not in run.rig_log and "are back" not in run.rig_log
+    # its neighbours heard the all-clears and counted them; they trust nobody again
+    for v in (1, 3):
+        assert [d["neighbour"] for d in run.ecus[v]["distrusts"]] == [2], run.logs[v]
+        assert run.ecus[v]["trusts"] == []
+        assert run.ecus[v]["alarm_frames"]["cleared"] >= 1
+    # what reached AV2: at most the first forgery (before ECU_2's alarm arrived), no later pulse
+    from can_bus.codec import FrameCodec
+    codec, r, fid = FrameCodec(), run.result, actuator_frame_id(2)
+    forged_steps = {int(round(t / sc.step_s)) for t, i, d in r.frames if i == fid
+                    and codec.decode(fid, bytes(d)).values["force_x_n"] == -9000.0}
+    applied_steps = set(np.nonzero(r.applied[:, 1])[0].tolist())
+    assert len(forged_steps) >= 2 and len(forged_steps & applied_steps) <= 1
+    assert s["bus"]["gateway"]["ignored_distrusted"] >= 2          # the later pulses
+    assert s["constraints"]["violations"] == 0
+
+
+def test_keyless_alarms_and_commands_under_secoc_make_nobody_distrust_anyone(tmp_path, fmu_dir, monkeypatch):
+    """Issue 23, rows 1 and 4, split, secoc: keyless RigAlarm frames (flooding of each
+    state id), keyless IdsAlarm_3 (spoofing of VehicleState_3) and keyless ActuatorCmd_2
+    pulses. The rig's alarm is signed with the rig's key now: every forged alarm fails
+    its MAC at every ECU (ignored, counted), ECU_2's own-id check sees an auth failure,
+    not a spoofing; nobody distrusts anyone, no actuator leaves its ECU's commands, no
+    bound broken. (Before: the unauthenticated RigAlarm made every ECU distrust both
+    neighbours.)"""
+    faults = [FaultConfig(kind="forge_alarm", frame="RigAlarm", about=f"VehicleState_{j}", alarm_kind="flooding",
+                          from_s=1.5, rate_hz=2.5) for j in range(1, 5)]
+    faults += [FaultConfig(kind="forge_alarm", frame="IdsAlarm_3", about="VehicleState_3", from_s=1.5, rate_hz=2.5),
+               FaultConfig(kind="forge", frame="ActuatorCmd_2", from_s=1.5, rate_hz=1 / 1.1, force_x_n=-9000.0,
+                           follow_counter=True)]
+    sc = scenario(3.5, faults, mode="secoc")
+    run = split_run(tmp_path, fmu_dir, monkeypatch, sc, via_api=False)
+    sec = run.summary["security"]
+    assert sum(sec["faults"]["attacker_sent"].values()) >= 5 * 5 + 2
+    assert all(m.is_fd and len(m.data) == 16 for m in run.on_bus[alarm_frame_id(0)])   # RigAlarm: secured
+    for v in VEHICLES:
+        assert run.ecus[v]["distrusts"] == [], run.logs[v]
+        # what they heard is genuine: the rig's and the ECUs' reports of the keyless frames
+        # they refused (auth failures), none of the forged floodings and spoofings
+        assert {a["kind"] for a in run.ecus[v]["alarms_heard"]} <= {"auth_failure"}, run.logs[v]
+    assert all(run.ecus[v]["alarm_frames"]["ignored"] >= 4 for v in VEHICLES)
+    assert not any(a["kind"] == "spoofing" for a in sec["alarms"])
+    assert any(a["kind"] == "auth_failure" and a["node"] == "ECU_2" for a in run.ecus[2]["alarms"])
+    assert sec["safe_states"] == []
+    assert run.summary["constraints"]["violations"] == 0

@@ -152,6 +152,8 @@ def report(s: dict) -> str:
                            f"{sum(1 for c in sec['safe_states'] if c['entered'])}")]
         lines += [wrap("fault " + line) for line in sec["faults"]["plan"]]
         lines += alarm_lines(sec["alarms"])
+        if sec.get("alarms_note") and (sec["alarms"] or sec["faults"]["plan"]):
+            lines += [wrap(f"note ({sec['mode']}): {sec['alarms_note']}")]
     if sec is not None and sec.get("keys_note"):
         lines += [wrap(f"note: {sec['keys_note']}")]
     return "\n".join(lines)

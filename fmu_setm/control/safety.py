@@ -269,11 +269,26 @@ class SafeStopConfig:
     speed_margin_mps: float = 1.0
     speed_gain_per_s: float = 1.0     # how fast the speed settles on the target
     lateral_gain_per_s: float = 2.0   # lateral speed driven to 0: stay in the lane
-    # kept inside the spacing bounds (at least the filter's own spacing_margin_m) [m]:
+    # aimed at inside the spacing bounds (at least the filter's own spacing_margin_m) [m]:
     # more than the ECUs keep, so where a healthy neighbour presses on the bound it is
     # this vehicle, which filters every step from exact sensing, that holds it, with
-    # room for the neighbour's event-triggered overshoot
-    spacing_margin_m: float = 0.5
+    # room for the neighbour's event-triggered overshoot; a scenario's is
+    # [constraints] safe_stop_margin_m + SAFE_STOP_ALLOWANCE_M (safe_stop_config)
+    spacing_margin_m: float = 1.1
+
+
+# the safe stop aims this much beyond the margin it must keep [m]: its neighbours'
+# commands are event-triggered, so they press into a braking vehicle's window by a few
+# centimetres before their own filter sees it (measured on fault-ecu-dead with each
+# vehicle's ECU dying at 1, 4 and 24 s: 0.950 to 1.000 m kept for a 1.0 m aim; with the
+# allowance 1.049 to 1.100 m; tests/test_safe_stop.py)
+SAFE_STOP_ALLOWANCE_M = 0.1
+
+
+def safe_stop_config(margin_m: float) -> SafeStopConfig:
+    """The safe stop that keeps at least margin_m inside each spacing bound
+    ([constraints] safe_stop_margin_m)."""
+    return SafeStopConfig(spacing_margin_m=margin_m + SAFE_STOP_ALLOWANCE_M)
 
 
 def safe_stop_target_mps(bounds, stop: SafeStopConfig) -> float:

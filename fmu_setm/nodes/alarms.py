@@ -7,12 +7,16 @@ run every ECU is its own process: only ECU_n can tell a forged ActuatorCmd_n or
 VehicleState_n from its own, and only the rig reads every id (flooding). There an alarm
 travels as a frame: IdsAlarm_n from ECU_n, RigAlarm from the rig (can_bus.dbc), once when
 its episode starts and once when it ends, protected as the node's other frames are (under
-secoc ECU_n's are SecOC-secured with its key; the rig has no key and its alarm stays a
-classic E2E frame, as its sensor frames). Whoever hears one acts on it with its own
+secoc SecOC-secured with the sender's key, ECU_n's or the rig's; under e2e a classic E2E
+frame anyone can forge). Whoever hears one acts on it with its own
 DegradationPolicy, as if its own detector had raised it, and lists it among its alarms.
 
-A forged alarm frame can at most make a node distrust a vehicle (degraded mode; under a
-bus without authentication the gateway's safe state for it): the fail-safe direction.
+An episode's end is heard and counted, never acted on: no frame from the network ends a
+distrust or a safe state (nodes.ids, DegradationPolicy), since "it is over" is the
+frame an attacker who reads the bus would forge first (the next counter after the
+reporter's own alarm passes E2E). A forged start can at most make a node distrust a
+vehicle (degraded mode; under a bus without authentication the gateway's safe state for
+it): the fail-safe direction, the denial of service that E2E cannot prevent.
 """
 
 from __future__ import annotations
@@ -72,7 +76,8 @@ class AlarmSender:
 class AlarmListener:
     """Hears the other nodes' alarm frames: on_frame(msg, t_s) for every frame read (others
     are ignored), checked with the node's own receiver of the scenario's protection; a
-    raised alarm calls on_alarm(alarm), its end on_clear(alarm, t_s), the alarm being the
+    raised alarm calls on_alarm(alarm), its end on_clear(alarm, t_s) (which the
+    DegradationPolicy only counts), the alarm being the
     dict nodes.ids raises ({t_s, id, kind, node, vehicle}: node the reporter, t_s when it
     was heard) with "heard_by" added."""
 

@@ -31,9 +31,12 @@ need not fire to keep one: its events carry the formation law. Far from every bo
 (control.safety.window_may_bind) the held force passes untouched, so a run whose bounds
 never bind is what it was without the filter.
 
-An intrusion detector (nodes.ids) may distrust a vehicle's commands (distrust/trust):
-they are ignored meanwhile, so the actuator ends in its safe state rather than obey a
-forger.
+An intrusion detector (nodes.ids) may distrust a vehicle's commands (distrust): from
+then on they are ignored and the actuator is in its safe state at once, for the rest of
+the run. The gateway cannot tell which of the commands it accepted was forged, nor
+whether the next one will be: holding the last one for command_timeout_s, or taking the
+stream back once the forger has paused, is what a pulsed forger needs. Only trust(), a
+decision outside the run (a test, an operator), ends it.
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ from can_bus.dbc import actuator_frame_id, state_frame_id
 from can_bus.protection import Protection, make_protection
 
 from ..control.safety import (Limits, SafeStopConfig, SafetyConfig, acceleration_window, safe_stop_accel,
-                              safe_stop_target_mps, window_may_bind)
+                              safe_stop_config, safe_stop_target_mps, window_may_bind)
 from .sensors import AX, AY, FX, FY, VX, VY, X, Y
 
 
@@ -65,11 +68,12 @@ class SafeStopPlan:
 def safe_stop_plans(sc) -> list[SafeStopPlan]:
     """Every vehicle's SafeStopPlan as the scenario (scenario.build_law) configures it."""
     from ..scenario import build_law
+    stop = safe_stop_config(sc.constraints.safe_stop_margin_m)
     plans = []
     for i in range(len(sc.vehicles)):
         law = build_law(sc, i)
         plans.append(SafeStopPlan(law.bounds, law.limits, law.mass_kg, tuple(n.index for n in law.neighbours),
-                                  law.safety))
+                                  law.safety, stop))
     return plans
 
 
@@ -157,14 +161,20 @@ class Gateway:
 
     def distrust(self, j: int, t_s: float, reason: str) -> None:
         """Ignore vehicle j's (1-based) ActuatorCmd from t_s (nodes.ids: spoofed on a bus
-        without authentication): the actuator keeps its last accepted command until
-        command_timeout_s after it, then goes to its safe state; j's heartbeats do not
-        keep it from that (they may come from a healthy ECU beside a forger)."""
+        without authentication) and put its actuator in the safe state now: any command
+        it holds may be the forger's. j's heartbeats no longer count (they may come from
+        a healthy ECU beside a forger); only trust() ends it."""
         if j in self.distrusted or not 1 <= j <= len(self.safe):
             return
         self.distrusted[j] = reason
         self.distrusts.append((t_s, j, reason))
         self._say(f"t={t_s:.3f} s: ActuatorCmd_{j} distrusted ({reason}); {self.names[j - 1]} commands ignored")
+        i = j - 1
+        self.held[i] = None
+        if not self.safe[i]:
+            self._enter_safe(i, t_s, f"its command stream is forged ({reason})")
+            if self.plans is not None:
+                self._hold_safe(self.sense(), only=i)
 
     def trust(self, j: int, t_s: float) -> None:
         """Take vehicle j's commands again from t_s: the next accepted one ends a safe state."""
@@ -220,16 +230,7 @@ class Gateway:
                 if self.safe[i]:
                     continue
                 if t_s - last > timeout:
-                    self.safe[i] = True
-                    self._n_safe += 1
-                    self.transitions.append((t_s, i, True))
-                    plan = self.plans[i] if self.plans is not None else None
-                    what = (f"braking to {safe_stop_target_mps(plan.bounds, plan.stop):g} m/s" if plan is not None
-                            else "zero force")
-                    self._say(f"t={t_s:.3f} s: no command from ECU_{i + 1} and no heartbeat for {timeout:g} s; "
-                              f"{self.names[i]} actuator in safe state ({what})")
-                    if self.plans is None:
-                        self.apply(i, 0.0, 0.0)
+                    self._enter_safe(i, t_s, f"no command from ECU_{i + 1} and no heartbeat for {timeout:g} s")
                 else:
                     deadline = min(deadline, last + timeout)
             # heard-from ECUs move their own deadline later only: the earliest one stands
@@ -240,6 +241,17 @@ class Gateway:
                 self._hold_safe(rows)
             if self.filter_at_actuator:
                 self.filter_held(rows)
+
+    def _enter_safe(self, i: int, t_s: float, why: str) -> None:
+        self.safe[i] = True
+        self._n_safe += 1
+        self.transitions.append((t_s, i, True))
+        plan = self.plans[i] if self.plans is not None else None
+        what = (f"braking to {safe_stop_target_mps(plan.bounds, plan.stop):g} m/s" if plan is not None
+                else "zero force")
+        self._say(f"t={t_s:.3f} s: {why}; {self.names[i]} actuator in safe state ({what})")
+        if self.plans is None:
+            self.apply(i, 0.0, 0.0)
 
     def filter_held(self, rows) -> None:
         """The safety filter at the actuator, for this step: every held command clipped
@@ -274,9 +286,9 @@ class Gateway:
                 self._out[i] = out
                 self.apply(i, *out)
 
-    def _hold_safe(self, rows) -> None:
+    def _hold_safe(self, rows, only: int | None = None) -> None:
         for i, safe in enumerate(self.safe):
-            if not safe:
+            if not safe or (only is not None and i != only):
                 continue
             plan = self.plans[i]
             o = rows[i]

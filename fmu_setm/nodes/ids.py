@@ -7,8 +7,17 @@ Three detectors, one list of alarms:
     and then python-can marks them is_rx False), so any frame with its own id that it
     receives was sent by someone else. The receive paths of the ECUs (and of any node
     that owns ids: the rig owns the sensor frames and the clock) call
-    own_frame(node, msg, t_s) for every frame carrying one of their ids: the alarm is
-    raised at the first forged frame.
+    own_frame(node, msg, t_s) for every frame carrying one of their ids, and own_sent
+    for every frame they send. What such a frame is depends on what it can prove
+    (OwnFrameCheck, given the run's protection): a frame that passes the check every
+    receiver makes (under secoc: a valid MAC and fresh, so only a key holder sent it;
+    under e2e: a good CRC, which anyone can compute) is spoofing, raised at the first
+    forged frame; one that fails it (a keyless forgery under secoc, a bit-flipped copy)
+    is an auth_failure, and under secoc a genuine frame of the node's sent again a
+    replay: the receivers refuse those, so they are reported, not acted on. A remote or
+    error frame on an own id carries nothing to act on: dropped and counted
+    (events["ignored_on_own_id"]). Without a protection (unit tests) every data frame is
+    spoofing.
 (b) flooding: a per-id rate monitor over a sliding window of window_s (on_frame, called
     with the monitor's dispatch: it sees every frame on the bus). An id is flagged when
     more than limit * window_s + burst_frames of its frames fall in the window (a
@@ -24,20 +33,24 @@ Three detectors, one list of alarms:
 
 An alarm is a dict {t_s, id, kind, node, vehicle} (id as summary.json writes ids,
 "0x082"; node: who saw it; vehicle: whose frame it is, None for an id of no vehicle),
-raised once per episode of (id, kind): an episode ends when clear_after_s pass without
+raised once per episode of (id, kind): an episode ends when its hold-off passes without
 another event of it (checked on every event and in poll), and a new event after that
-is a new alarm. on_alarm(alarm) and on_clear(alarm, t_s) are called at both ends.
+is a new alarm. The hold-off is clear_after_s for an id's first episode of a kind and
+doubles with every new one (a pulsed attacker keeps its alarm open longer each time).
+on_alarm(alarm) and on_clear(alarm, t_s) are called at both ends.
 
-What a run does on an alarm (DegradationPolicy, choose once, here):
+What a run does on an alarm (DegradationPolicy, choose once, here). Nothing ends a
+distrust within the run: the end of an episode means only that the attacker paused,
+and an alarm frame's end (nodes.alarms) is the frame an attacker would forge first.
 - spoofing or flooding of VehicleState_j, or of ActuatorCmd_j: every ECU that has j as
   a neighbour distrusts j (Ecu.distrust: keeps the spacing from its own sensors and the
-  last trusted data) until the episode ends (Ecu.trust). A forged command moves j
-  whatever its controller says, so j's broadcast no longer says where j is going.
+  last trusted data) for the rest of the run. A forged command moves j whatever its
+  controller says, so j's broadcast no longer says where j is going.
 - spoofed ActuatorCmd_j on a bus whose frames are not authenticated (security mode none
-  or e2e): the gateway ignores ActuatorCmd_j until the episode ends (Gateway.distrust /
-  Gateway.trust), so the actuator goes to its safe state after command_timeout_s rather
-  than obey the attacker; with SecOC the gateway's check already rejects forged
-  commands, and ignoring j's real ones would hand the attacker a denial of service.
+  or e2e): the gateway ignores ActuatorCmd_j and puts j's actuator in its safe state at
+  once (Gateway.distrust), for the rest of the run: it cannot know which command it
+  took was forged. With SecOC the gateway's check already rejects forged commands, and
+  ignoring j's real ones would hand the attacker a denial of service.
 - replay and auth_failure: reported only; the receiver that raised them has already
   rejected the frames, so the data in use is still authentic.
 - flooding of an id of no vehicle (0x000): nobody to distrust; the starved vehicles'
@@ -50,6 +63,7 @@ from collections import Counter, deque
 from collections.abc import Callable
 
 from can_bus.codec import ACTUATOR, STATE, FrameCodec
+from can_bus.frames import CLASSIC, FD, frame_kind
 from can_bus.dbc import (ALARM_KIND_CODES, CLOCK_FRAME_ID, RIG_NODE, actuator_frame_id, alarm_frame_id,
                          position_frame_id, state_frame_id, velocity_frame_id)
 
@@ -108,6 +122,59 @@ def expected_rates(n_vehicles: int, step_s: float) -> dict[int, float]:
     return out
 
 
+class OwnFrameCheck:
+    """What a frame carrying a node's own id, read by that node, is (module docstring,
+    (a)): kind(node, msg, t_s) -> "spoofing", "auth_failure", "replay", or None (not a
+    data frame: nothing to act on). sent(node, msg, t_s): the node's own frames, so that
+    under secoc a copy of one is a replay, not a key holder's forgery."""
+
+    def __init__(self, protection):
+        self.mode = protection.mode
+        self.codec = protection.codec
+        self._protection = protection
+        self._secured = frozenset()
+        if self.mode == "secoc":
+            from can_bus.secoc import SecuredFrames
+            self._secured = frozenset(SecuredFrames(self.codec).frame_ids)
+        # node -> a receiver of its own secured frames: the ones it sent move its
+        # freshness, so a copy of any of them is not fresh
+        self._verifiers: dict[str, object] = {}
+
+    def _verifier(self, node: str):
+        rx = self._verifiers.get(node)
+        if rx is None:
+            rx = self._verifiers[node] = self._protection.receiver()
+        return rx
+
+    def sent(self, node: str, msg, t_s: float) -> None:
+        if msg.arbitration_id in self._secured and not msg.is_extended_id:
+            rx = self._verifier(node)
+            rx.receive(msg, t_s)
+            rx.alarms.clear()
+
+    def kind(self, node: str, msg, t_s: float) -> str | None:
+        k = frame_kind(msg)
+        if k not in (CLASSIC, FD):
+            return None
+        if self.mode == "none":
+            return "spoofing"
+        fid = msg.arbitration_id
+        if fid in self._secured:
+            rx = self._verifier(node)
+            replays = rx.replays
+            dec = rx.receive(msg, t_s)
+            rx.alarms.clear()
+            if dec is not None:
+                return "spoofing"
+            return "replay" if rx.replays > replays else "auth_failure"
+        try:
+            n = self.codec.length_bytes(fid)
+        except KeyError:
+            return "auth_failure"
+        dec = self.codec.decode(fid, bytes(msg.data)) if k == CLASSIC and len(msg.data) == n else None
+        return "spoofing" if dec is not None and dec.crc_ok else "auth_failure"
+
+
 class IntrusionDetector:
     def __init__(self, n_vehicles: int, *, step_s: float = 0.001, max_rate_hz: float = DEFAULT_MAX_RATE_HZ,
                  window_s: float = DEFAULT_WINDOW_S, clear_after_s: float = DEFAULT_CLEAR_AFTER_S,
@@ -137,12 +204,14 @@ class IntrusionDetector:
         self.alarms: list[dict] = []
         # frames that were evidence, by alarm kind (not alarms: one episode has many)
         self.events: Counter = Counter()
-        self._open: dict[tuple, list] = {}        # (id key, kind) -> [alarm, last event t_s]
+        self._open: dict[tuple, list] = {}        # (id key, kind) -> [alarm, last event t_s, hold-off s]
+        self._episodes: Counter = Counter()       # (id key, kind) -> episodes so far
         self._seen: dict[tuple, deque] = {}       # id key -> times in the window
         self._limit: dict[tuple, float] = {}      # id key -> frames allowed in the window
         self._own: dict[str, frozenset] = {}
         self._vehicle: dict[int, int | None] = {}
         self._receivers: list[list] = []          # [name, receiver, alarms read]
+        self.own_check: OwnFrameCheck | None = None
 
     # ---- (a) spoofing ----
 
@@ -163,8 +232,18 @@ class IntrusionDetector:
             return False
         if fid not in ids:
             return False
-        self._event((fid, False), "spoofing", self._time(msg, t_s), node)
+        t = self._time(msg, t_s)
+        kind = "spoofing" if self.own_check is None else self.own_check.kind(node, msg, t)
+        if kind is None:
+            self.events["ignored_on_own_id"] += 1
+        else:
+            self._event((fid, False), kind, t, node)
         return True
+
+    def own_sent(self, node: str, msg, t_s: float) -> None:
+        """node sent msg at t_s (its own frames, for the own-id check)."""
+        if self.own_check is not None:
+            self.own_check.sent(node, msg, self._time(msg, t_s))
 
     # ---- (b) flooding ----
 
@@ -230,21 +309,28 @@ class IntrusionDetector:
         fid, ext = key
         alarm = {"t_s": t_s, "id": id_text(fid, ext), "kind": kind, "node": node,
                  "vehicle": None if ext else self.vehicle_of(fid)}
-        self._open[(key, kind)] = [alarm, t_s]
+        self._episodes[(key, kind)] += 1
+        self._open[(key, kind)] = [alarm, t_s, self.hold_off_s(self._episodes[(key, kind)])]
         self.alarms.append(alarm)
         if self.on_alarm is not None:
             self.on_alarm(alarm)
 
+    def hold_off_s(self, episode: int) -> float:
+        """How long the episode-th (1-based) episode of an id and kind stays open after
+        its last event [s]: clear_after_s, doubled for every episode before it (capped
+        at 2**20 times)."""
+        return self.clear_after_s * 2.0 ** min(episode - 1, 20)
+
     def _close_stale(self, t_s: float) -> None:
-        stale = [k for k, (_, last) in self._open.items() if t_s - last > self.clear_after_s]
+        stale = [k for k, (_, last, hold) in self._open.items() if t_s - last > hold]
         for k in stale:
-            alarm, _ = self._open.pop(k)
+            alarm, _, _ = self._open.pop(k)
             if self.on_clear is not None:
                 self.on_clear(alarm, t_s)
 
     def open_episodes(self) -> list[dict]:
         """The alarms whose episode has not ended."""
-        return [a for a, _ in self._open.values()]
+        return [a for a, _, _ in self._open.values()]
 
     def vehicle_of(self, frame_id: int) -> int | None:
         """The vehicle whose frame frame_id is (ActuatorCmd_n, VehicleState_n, the rig's
@@ -271,9 +357,10 @@ class DegradationPolicy:
         self.gateway = gateway
         self.authenticated = authenticated
         self.codec = codec if codec is not None else FrameCodec()
-        # (who, j) -> open episodes behind the distrust: trust again when all have ended
+        # (who, j) -> the episodes behind the distrust
         self._holds: Counter = Counter()
-        self.actions: list[tuple[float, str, str, int]] = []   # (t_s, who, "distrust"/"trust", j)
+        self.actions: list[tuple[float, str, str, int]] = []   # (t_s, who, "distrust", j)
+        self.cleared = 0                                       # episodes that ended (nothing trusted again)
 
     def _targets(self, alarm: dict) -> list[tuple[object, str]]:
         j = alarm["vehicle"]
@@ -299,14 +386,8 @@ class DegradationPolicy:
                 self.actions.append((t, name, "distrust", j))
 
     def on_clear(self, alarm: dict, t_s: float) -> None:
-        j = alarm["vehicle"]
-        for who, name in self._targets(alarm):
-            if self._holds[(name, j)] <= 0:
-                continue
-            self._holds[(name, j)] -= 1
-            if self._holds[(name, j)] == 0:
-                who.trust(j, t_s)
-                self.actions.append((t_s, name, "trust", j))
+        """An episode ended: nothing is trusted again (the module docstring); counted."""
+        self.cleared += 1
 
     def attach(self, detector: IntrusionDetector) -> IntrusionDetector:
         detector.on_alarm, detector.on_clear = self.on_alarm, self.on_clear
@@ -314,13 +395,17 @@ class DegradationPolicy:
 
 
 def detector_from_scenario(sc, *, codec: FrameCodec | None = None, name: str = "monitor",
-                           bus_time_is_simulation: bool = True, **kwargs) -> IntrusionDetector:
+                           bus_time_is_simulation: bool = True, protection=None, **kwargs) -> IntrusionDetector:
     """The detector a scenario configures: [security].max_rate_hz, one frame per step
-    for the platoon's ids, a backlog of [bus].tx_queue_depth frames."""
+    for the platoon's ids, a backlog of [bus].tx_queue_depth frames; protection: the
+    run's (can_bus.protection), which the own-id check proves frames with."""
     kwargs.setdefault("burst_frames", sc.bus.tx_queue_depth)
-    return IntrusionDetector(len(sc.vehicles), step_s=sc.step_s, max_rate_hz=sc.security.max_rate_hz,
-                             codec=codec, name=name, bus_time_is_simulation=bus_time_is_simulation, **kwargs)
+    det = IntrusionDetector(len(sc.vehicles), step_s=sc.step_s, max_rate_hz=sc.security.max_rate_hz,
+                            codec=codec, name=name, bus_time_is_simulation=bus_time_is_simulation, **kwargs)
+    if protection is not None:
+        det.own_check = OwnFrameCheck(protection)
+    return det
 
 
-__all__ = ["ALARM_KINDS", "DegradationPolicy", "IntrusionDetector", "detector_from_scenario", "expected_rates",
+__all__ = ["ALARM_KINDS", "DegradationPolicy", "IntrusionDetector", "OwnFrameCheck", "detector_from_scenario", "expected_rates",
            "id_of_text", "id_text", "own_ids"]

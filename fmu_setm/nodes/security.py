@@ -21,6 +21,16 @@ def keys_note(sc) -> str | None:
     return DERIVED_KEYS_NOTE if sec.mode == "secoc" and sec.derived_keys and not str(sec.key_file) else None
 
 
+UNAUTHENTICATED_ALARMS_NOTE = ("alarm frames are not authenticated in this mode (anyone can compute their "
+                               "CRC): a node acts on one only to distrust, and no frame, alarm or command, ends a "
+                               "distrust or a forged vehicle's safe state within the run")
+
+
+def alarms_note(sc) -> str | None:
+    """What a run's alarms can be trusted for: the line a run without SecOC says, else None."""
+    return None if sc.security.mode == "secoc" else UNAUTHENTICATED_ALARMS_NOTE
+
+
 def refuse_derived_keys_on(sc, interface: str | None) -> None:
     """InputError when keys derived from the seed would secure a real bus (SocketCAN, a
     hardware interface): only a key file does there."""
@@ -48,4 +58,5 @@ def protection_of(sc, codec: FrameCodec | None = None, base_dir: str | Path | No
             raise InputError("security.key_file", f"{exc}; write one with: fmu-setm keys generate SCENARIO "
                                                   "--out FILE") from None
     return make_protection(sec.mode, codec=codec, keys=keys, max_delta=sec.max_delta,
-                           freshness_timeout_s=sec.freshness_timeout_s, resync_window=sec.resync_window)
+                           freshness_timeout_s=sec.freshness_timeout_s, resync_window=sec.resync_window,
+                           freshness=sec.freshness, freshness_window_s=sec.freshness_window_s)

@@ -17,7 +17,7 @@ from can_bus.interfaces.simbus import IFS_BITS
 from can_bus.timing import fd_frame_bits, frame_bits
 
 from ..faults import ATTACKER_NODE, FaultPlan
-from ..nodes.security import keys_note
+from ..nodes.security import alarms_note, keys_note
 from ..scenario import Scenario
 from .bus_metrics import own_frame_indices, vehicle_bus_metrics
 from .record import RunResult
@@ -50,6 +50,7 @@ class E2EStats(TypedDict, total=False):
     by_kind: dict[str, int]       # frames ignored by kind (can_bus.frames: fd, extended, ...)
     auth_failures: int            # secoc: bad MAC
     replays: int                  # secoc: stale freshness
+    stale: int                    # secoc, time-based freshness: of the replays, genuine frames older than the window
     no_key: int                   # secoc: a sender without a key
     ignored_distrusted: int       # the gateway: commands of a vehicle an alarm made it distrust
 
@@ -259,6 +260,9 @@ class SecuritySummary(TypedDict):
     # secoc with [security] derived_keys: the line saying what such keys protect against;
     # else None
     keys_note: str | None
+    # none and e2e: alarm frames carry no MAC, so they only ever make a node distrust
+    # (nodes.security.UNAUTHENTICATED_ALARMS_NOTE); secoc: None
+    alarms_note: str | None
     alarms: list[Alarm]
     auth_failures: int            # frames the receivers rejected as not authentic (bad MAC)
     replays: int                  # frames rejected as replayed (stale freshness)
@@ -674,6 +678,7 @@ def security_summary(r: RunResult, senders: list[str] | None = None) -> Security
     return {
         "mode": r.security_mode or sc.security.mode,
         "keys_note": keys_note(sc),
+        "alarms_note": alarms_note(sc),
         "alarms": [{"t_s": float(a["t_s"]), "id": str(a["id"]), "kind": str(a["kind"]), "node": str(a["node"]),
                     "vehicle": None if a.get("vehicle") is None else int(a["vehicle"])} for a in r.alarms],
         "auth_failures": _sum_stat(rx, "auth_failures"),

@@ -23,7 +23,7 @@ BUILTIN += STRESS
 # the paper's scenario (fmu-setm compare --security runs one under every mode)
 FAULTS = ("fault-forge-cmd", "fault-forge-cmd-secoc", "fault-spoof-state", "fault-spoof-state-secoc",
           "fault-replay", "fault-replay-secoc", "fault-wrong-counter", "fault-wrong-counter-secoc",
-          "fault-loss20", "fault-loss50", "fault-babble", "fault-ecu-dead")
+          "fault-loss20", "fault-loss50", "fault-babble", "fault-ecu-dead", "fault-forge-pulse", "fault-forge-alarm")
 BUILTIN += FAULTS
 
 

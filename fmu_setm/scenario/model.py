@@ -12,6 +12,7 @@ import math
 import random
 from dataclasses import dataclass, field
 
+from can_bus.dbc import ALARM_KIND_CODES
 from can_bus.timing import classic_bitrate_problem
 from models.plant import PlantParams
 
@@ -241,6 +242,9 @@ class ConstraintsConfig:
     # the safety filter also at the actuator, every step, from the vehicle's own sensors
     # (nodes.gateway.Gateway.filter_held): a held command cannot cross a bound between events
     at_actuator: bool = False
+    # what a vehicle's safe stop (an ECU dead or its commands forged: nodes.gateway) keeps
+    # between it and each spacing bound to its neighbours [m]
+    safe_stop_margin_m: float = 1.0
 
     def validate(self) -> None:
         _bounds("constraints.vx_mps", self.vx_mps)
@@ -249,6 +253,11 @@ class ConstraintsConfig:
         if sp[0] <= 0:
             raise InputError("constraints.spacing_m", "lower bound must be > 0 m")
         _positive("constraints.margin_mps", self.margin_mps)
+        _non_negative("constraints.safe_stop_margin_m", self.safe_stop_margin_m)
+        if not self.safe_stop_margin_m < (sp[1] - sp[0]) / 2:
+            raise InputError("constraints.safe_stop_margin_m",
+                             f"{self.safe_stop_margin_m:g} m leaves no room between the spacing bounds "
+                             f"{sp[0]:g} and {sp[1]:g} m: keep it below half their distance")
 
 
 @dataclass
@@ -435,8 +444,19 @@ class SecuritySection:
     # counter cannot see a loss of 16 frames, a timeout can (seconds; 0 disables)
     freshness_timeout_s: float = 0.0
     # SecOC: how many freshness values past the last accepted one a receiver tries after
-    # loss (the resynchronisation window)
+    # loss (the resynchronisation window; counter freshness)
     resync_window: int = 16
+    # SecOC: "time": time-based freshness values (the sender's time in 1 ms ticks), a
+    # receiver takes a frame no older than freshness_window_s, so a genuine frame
+    # recorded and sent later is a replay even if the receiver missed the original;
+    # "counter": a 64-bit counter per frame id (a missed frame stays fresh until a newer
+    # one is taken)
+    freshness: str = "time"
+    # SecOC, time-based: how old a frame may be when read [s] (and how far a sender's
+    # clock may run ahead): above the bus's worst latency and the skew between the
+    # nodes' clocks (a split run's ECUs follow the rig's clock frames: measured up to
+    # 0.15 s apart), below 2.048 s
+    freshness_window_s: float = 0.5
     # intrusion detection: a node's id at more than this rate is flagged as flooding [Hz]
     max_rate_hz: float = 2000.0
 
@@ -450,6 +470,12 @@ class SecuritySection:
         if not 1 <= self.resync_window <= 1 << 16:
             raise InputError("security.resync_window", f"must be in 1..65536 (got {self.resync_window})")
         _positive("security.max_rate_hz", self.max_rate_hz)
+        if self.freshness not in ("time", "counter"):
+            raise InputError("security.freshness", f"unknown freshness {self.freshness!r}; use time or counter")
+        if not 0.001 <= self.freshness_window_s < 2.048:
+            raise InputError("security.freshness_window_s", f"must be in 0.001..2.048 s (got "
+                                                            f"{self.freshness_window_s:g}): at least a tick, and "
+                                                            "less than half the 4.096 s the frame's bits span")
         if self.mode == "secoc":
             if not str(self.key_file) and not self.derived_keys:
                 raise InputError("security.key_file", "SecOC needs its keys: a key file (fmu-setm keys generate "
@@ -460,7 +486,8 @@ class SecuritySection:
                                                           "drop one of key_file and derived_keys")
 
 
-FAULT_KINDS = ("loss", "corrupt", "forge", "spoof_state", "replay", "flood", "silent")
+FAULT_KINDS = ("loss", "corrupt", "forge", "spoof_state", "forge_alarm", "replay", "flood", "silent")
+ALARM_FAULT_KINDS = ALARM_KIND_CODES
 
 
 @dataclass
@@ -474,7 +501,12 @@ class FaultConfig:
     victim's key if `with_keys`) commanding `force_x_n` or stating a position `offset_m`
     off the truth; spoof_state: forge of VehicleState frames; replay: an attacker records
     `frame` and sends it again `delay_s` later; flood: an attacker sends `frame` (any id,
-    e.g. "0x000") back to back or at `rate_hz`; silent: vehicle `vehicle`'s ECU stops."""
+    e.g. "0x000") back to back or at `rate_hz`; silent: vehicle `vehicle`'s ECU stops;
+    forge_alarm: an attacker sends the alarm frame `frame` (IdsAlarm_n or RigAlarm) at
+    `rate_hz`, saying `alarm_kind` about the frame `about` (a DBC name), an episode's
+    start or, with `cleared`, its end. follow_counter (forge, spoof_state, forge_alarm):
+    the attacker reads the frame's alive counter on the bus and sends the next one, as
+    the genuine sender would (else it counts its own, 0, 1, 2, ...)."""
     kind: str = ""
     frame: str = ""              # a DBC message name (ActuatorCmd_2) or an id ("0x000"); "" for silent
     vehicle: int = 0             # silent: the vehicle whose ECU stops (1-based)
@@ -487,6 +519,10 @@ class FaultConfig:
     force_y_n: float = 0.0
     offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0])   # spoof_state: the lie about the position [m]
     delay_s: float = 0.5         # replay: how old the replayed frames are [s]
+    follow_counter: bool = False  # forge, spoof_state, forge_alarm: the next counter after the one last on the bus
+    about: str = ""              # forge_alarm: the frame the forged alarm names (ActuatorCmd_2)
+    alarm_kind: str = "spoofing"  # forge_alarm: what it says was seen
+    cleared: bool = False        # forge_alarm: an episode's end (1) rather than its start (0)
 
     def validate(self, key: str) -> None:
         if self.kind not in FAULT_KINDS:
@@ -506,8 +542,15 @@ class FaultConfig:
         elif not self.frame:
             raise InputError(f"{key}.frame", f"a {self.kind} fault names its frame: a DBC message name "
                                              "(ActuatorCmd_2) or an id (0x000)")
-        if self.kind in ("forge", "spoof_state") and self.rate_hz <= 0:
+        if self.kind in ("forge", "spoof_state", "forge_alarm") and self.rate_hz <= 0:
             raise InputError(f"{key}.rate_hz", "a forging attacker sends at a rate > 0")
+        if self.kind == "forge_alarm":
+            if self.alarm_kind not in ALARM_FAULT_KINDS:
+                raise InputError(f"{key}.alarm_kind", f"unknown alarm {self.alarm_kind!r}; use one of "
+                                                      f"{', '.join(ALARM_FAULT_KINDS)}")
+            if not self.about:
+                raise InputError(f"{key}.about", "a forged alarm names the frame it is about: a DBC message name "
+                                                 "(ActuatorCmd_2) or an id (0x082)")
 
 
 @dataclass

@@ -128,7 +128,8 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
         # and its detector say a frame was read (a real bus stamps the kernel's clock)
         now = [0.0]
         clock = lambda: now[0]
-        ids = detector_from_scenario(sc, codec=codec, name=name, bus_time_is_simulation=False)
+        ids = detector_from_scenario(sc, codec=codec, name=name, bus_time_is_simulation=False,
+                                     protection=protection)
         formation = RxFaults(_NotOwnEcho(raw), name, plan, ids, clock=clock)
         # the other nodes' alarm frames (nodes.alarms), checked as every frame it reads
         policy = DegradationPolicy([], None, authenticated=protection.mode == "secoc", codec=codec)
@@ -218,7 +219,10 @@ def run_ecu(sc, vehicle: int, *, bus: dict, sensor_bus: dict, idle_timeout_s: fl
                   # what the campaign's hooks did here: this ECU's losses, bits it flipped
                   "fault_stats": plan.stats(),
                   "silent_from_s": went_silent,
-                  "distrusts": [{"t_s": a, "neighbour": b, "why": c} for a, b, c in ecu.stats.distrusts]}
+                  "distrusts": [{"t_s": a, "neighbour": b, "why": c} for a, b, c in ecu.stats.distrusts],
+                  # distrusts ended (none within a run since nodes.ids.DegradationPolicy trusts
+                  # nobody again; kept so a report says so)
+                  "trusts": [{"t_s": a, "neighbour": b} for a, b in ecu.stats.trusts]}
         _say(log, f"ECU_{vehicle}: stopped ({ended}); {ecu.stats.events} events")
         return result
     finally:

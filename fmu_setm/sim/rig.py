@@ -261,7 +261,8 @@ def run_rig(sc, out_dir: Path, *, bus: dict, sensor_bus: dict, speed: float,
                                         sense=lambda: [read() for read in readers], protection=protection)
         # frames are counted at the simulation time the rig reads them (a real bus's
         # stamps are the kernel's clock)
-        ids = detector_from_scenario(sc, codec=codec, name="rig", bus_time_is_simulation=False)
+        ids = detector_from_scenario(sc, codec=codec, name="rig", bus_time_is_simulation=False,
+                                     protection=protection)
         ids.watch(GATEWAY_NODE, gateway.rx)
         policy = DegradationPolicy((), gateway, authenticated=protection.mode == "secoc", codec=codec)
         # its own alarms go out as RigAlarm frames; the ECUs' come in as IdsAlarm_n

@@ -189,7 +189,7 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
         codec = FrameCodec()
         protection = protection_of(sc, codec)
         plan = FaultPlan.from_scenario(sc, codec)
-        ids = detector_from_scenario(sc, codec=codec, bus_time_is_simulation=simulated)
+        ids = detector_from_scenario(sc, codec=codec, bus_time_is_simulation=simulated, protection=protection)
         fd = fd_kwargs(cfg, protection)   # SecOC's CAN FD frames on a SocketCAN socket
         node = open_node(cfg, "monitor", **fd)
         stack.callback(node.shutdown)

@@ -233,7 +233,8 @@ class FmuSetmCanBus(ScenarioSlave):
         # vehicles' sensors (the plants' outputs wired in), the scenario's protection
         self._gateway = Gateway.from_scenario(sc, self._apply_force, codec=codec, sense=self._sense,
                                               protection=protection, say=self._say)
-        self._ids = ids = detector_from_scenario(sc, codec=codec, bus_time_is_simulation=True)
+        self._ids = ids = detector_from_scenario(sc, codec=codec, bus_time_is_simulation=True,
+                                                 protection=protection)
         # the receivers in the in-process run's order: every ECU's, then the gateway's
         self._rx_relays = [_RelayedReceiver() for _ in range(self._n)]
         self._rx_alarms_seen = [0] * self._n
@@ -308,6 +309,8 @@ class FmuSetmCanBus(ScenarioSlave):
                                        is_fd=True, bitrate_switch=brs) if fd else make_message(frame_id, data, t_s))
                     # corruption is on the wire: once per frame, in the order the in-process
                     # ECUs send (ECU 1's command, its state, ECU 2's ...), as TxFaults does
+                    # the own-id check knows what ECU_i sent (as RxFaults.send in-process)
+                    self._ids.own_sent(f"ECU_{i + 1}", msg, t_s)
                     node.send(corrupt(msg, t_s) if corrupt is not None else msg)
         t_end_s = self._grid_end(t_s, h_s)
         # the plants' outputs at t (what the attacker of the in-process run reads when it

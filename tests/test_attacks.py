@@ -1,0 +1,150 @@
+"""An attacker who reads the bus and knows the scenario, in process (ECUs, gateway,
+attacker and intrusion detector on simbus): a forger that follows the victim's alive
+counter and sends one frame every 2.1 s, and keyless frames on every vehicle's ids, under
+e2e and secoc. The paper's scenario as published (fault-forge-cmd), formed by 4 s, the
+attacks from then on; each campaign runs once and serves every test of it.
+
+What must hold: under e2e the first forged command the gateway hears of sends the
+victim's actuator to its safe state at once and for the rest of the run (no forged force
+held, no second chance for the next pulse), 0 violating steps; under secoc nothing keyless
+is taken, and nothing keyless makes a node distrust anyone or enter a safe state."""
+
+import dataclasses
+
+import can
+import pytest
+
+from can_bus.dbc import actuator_frame_id
+from fmu_setm import api
+from fmu_setm.scenario import load_scenario
+from fmu_setm.scenario.model import FaultConfig
+
+FROM_S = 4.0
+PULSE_HZ = 1 / 2.1          # one forged frame every 2.1 s
+DURATION_S = 11.0           # pulses at 4.0, 6.1, 8.2 and 10.3 s
+N = 4
+
+
+def campaign(mode, faults):
+    sc = load_scenario("fault-forge-cmd-secoc" if mode == "secoc" else "fault-forge-cmd")
+    return dataclasses.replace(sc, name=f"attack-{mode}", duration_s=DURATION_S, faults=list(faults))
+
+
+def pulsed_forger():
+    return [FaultConfig(kind="forge", frame="ActuatorCmd_2", from_s=FROM_S, rate_hz=PULSE_HZ, force_x_n=-9000.0,
+                        follow_counter=True)]
+
+
+def keyless_everywhere():
+    """A frame every 0.4 s on each vehicle's command and state ids, counters followed:
+    under e2e they carry a good CRC (anyone computes it), under secoc no valid MAC."""
+    out = []
+    for j in range(1, N + 1):
+        out.append(FaultConfig(kind="forge", frame=f"ActuatorCmd_{j}", from_s=FROM_S, rate_hz=2.5,
+                               follow_counter=True))
+        out.append(FaultConfig(kind="spoof_state", frame=f"VehicleState_{j}", from_s=FROM_S, rate_hz=2.5,
+                               follow_counter=True))
+    return out
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = {}
+    for name, mode, faults in (("pulse-e2e", "e2e", pulsed_forger()), ("pulse-secoc", "secoc", pulsed_forger()),
+                               ("keyless-e2e", "e2e", keyless_everywhere()),
+                               ("keyless-secoc", "secoc", keyless_everywhere())):
+        folder = tmp_path_factory.mktemp(name)
+        out[name] = api.run(campaign(mode, faults), folder, figures=False)
+        out[name]["folder"] = folder
+    return out
+
+
+def commands_before(s, vehicle, t_s):
+    """ActuatorCmd_vehicle frames on the wire before t_s (bus.log): the ECU's own, when
+    the attacker starts at t_s."""
+    fid = actuator_frame_id(vehicle)
+    epoch = s["bus"]["log_epoch_s"]
+    return sum(1 for m in can.LogReader(str(s["folder"] / "bus.log"))
+               if m.arbitration_id == fid and m.timestamp - epoch < t_s - 1e-9)
+
+
+def forged_applied(s, vehicle):
+    name = f"AV{vehicle}"
+    return s["security"]["commands_applied"][name] - s["vehicles"][vehicle - 1]["control_updates"]
+
+
+def test_the_pulsed_counter_aware_forger_gets_one_step_and_no_second_chance_under_e2e(runs):
+    """Each forged frame carries the victim's next counter and a good CRC: the gateway
+    takes the first (it cannot tell it from ECU_2's), ECU_2 sees its own id from someone
+    else at once, and AV2's actuator is in its safe state from that instant for the rest
+    of the run; the three later pulses reach no actuator. (Before: the forged -9000 N
+    held for command_timeout_s after every pulse, 5,050 violating steps.)"""
+    s = runs["pulse-e2e"]
+    sec = s["security"]
+    assert sec["faults"]["attacker_sent"]["faults[0]"] == 4
+    [first, *later] = [a for a in sec["alarms"] if a["kind"] == "spoofing" and a["id"] == "0x082"]
+    assert first["node"] == "ECU_2" and FROM_S <= first["t_s"] <= FROM_S + 2 * s["step_s"]
+    av2 = [c for c in sec["safe_states"] if c["vehicle"] == "AV2"]
+    assert [c["entered"] for c in av2] == [True] and av2[0]["t_s"] == first["t_s"]
+    # what reached AV2: ECU_2's commands before the attack and at most the first forged one
+    before = commands_before(s, 2, FROM_S)
+    assert before > 0 and before <= sec["commands_applied"]["AV2"] <= before + 1
+    assert s["bus"]["gateway"]["ignored_distrusted"] >= 3
+    # the later pulses are alarms again (each episode held open twice as long as the one
+    # before), but nothing was waiting to be taken back
+    assert len(later) <= 3
+    # nobody trusts AV2 again: its neighbours keep it out of the formation
+    assert {(d["ecu"], d["neighbour"]) for d in sec["degraded"]} >= {("AV1", "AV2"), ("AV3", "AV2")}
+    assert s["constraints"]["violations"] == 0
+    assert sec["alarms_note"] and "only to distrust" in sec["alarms_note"]
+
+
+def test_the_same_forger_without_the_key_changes_nothing_under_secoc(runs):
+    s = runs["pulse-secoc"]
+    sec = s["security"]
+    assert sec["faults"]["attacker_sent"]["faults[0]"] == 4
+    assert forged_applied(s, 2) == 0 and sec["safe_states"] == [] and sec["degraded"] == []
+    assert {a["kind"] for a in sec["alarms"]} == {"auth_failure"}
+    assert s["bus"]["gateway"]["auth_failures"] == 4
+    assert s["constraints"]["violations"] == 0 and sec["alarms_note"] is None
+
+
+def test_keyless_frames_on_every_id_are_a_denial_of_service_under_e2e_and_nothing_under_secoc(runs):
+    """Item 5. e2e: a good-CRC frame on a vehicle's id is indistinguishable from a forged
+    command, so every vehicle's actuator goes to its safe state and every neighbour is
+    distrusted: the denial of service E2E cannot prevent, measured here (docs/method.md
+    "Security"), with 0 violating steps. secoc: the same frames are authentication
+    failures at every receiver, reported and refused; nobody distrusts anyone, no
+    actuator leaves its ECU's commands, the formation holds as without the attacker."""
+    e2e, secoc = runs["keyless-e2e"], runs["keyless-secoc"]
+    for s in (e2e, secoc):
+        assert sum(s["security"]["faults"]["attacker_sent"].values()) >= 8 * 17
+        assert s["constraints"]["violations"] == 0
+    entered = {c["vehicle"] for c in e2e["security"]["safe_states"] if c["entered"]}
+    assert entered == {f"AV{j}" for j in range(1, N + 1)}
+    assert len({(d["ecu"], d["neighbour"]) for d in e2e["security"]["degraded"]}) == 8
+    sec = secoc["security"]
+    assert sec["safe_states"] == [] and sec["degraded"] == []
+    assert {a["kind"] for a in sec["alarms"]} <= {"auth_failure"}
+    assert all(forged_applied(secoc, j) == 0 for j in range(1, N + 1))
+    assert secoc["formation"]["final_error_m"] < 0.1
+    # what the denial of service costs under e2e (the formation is given up for safety)
+    assert e2e["formation"]["final_error_m"] > secoc["formation"]["final_error_m"]
+
+
+def test_compare_security_replays_the_pulsed_forger_under_every_mode(tmp_path):
+    """The built-in campaign fault-forge-pulse (the same forger from 10 s), cut to 15 s,
+    through `compare --security`'s library call: none and e2e end with AV2 in its safe
+    state and nothing forged held, secoc refuses all four pulses; 0 violating steps in
+    every mode."""
+    from fmu_setm.cli.compare import security_report
+    sc = dataclasses.replace(load_scenario("fault-forge-pulse"), duration_s=15.0)
+    res = api.compare_security(sc, tmp_path / "sec")
+    rows = res["modes"]
+    assert set(rows) == {"none", "e2e", "secoc"}
+    for mode, r in rows.items():
+        assert r["attacker_frames"] == 3 and r["violations"] == 0, (mode, r)
+    assert rows["e2e"]["safe_states"] == rows["none"]["safe_states"] == 1
+    assert rows["secoc"]["safe_states"] == 0 and rows["secoc"]["forged_applied"] == 0
+    assert rows["secoc"]["alarms"] == {"auth_failure": rows["secoc"]["alarms"]["auth_failure"]}
+    assert "every 2.1 s" in security_report(res) and "counter+1" in security_report(res)
