@@ -105,6 +105,16 @@ class E2EReceiver:
         self.timeouts = 0
         self.by_kind = KindCounter()
 
+    def expect_from_start(self, frame_ids) -> None:
+        """These ids' senders start with counter 0 while this receiver listens (a gateway
+        that is up before any ECU sends): their first frame gets the check every later
+        one gets, against the counter before 0, instead of being taken whatever its
+        counter (a random frame with a good CRC would be; the CRC-8 matches one in 256).
+        A first frame with another counter is a WRONG_SEQUENCE, and the stream is
+        followed once sync_frames frames continue it, as after any loss."""
+        for fid in frame_ids:
+            self._last_counter.setdefault(int(fid), COUNTER_MODULO - 1)
+
     # -- the check ---------------------------------------------------------------------
 
     def check(self, frame_id: int, data: bytes, t_s: float | None = None) -> tuple[str, Decoded | None]:

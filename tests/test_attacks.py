@@ -47,12 +47,26 @@ def keyless_everywhere():
     return out
 
 
+def missed_then_replayed():
+    """The gateway (every receiver) misses ActuatorCmd_2 from 4 to 5 s; an attacker who
+    recorded those frames sends each again 1 s later."""
+    return [FaultConfig(kind="loss", frame="ActuatorCmd_2", from_s=FROM_S, to_s=FROM_S + 1.0, probability=1.0),
+            FaultConfig(kind="replay", frame="ActuatorCmd_2", from_s=FROM_S + 1.0, to_s=FROM_S + 2.0, delay_s=1.0)]
+
+
+def heavy_loss():
+    """90 % of every frame lost at every receiver from 4 to 6 s."""
+    return [FaultConfig(kind="loss", frame="*", from_s=FROM_S, to_s=FROM_S + 2.0, probability=0.9)]
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     out = {}
     for name, mode, faults in (("pulse-e2e", "e2e", pulsed_forger()), ("pulse-secoc", "secoc", pulsed_forger()),
                                ("keyless-e2e", "e2e", keyless_everywhere()),
-                               ("keyless-secoc", "secoc", keyless_everywhere())):
+                               ("keyless-secoc", "secoc", keyless_everywhere()),
+                               ("missed-secoc", "secoc", missed_then_replayed()),
+                               ("loss90-secoc", "secoc", heavy_loss())):
         folder = tmp_path_factory.mktemp(name)
         out[name] = api.run(campaign(mode, faults), folder, figures=False)
         out[name]["folder"] = folder
@@ -148,3 +162,25 @@ def test_compare_security_replays_the_pulsed_forger_under_every_mode(tmp_path):
     assert rows["secoc"]["safe_states"] == 0 and rows["secoc"]["forged_applied"] == 0
     assert rows["secoc"]["alarms"] == {"auth_failure": rows["secoc"]["alarms"]["auth_failure"]}
     assert "every 2.1 s" in security_report(res) and "counter+1" in security_report(res)
+
+
+def test_genuine_commands_the_gateway_missed_are_refused_when_replayed_a_second_later(runs):
+    """Item 4: time-based freshness. Every replayed frame verifies (it is ECU_2's) but is
+    older than the window: a replay, counted as stale, none applied."""
+    s = runs["missed-secoc"]
+    sec, gw = s["security"], s["bus"]["gateway"]
+    replayed = sec["faults"]["attacker_sent"]["faults[1]"]
+    assert replayed >= 5 and sec["faults"]["lost_by_receiver"]["GW"] == replayed
+    assert gw["replays"] == gw["stale"] == replayed and gw["auth_failures"] == 0
+    assert sec["commands_applied"]["AV2"] == s["vehicles"][1]["control_updates"] - replayed
+    assert s["constraints"]["violations"] == 0
+
+
+def test_ninety_percent_loss_costs_no_genuine_frame_its_freshness(runs):
+    """No false rejection: with 90 % of every frame lost for 2 s, every frame a receiver
+    does get is taken (no replay, no auth failure, no stale frame anywhere)."""
+    s = runs["loss90-secoc"]
+    sec = s["security"]
+    assert sum(sec["faults"]["lost_by_receiver"].values()) > 1000
+    assert sec["auth_failures"] == 0 and sec["replays"] == 0 and sec["alarms"] == []
+    assert s["constraints"]["violations"] == 0

@@ -237,3 +237,47 @@ def test_no_frame_raises_and_other_kinds_are_counted_by_kind(mode):
 def test_tx_counter_still_rolls():
     tx = TxCounter()
     assert [tx.next(FID) for _ in range(17)] == list(range(16)) + [0]
+
+
+# ---- a stream's first frame (issue 23, item 7) -------------------------------------------------
+
+def test_a_first_frame_expected_from_the_start_gets_the_check_every_later_one_gets():
+    """expect_from_start: the sender starts at counter 0, so the first frame must carry 0
+    (or 1 after one lost); any other counter is a WRONG_SEQUENCE, followed once the next
+    frame continues it (a sender that started before the receiver)."""
+    rx = E2EReceiver(CODEC)
+    rx.expect_from_start([FID])
+    assert rx.check(FID, forged(7)) == (WRONG_SEQUENCE, None)
+    status, dec = rx.check(FID, cmd(1, 8))                 # the stream it joined: followed
+    assert status == OK and dec.values["force_x_n"] == 1.0
+    fresh = E2EReceiver(CODEC)
+    fresh.expect_from_start([FID])
+    assert fresh.check(FID, cmd(0, 0))[0] == OK
+    late = E2EReceiver(CODEC)
+    late.expect_from_start([FID])
+    assert late.check(FID, cmd(0, 1))[0] == OK_SOME_LOST     # counter 0 lost
+
+
+def test_random_frame_words_are_taken_as_a_first_frame_no_more_often_than_as_a_later_one():
+    """The FMI 2.0 bus FMU's gateway fed random words (the issue: forces of 24,229 N taken
+    as a first frame, one random CRC in 256 matching): with the reference before counter
+    0, a random frame passes as often as one after a genuine stream, about one in 2,048
+    (CRC, and a counter within max_delta), not one in 256."""
+    from fmu_setm.nodes.gateway import Gateway
+    rng = random.Random(23)
+    n = 40_000
+    first = later = 0
+    for _ in range(n):
+        data = bytes(rng.getrandbits(8) for _ in range(6))
+        gw = Gateway(2, lambda i, fx, fy: None, codec=CODEC)      # what every runtime's gateway does
+        gw.on_frame(can.Message(arbitration_id=FID, data=data, is_extended_id=False), 0.0)
+        first += len(gw.applied)
+    rx = E2EReceiver(CODEC)
+    for k in range(n):
+        rx.check(FID, cmd(k, 5))                                 # a genuine reference, counter 5
+        data = bytes(rng.getrandbits(8) for _ in range(6))
+        later += rx.check(FID, data)[1] is not None
+        rx._last_counter[FID] = 5
+    crc_only = n / 256
+    assert first < crc_only / 3 and later < crc_only / 3, (first, later)
+    assert abs(first - later) <= 4 * (n / 2048) ** 0.5 + 4, (first, later)

@@ -448,6 +448,9 @@ def test_a_forged_alarm_is_the_reporters_frame_with_its_next_counter(channel):
     (dict(kind="forge_alarm", frame="IdsAlarm_9", about="ActuatorCmd_2"), "faults[0].frame"),
 ])
 def test_a_bad_forged_alarm_names_its_key(fault, key):
+    from can_bus.dbc import ALARM_KIND_CODES
+    from fmu_setm.scenario.model import ALARM_FAULT_KINDS
+    assert ALARM_FAULT_KINDS == ALARM_KIND_CODES
     from fmu_setm.errors import InputError
     with pytest.raises(InputError) as err:
         cfg = FaultConfig(**fault)

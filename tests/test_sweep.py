@@ -487,3 +487,42 @@ def test_bench_sweep_measures_both_cluster_sizes():
     assert r["efficiency"] == pytest.approx(many["runs_per_min"] / (2 * one["runs_per_min"]))
     text = format_bench(r)
     assert "efficiency at 2 workers" in text and max(map(len, text.splitlines())) <= 100
+
+
+def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_trace(tmp_path):
+    """Issue 23, item 7: interrupted while its worker processes start (they had imported
+    half of Dask, and printed KeyboardInterrupt tracebacks; the resource tracker warned
+    of leaked semaphores): the workers ignore Ctrl-C, the sweep closes its cluster once
+    it is up, one line, exit 130, nothing in TMPDIR or the sweep's folder but the table.
+    Three times, the signal as soon as the worker processes exist."""
+    pytest.importorskip("distributed", reason="the sweep runs on dask.distributed: pip install \".[sweep]\"")
+    pytest.importorskip("pyarrow", reason="the sweep's tables need pyarrow: pip install \".[sweep]\"")
+    for attempt in range(3):
+        out = tmp_path / f"start{attempt}"
+        tmpdir = tmp_path / f"tmpdir{attempt}"
+        tmpdir.mkdir()
+        argv = [sys.executable, "-m", "fmu_setm", "sweep", "paper", "--set", "controller.k2_per_s=1:5:1",
+                "--duration", "1", "--workers", "2", "--out", str(out)]
+        p = subprocess.Popen(argv, env=dict(ENV, TMPDIR=str(tmpdir)), stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_in_new_group)
+        try:
+            import psutil   # a dependency of dask.distributed
+            deadline = time.monotonic() + 120
+            while p.poll() is None and time.monotonic() < deadline:
+                kids = [c for c in psutil.Process(p.pid).children(recursive=True)
+                        if "resource_tracker" not in " ".join(c.cmdline()) and "forkserver" not in " ".join(c.cmdline())]
+                if len(kids) >= 2:
+                    break
+                time.sleep(0.005)
+            assert p.poll() is None, "the sweep ended before its cluster started"
+            os.killpg(p.pid, signal.SIGINT)
+            _, err = p.communicate(timeout=120)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+        assert p.returncode == 130, err
+        assert "Traceback" not in err and "resource_tracker" not in err and "KeyboardInterrupt" not in err, err
+        lines = err.strip().splitlines()
+        assert lines[-1].startswith("fmu-setm: interrupted;") and len(lines) <= 2, err
+        assert list(tmpdir.iterdir()) == [] and not (out / ".dask-scratch").exists()

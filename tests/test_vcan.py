@@ -57,24 +57,51 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path, fmu_dir):
     cap = subprocess.Popen([candump, "-l", "vcan0"], cwd=tmp_path, stdout=subprocess.DEVNULL,
                            stderr=subprocess.PIPE)
     time.sleep(1.0)
-    proc = fmu_setm("run", scenario, "--bus", "socketcan:vcan0", "--out", tmp_path / "out", "--no-figures")
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "fmu_setm", "run", str(scenario), "--bus", "socketcan:vcan0",
+                             "--out", str(out), "--no-figures"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    # mid-run, frames no node of the platoon sends (issue 23, item 6): a 29-bit id, a
+    # remote frame on ECU_2's own command id, an 11-bit id outside the DBC
+    injected = [can.Message(arbitration_id=0x1FFFFFFF, data=b"\x01\x02", is_extended_id=True),
+                can.Message(arbitration_id=actuator_frame_id(2), is_remote_frame=True, dlc=6, is_extended_id=False),
+                can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)]
+    deadline = time.monotonic() + 600
+    while not ((out / "bus.log").exists() and (out / "bus.log").stat().st_size > 2000):
+        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before the injection"
+        time.sleep(0.05)
+    with can.Bus(interface="socketcan", channel="vcan0") as inject:
+        for msg in injected:
+            inject.send(msg)
+    stdout, stderr = proc.communicate(timeout=900)
     time.sleep(1.0)
     cap.send_signal(signal.SIGINT)
     cap.wait(10)
-    assert proc.returncode == 0, proc.stderr
-    assert "as fast as it can" in proc.stderr
-    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert proc.returncode == 0, stderr
+    assert "as fast as it can" in stderr
+    s = json.loads((out / "summary.json").read_text())
     assert s["bus"]["interface"] == "socketcan" and s["bus"]["time_base"] == "kernel"
     logs = list(tmp_path.glob("candump-*.log"))
     assert len(logs) == 1
     captured = list(can.LogReader(str(logs[0])))
-    ours = list(can.LogReader(str(tmp_path / "out" / "bus.log")))
-    assert len(captured) == s["bus"]["frames"] == len(ours) == sum(v["frames_sent"] for v in s["vehicles"])
-    assert [(m.arbitration_id, bytes(m.data)) for m in captured] == [(m.arbitration_id, bytes(m.data)) for m in ours]
+    ours = list(can.LogReader(str(out / "bus.log")))
+
+    def key(m):
+        return m.arbitration_id, m.is_extended_id, m.is_remote_frame, bytes(m.data) if not m.is_remote_frame else b""
+
+    # every frame on the wire in the log, the three strangers too, and the run went on
+    assert [key(m) for m in captured] == [key(m) for m in ours]
+    assert all(key(m) in [key(o) for o in ours] for m in injected)
+    own = sum(v["frames_sent"] for v in s["vehicles"])
+    assert len(captured) == s["bus"]["frames"] == len(ours) == own + len(injected)
+    assert s["bus"]["frames_by_id"]["0x1FFFFFFF"] == 1
+    # a remote frame on ECU_2's id carries nothing: not a spoofing, nobody distrusted
+    assert not [a for a in s["security"]["alarms"] if a["kind"] == "spoofing"]
+    assert s["security"]["safe_states"] == [] and s["security"]["degraded"] == []
     with open(logs[0]) as fh:
         dec = subprocess.run([sys.executable, "-m", "cantools", "decode", "--single-line", str(DBC_PATH)],
                              stdin=fh, capture_output=True, text=True, check=True).stdout.splitlines()
-    assert len(dec) == len(captured) and all("ActuatorCmd_" in l or "VehicleState_" in l for l in dec)
+    assert sum(1 for line in dec if "ActuatorCmd_" in line or "VehicleState_" in line) == own
     assert s["constraints"]["violations"] == 0
 
 

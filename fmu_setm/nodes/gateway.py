@@ -98,6 +98,11 @@ class Gateway:
         self.rx = self.protection.receiver()
         self.apply = apply
         self._index = {actuator_frame_id(i + 1): i for i in range(n_vehicles)}
+        # the gateway is up before any ECU sends: a command stream's first frame is
+        # checked as every later one, not taken whatever its counter (can_bus.e2e)
+        expect = getattr(self.rx, "expect_from_start", None)
+        if expect is not None:
+            expect(self._index)
         self._state_index = {state_frame_id(i + 1): i for i in range(n_vehicles)}
         # the ECUs' heartbeats, end-to-end checked on their own
         self.alive_rx = self.protection.receiver()

@@ -12,7 +12,6 @@ import math
 import random
 from dataclasses import dataclass, field
 
-from can_bus.dbc import ALARM_KIND_CODES
 from can_bus.timing import classic_bitrate_problem
 from models.plant import PlantParams
 
@@ -487,7 +486,9 @@ class SecuritySection:
 
 
 FAULT_KINDS = ("loss", "corrupt", "forge", "spoof_state", "forge_alarm", "replay", "flood", "silent")
-ALARM_FAULT_KINDS = ALARM_KIND_CODES
+# can_bus.dbc.ALARM_KIND_CODES, in its order (not imported: a scenario loads no CAN
+# library; tests/test_faults.py holds the two together)
+ALARM_FAULT_KINDS = ("spoofing", "flooding", "replay", "auth_failure")
 
 
 @dataclass

@@ -20,7 +20,9 @@ from __future__ import annotations
 import logging
 import os
 import shutil
+import signal
 import socket
+import threading
 import time
 import uuid
 from dataclasses import dataclass, field
@@ -166,11 +168,52 @@ def open_client(workers: int | None = None, scheduler: str | None = None, *, das
     if cluster_kwargs.get("local_directory"):
         # Dask's own temporary files (dask-scratch-space) there too, not in TMPDIR
         config["temporary-directory"] = cluster_kwargs["local_directory"]
+    config["distributed.worker.multiprocessing-method"] = "forkserver"
+    _start_forkserver_deaf()
     with dask.config.set(config):
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
                                dashboard_address=dashboard_address,
                                silence_logs=logging.CRITICAL if quiet else logging.WARNING, **cluster_kwargs)
     return Client(cluster), cluster
+
+
+def _start_forkserver_deaf() -> None:
+    """Start multiprocessing's fork server (the local cluster's worker processes fork
+    from it) with SIGINT ignored: its children keep it ignored, so Ctrl-C on the
+    terminal's process group reaches only this process, which closes the cluster.
+    Measured before: a worker interrupted while it imported printed a traceback, one
+    interrupted holding a semaphore made the resource tracker warn of leaks (6 of 12
+    interrupts in the first 2 s of a sweep). SIGINT is ignored here only while the
+    server starts (milliseconds: a Ctrl-C exactly then is lost); where there is no fork
+    server (not POSIX), it is running already, or this is not the main thread, nothing
+    is changed."""
+    import multiprocessing
+    from multiprocessing import forkserver
+    if "forkserver" not in multiprocessing.get_all_start_methods() \
+            or threading.current_thread() is not threading.main_thread():
+        return
+    handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()
+    finally:
+        signal.signal(signal.SIGINT, handler)
+
+
+def _stop_forkserver() -> None:
+    """Stop the fork server and remove the folder multiprocessing made for its socket in
+    TMPDIR (pymp-*): a sweep leaves nothing there, even when the process then ends with
+    os._exit, which runs no exit handler. multiprocessing has no public call for either:
+    the ones its own tests use, guarded, so a Python without them only leaves the folder."""
+    import multiprocessing.process
+    from multiprocessing import forkserver
+    try:
+        forkserver._forkserver._stop()
+    except (AttributeError, OSError, ChildProcessError):
+        pass
+    config = getattr(multiprocessing.process.current_process(), "_config", {})
+    tmp = config.pop("tempdir", None)
+    if tmp:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def workers_info(client) -> dict:
@@ -252,7 +295,10 @@ def sweep(grid: Grid, out_dir, *, workers: int | None = None, scheduler: str | N
     if own:
         try:
             kwargs = {"local_directory": str(scratch)} if scratch is not None else {}
-            client, cluster = open_client(workers, scheduler, quiet=quiet, **kwargs)
+            # a Ctrl-C while the cluster starts is noted and acted on once it is up (the
+            # loop below), so that the cluster is closed, not left half made
+            with signals.deferred():
+                client, cluster = open_client(workers, scheduler, quiet=quiet, **kwargs)
         except BaseException:
             if scratch is not None:
                 shutil.rmtree(scratch, ignore_errors=True)
@@ -377,7 +423,10 @@ def _close(client, cluster) -> None:
         client.close(timeout=10)
     finally:
         if cluster is not None:
-            cluster.close(timeout=30)
+            try:
+                cluster.close(timeout=30)
+            finally:
+                _stop_forkserver()
 
 
 def _write_summary(folder: Path, summary: dict) -> None:
