@@ -24,7 +24,7 @@ from .results.summary import summarize
 from .results.trace import write_trace
 from .scenario import Scenario, load_scenario, with_trigger_mode
 from .nodes.security import refuse_derived_keys_on
-from .sim.buses import bus_settings, parse_bus
+from .sim.buses import bus_key, bus_settings, check_opens, parse_bus
 from .sim.run import run_scenario
 
 SUMMARY = "summary.json"
@@ -121,7 +121,10 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     # a sample period longer than the run samples t = 0 and nothing else
     every = max(min(int(round(every_s / sc.step_s)), sc.n_steps + 1), 1)
     bus_spec = parse_bus(bus)
-    refuse_derived_keys_on(sc, bus_settings(sc, bus_spec)["interface"])
+    bus_cfg = bus_settings(sc, bus_spec, bus_key(sc, bus_spec))
+    refuse_derived_keys_on(sc, bus_cfg["interface"])
+    # every input checked before the output folder is touched (a previous result stays)
+    check_opens(bus_cfg, bus_key(sc, bus_spec))
     _prepare(out)
     fmu_dir = _plant_fmu_dir(fmu_dir, out)
     result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec,
@@ -364,6 +367,9 @@ def rig(scenario="paper", out_dir=None, *, bus: str, sensor_bus: str | None = No
     out = Path(out_dir) if out_dir is not None else default_out_dir(sc) / "rig"
     bus_cfg, sensor_cfg = _split_buses(sc, bus, sensor_bus)
     refuse_derived_keys_on(sc, bus_cfg["interface"])
+    check_opens(bus_cfg, "bus")
+    if sensor_cfg is not bus_cfg:
+        check_opens(sensor_cfg, "sensor_bus")
     if ecu_reports is not None and not Path(ecu_reports).is_dir():
         raise InputError("ecu_reports", f"no folder {ecu_reports}; create it and have every ECU "
                                          f"write its report to {Path(ecu_reports) / 'ecu_N.json'}")

@@ -146,6 +146,14 @@ def can_rig(tmp_path):
               speed: float = 0.1, vehicles: int | None = None, drop=()) -> Rig:
         """drop: (frame_id, from_s, to_s) windows in which the rig's gateway loses that
         frame (simulation time)."""
+        # a SocketCAN bus that cannot exist here (no CAN in the kernel, no such channel):
+        # the test is skipped, saying why and how to make the bus, as the vcan marker's are
+        channels = [spec.split(":", 1)[1] for spec in (bus, sensor_bus)
+                    if spec.split(":", 1)[0] == "socketcan" and ":" in spec]
+        if channels:
+            why = socketcan_available(*channels)
+            if why is not None:
+                pytest.skip(why)
         from fmu_setm.scenario import load_scenario
         n = vehicles or len(load_scenario(scenario).vehicles)
         rig = Rig(str(scenario), tmp_path, bus, sensor_bus, speed, n, drop=drop)

@@ -279,3 +279,29 @@ def test_no_temp_folder_is_left_on_any_path(paper_toml, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "ratio full / floor" in proc.stdout
     assert _left_in(tmp) == []
+
+
+def test_a_bus_that_cannot_open_costs_the_previous_result_nothing_and_makes_no_folder(tmp_path):
+    """Issue 24, item 4: the README's SocketCAN variant on a kernel without CAN. Every
+    input is checked before the output folder is touched: the previous run's
+    summary.json stays as it was, a new folder is not made (no fmus/ in it), and the
+    error names what chose the bus (CAN_INTERFACE, not a --bus that was never given)."""
+    from fmu_setm.testing import socketcan_available
+    if socketcan_available("vcan0") is None:
+        pytest.skip("this machine has vcan0: the bus opens")
+    prev = tmp_path / "prev"
+    prev.mkdir()
+    (prev / "summary.json").write_text('{"a": "complete earlier result"}\n')
+    env = dict(os.environ, CAN_INTERFACE="socketcan", CAN_CHANNEL="vcan0")
+    for out in (prev, tmp_path / "new"):
+        proc = run_cli("run", "--out", out, "--no-figures", env=env)
+        assert proc.returncode == 2, proc.stderr
+        [line] = proc.stderr.strip().splitlines()
+        assert line.startswith("fmu-setm: error: CAN_INTERFACE: cannot open socketcan:vcan0") and "--bus" not in line
+        assert "unset CAN_INTERFACE" in line
+    assert (prev / "summary.json").read_text() == '{"a": "complete earlier result"}\n'
+    assert sorted(p.name for p in prev.iterdir()) == ["summary.json"]
+    assert not (tmp_path / "new").exists()
+    proc = run_cli("rig", "--bus", "socketcan:vcan0", "--out", tmp_path / "rig")
+    assert proc.returncode == 2 and "--bus: cannot open socketcan:vcan0" in proc.stderr, proc.stderr
+    assert not (tmp_path / "rig").exists()

@@ -96,3 +96,30 @@ def test_a_project_declaring_the_marker_itself_sees_it_once(project):
     markers = pytest_run(project, "--markers")
     assert markers.returncode == 0
     assert re.findall(r"^@pytest\.mark\.vcan:.*$", markers.stdout, re.M) == ["@pytest.mark.vcan: my own words"]
+
+
+def readme_example() -> str:
+    """The README's can_rig example, as printed (the indented block after its paragraph)."""
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    start = text.index("For your own HIL-style tests")
+    block = re.search(r"\n\n((?:    .*\n|\n)+)", text[start:])
+    return "\n".join(line[4:] for line in block.group(1).splitlines()) + "\n"
+
+
+def test_the_readmes_example_skips_saying_why_where_the_bus_cannot_exist(project):
+    """Issue 24, item 3: on a machine without kernel CAN (this one, CI's host) the README's
+    can_rig example is skipped with the reason and the commands that make the bus, not a
+    40-line OSError from python-can."""
+    from fmu_setm.testing import socketcan_available
+    why = socketcan_available("vcan0", "vcan1")
+    if why is None:
+        pytest.skip("this machine has vcan0 and vcan1: the example would run (tests/test_vcan.py runs it)")
+    code = readme_example()
+    assert "can_rig(" in code
+    (project / "test_example.py").write_text(code)
+    res = pytest_run(project, "-q", "-rs", "test_example.py")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "1 skipped" in res.stdout and "Traceback" not in res.stdout + res.stderr
+    assert "SocketCAN channel vcan0" in res.stdout and "ip link add dev vcan0 type vcan" in res.stdout
+    assert "OSError" not in res.stdout.replace(why, "")

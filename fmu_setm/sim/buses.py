@@ -73,19 +73,44 @@ def open_node(cfg: dict, name: str, key: str = "bus", **kwargs):
     try:
         return open_bus(**cfg, **extra, **kwargs)
     except (OSError, ImportError, ValueError, can.CanError) as exc:   # no such interface or channel
-        raise InputError(key, open_problem(cfg, exc)) from None
+        raise InputError(key, open_problem(cfg, exc, key)) from None
     except Exception as exc:  # noqa: BLE001 - a python-can backend raises what it likes
-        raise InputError(key, open_problem(cfg, exc)) from None
+        raise InputError(key, open_problem(cfg, exc, key)) from None
 
 
-def open_problem(cfg: dict, exc: BaseException) -> str:
-    """Why a bus would not open, and what to do about it, on one line."""
+def open_problem(cfg: dict, exc: BaseException, key: str = "bus") -> str:
+    """Why a bus would not open, and what to do about it, on one line (key: where the bus
+    was chosen, bus_key)."""
     interface, channel = cfg["interface"], cfg.get("channel")
     what = " ".join(str(exc).split()) or type(exc).__name__
     where = f"{interface}:{channel}"
+    simulated = {"CAN_INTERFACE": "unset CAN_INTERFACE (python-can's configuration chose this bus)",
+                 "bus.interface": "set [bus] interface = \"simbus\""}.get(key, "leave out the bus")
     if interface == "socketcan":
         name = str(channel) if channel else "vcan0"
         return (f"cannot open {where} ({what}); where the kernel has no such interface, create it as a "
                 f"virtual CAN interface (Linux, as root): sudo modprobe vcan; sudo ip link add dev {name} type vcan; "
-                f"sudo ip link set up {name}; or run on the simulated bus (leave out the bus)")
-    return f"cannot open {where} ({what}); check the interface and channel, or run on the simulated bus"
+                f"sudo ip link set up {name}; or run on the simulated bus ({simulated})")
+    return f"cannot open {where} ({what}); check the interface and channel, or run on the simulated bus ({simulated})"
+
+
+def bus_key(sc, bus_spec: tuple[str, str] | None, key: str = "bus") -> str:
+    """Which input chose the bus, for an error about it: key (the caller's parameter,
+    --bus on the command line) when it was given, the scenario's [bus].interface, else
+    python-can's own configuration (CAN_INTERFACE, CAN_CONFIG, ~/.canrc)."""
+    if bus_spec:
+        return key
+    if sc.bus.interface:
+        return "bus.interface"
+    return "CAN_INTERFACE"
+
+
+def check_opens(cfg: dict, key: str = "bus") -> None:
+    """InputError (naming key) unless a bus other than an in-process one opens: checked
+    before a run touches its output folder, so a bus that cannot exist here costs the
+    previous result nothing. In-process buses always open."""
+    if is_simulated(cfg):
+        return
+    node = open_node(cfg, "probe", key)
+    node.shutdown()
+
