@@ -39,6 +39,20 @@ __all__ = sorted(_EXPORTS)
 __version__ = "0.1.0"
 
 
+def _checkout_subpackages() -> None:
+    # fmu_setm.can_bus and fmu_setm.models live in can_bus/ and models/ beside this
+    # folder; an install maps them (pyproject.toml's package-dir), a checkout on
+    # PYTHONPATH finds them through this package's path
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent
+    if (root / "pyproject.toml").is_file() and (root / "can_bus" / "__init__.py").is_file() \
+            and (root / "models" / "__init__.py").is_file() and str(root) not in __path__:
+        __path__.append(str(root))
+
+
+_checkout_subpackages()
+
+
 def __getattr__(name: str):
     target = _EXPORTS.get(name)
     if target is None:

@@ -10,8 +10,8 @@ import re
 import time
 from pathlib import Path
 
-from can_bus.log import log_epoch_problem
-from can_bus.timing import classic_bitrate_problem
+from fmu_setm.can_bus.log import log_epoch_problem
+from fmu_setm.can_bus.timing import classic_bitrate_problem
 
 from . import signals
 from .errors import InputError

@@ -43,10 +43,10 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
-from can_bus.codec import ACTUATOR, ALARM, STATE, FrameCodec
-from can_bus.dbc import ALARM_KIND_CODES, RIG_NODE, ecu_node
+from fmu_setm.can_bus.codec import ACTUATOR, ALARM, STATE, FrameCodec
+from fmu_setm.can_bus.dbc import ALARM_KIND_CODES, RIG_NODE, ecu_node
 
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 from .errors import InputError
 

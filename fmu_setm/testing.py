@@ -58,8 +58,8 @@ class Rig:
     def __init__(self, scenario: str, out: Path, bus: str, sensor_bus: str, speed: float,
                  vehicles: int, drop=(), env=None):
         # loaded here, not with the plugin: a test run that never uses can_rig loads none
-        from can_bus.bus import open_bus, parse_bus_spec
-        from can_bus.dbc import CLOCK_FRAME_ID
+        from fmu_setm.can_bus.bus import open_bus, parse_bus_spec
+        from fmu_setm.can_bus.dbc import CLOCK_FRAME_ID
 
         self.out = out
         self.logs = {}
@@ -95,7 +95,7 @@ class Rig:
 
     def wait_until(self, t_s: float, within_s: float = 600.0) -> None:
         """Block until the rig's clock has passed simulation time t_s."""
-        from can_bus.codec import FrameCodec
+        from fmu_setm.can_bus.codec import FrameCodec
 
         codec = FrameCodec()
         deadline = time.monotonic() + within_s

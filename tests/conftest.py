@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from can_bus.bus import open_bus
+from fmu_setm.can_bus.bus import open_bus
 from fmu_setm.scenario import load_scenario
 from fmu_setm.fmi.build import build_plant_fmu, ensure_plant_fmu
 
@@ -143,7 +143,7 @@ def simbus_channel(prefix: str, bitrate_bps: int = 500_000, **defaults):
     **kw)), defaults (e.g. clock="wall") given to every node; every node shut down and
     the channel discarded after the test."""
     import can
-    from can_bus.interfaces.simbus import SimChannel
+    from fmu_setm.can_bus.interfaces.simbus import SimChannel
     name = f"{prefix}-{uuid.uuid4().hex[:8]}"
     nodes = []
 

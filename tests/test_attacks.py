@@ -14,7 +14,7 @@ import dataclasses
 import can
 import pytest
 
-from can_bus.dbc import actuator_frame_id
+from fmu_setm.can_bus.dbc import actuator_frame_id
 from fmu_setm import api
 from fmu_setm.scenario import load_scenario
 from fmu_setm.scenario.model import FaultConfig

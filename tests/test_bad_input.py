@@ -505,7 +505,7 @@ def test_busload_two_frames_1e7_s_apart_allocate_no_window_each():
     """18.6 GB were seen: one array entry per 10 ms window over the whole span. Streamed,
     the two frames cost two windows of each size."""
     import tracemalloc
-    from can_bus.busload import busload
+    from fmu_setm.can_bus.busload import busload
     # 000#0000000000000000: 127 bits, 254 us at 500 kbit/s (tests/test_can_timing.py)
     frames = [(0.0, 0x000, bytes(8), False), (1e7, 0x000, bytes(8), False)]
     tracemalloc.start()
@@ -527,7 +527,7 @@ def test_busload_memory_does_not_grow_with_the_log(tmp_path):
     """A long candump log read by python-can: the peak of what busload allocates stays
     the same for 20 000 frames as for 2 000 (nothing kept per frame)."""
     import tracemalloc
-    from can_bus.busload import busload
+    from fmu_setm.can_bus.busload import busload
     peaks = []
     for n in (2_000, 20_000):
         path = tmp_path / f"long{n}.log"
@@ -544,7 +544,7 @@ def test_busload_memory_does_not_grow_with_the_log(tmp_path):
 
 
 def test_busload_counts_frames_out_of_time_order():
-    from can_bus.busload import busload
+    from fmu_setm.can_bus.busload import busload
     frames = [(10.0, 0x000, bytes(8), False), (10.5, 0x000, bytes(8), False),
               (12.0, 0x000, bytes(8), False), (10.2, 0x000, bytes(8), False)]   # 1.8 s back: too late
     r = busload(frames, 500_000)
@@ -559,7 +559,7 @@ def test_a_truncated_log_is_a_counted_warning_or_an_error(tmp_path, suffix):
     """A real log written by python-can, cut at 60 % of its bytes: busload reads what is
     whole and says the log was cut off (warning, exit 0), or refuses it (exit 2); it never
     reports a part as the whole without a word."""
-    from can_bus.busload import busload
+    from fmu_setm.can_bus.busload import busload
     n = 3000
     whole = tmp_path / f"whole{suffix}"
     _write_log(whole, _messages(n))

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 import fmu_setm
-from can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm import api
 from fmu_setm.cli import compare as compare_cli
 from fmu_setm.cli import run as run_cli
@@ -79,7 +79,7 @@ def classic_bits_on_wire(frame_id: int, data: bytes) -> int:
 def test_the_bit_level_frame_agrees_with_can_bus_timing():
     # 8 bytes, 11-bit id: 111 bits unstuffed, at most 135 (Davis et al.'s bound); zeros stuff
     assert 111 < classic_bits_on_wire(0x000, bytes(8)) <= 135
-    from can_bus.timing import frame_bits
+    from fmu_setm.can_bus.timing import frame_bits
     rng = np.random.default_rng(7)
     for _ in range(200):
         fid = int(rng.integers(0, 0x800))
@@ -418,7 +418,7 @@ def test_a_29_bit_and_a_remote_frame_on_a_real_bus_are_counted_in_their_own_form
 
     import can
 
-    from can_bus.busload import Frame, frame_cost
+    from fmu_setm.can_bus.busload import Frame, frame_cost
     channel = f"ext-{uuid.uuid4().hex[:6]}"
     sc = dataclasses.replace(load_scenario("paper"), duration_s=1.0)
     stop = threading.Event()

@@ -2,8 +2,8 @@ import itertools
 
 import pytest
 
-from can_bus import make_message, open_bus, parse_bus_spec, resolve_bus_config
-from can_bus.bus import DEFAULT_CHANNEL
+from fmu_setm.can_bus import make_message, open_bus, parse_bus_spec, resolve_bus_config
+from fmu_setm.can_bus.bus import DEFAULT_CHANNEL
 
 _channels = itertools.count()
 

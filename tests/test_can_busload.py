@@ -7,7 +7,7 @@ import sys
 import can
 import pytest
 
-from can_bus.busload import Frame, busload
+from fmu_setm.can_bus.busload import Frame, busload
 from fmu_setm.cli import main as cli_main
 
 BITRATE_BPS = 500_000

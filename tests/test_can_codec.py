@@ -7,7 +7,7 @@ from pathlib import Path
 import cantools
 import pytest
 
-from can_bus import (
+from fmu_setm.can_bus import (
     DBC_PATH,
     POSX_RANGE_M,
     E2EReceiver,
@@ -18,7 +18,7 @@ from can_bus import (
     state_frame_id,
     unwrap_x,
 )
-from can_bus.dbc import DBC_VEHICLES, dbc_text
+from fmu_setm.can_bus.dbc import DBC_VEHICLES, dbc_text
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 MAX_VEHICLES = DBC_VEHICLES
@@ -48,7 +48,7 @@ def test_committed_dbc_equals_generator():
 
 def test_dbc_main_writes_the_committed_file(tmp_path):
     out = tmp_path / "out.dbc"
-    subprocess.run([sys.executable, "-m", "can_bus.dbc", "-o", str(out)], cwd=REPO_ROOT,
+    subprocess.run([sys.executable, "-m", "fmu_setm.can_bus.dbc", "-o", str(out)], cwd=REPO_ROOT,
                    check=True, capture_output=True)
     assert out.read_bytes() == DBC_PATH.read_bytes()
 
@@ -58,8 +58,8 @@ def test_the_codecs_database_encodes_and_decodes_every_frame_as_the_committed_fi
     """The codec builds its database from the definitions instead of parsing the file
     (start-up time): every message, every signal, random raw values in range, the same
     bytes from both, and both decode them to the same values."""
-    from can_bus.codec import load_database, load_secoc_database
-    from can_bus.dbc import SECOC_DBC_PATH
+    from fmu_setm.can_bus.codec import load_database, load_secoc_database
+    from fmu_setm.can_bus.dbc import SECOC_DBC_PATH
     built = load_database() if which == "plain" else load_secoc_database()
     parsed = cantools.database.load_file(str(DBC_PATH if which == "plain" else SECOC_DBC_PATH))
     assert [m.name for m in built.messages] == [m.name for m in parsed.messages]
@@ -141,7 +141,7 @@ def test_message_layouts():
 
 
 def test_alarm_frames_round_trip_and_cantools_reads_them(codec):
-    from can_bus.dbc import ALARM_KIND_CODES
+    from fmu_setm.can_bus.dbc import ALARM_KIND_CODES
     db = cantools.database.load_file(str(DBC_PATH))
     for vehicle, code, fid, ext, cleared in ((2, 0, 0x082, False, False), (0, 1, 0x000, False, True),
                                              (MAX_VEHICLES, 3, 0x18DAF110, True, False)):
@@ -251,7 +251,7 @@ def test_unwrap_x_picks_nearest_turn():
 
 
 def test_crc_byte_is_e2e_crc_of_the_rest(codec):
-    from can_bus import e2e_crc
+    from fmu_setm.can_bus import e2e_crc
     data = codec.encode_state(2, 123.4, 1.0, 20.0, 0.1, 3)
     assert data[-1] == e2e_crc(0x102, data[:-1])
     data = codec.encode_actuator(2, 1234, -56, 3)

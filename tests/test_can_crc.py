@@ -3,7 +3,7 @@ import random
 import pytest
 from crccheck.crc import Crc8SaeJ1850
 
-from can_bus.crc import crc8_sae_j1850, e2e_crc
+from fmu_setm.can_bus.crc import crc8_sae_j1850, e2e_crc
 
 
 def test_check_value():

@@ -7,7 +7,7 @@ from pathlib import Path
 import can
 import pytest
 
-from can_bus import (
+from fmu_setm.can_bus import (
     DBC_PATH,
     CandumpLogger,
     FrameCodec,

@@ -4,8 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_bus.rta import MAX_FRAME_BITS, Message, analyse, response_times, schedulable
-from can_bus.timing import worst_case_bits
+from fmu_setm.can_bus.rta import MAX_FRAME_BITS, Message, analyse, response_times, schedulable
+from fmu_setm.can_bus.timing import worst_case_bits
 
 BITRATE_BPS = 125_000      # tau_bit = 8 us
 

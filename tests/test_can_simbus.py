@@ -11,9 +11,9 @@ import can
 import pytest
 from conftest import drain, simbus_channel
 
-from can_bus.busload import busload
-from can_bus.interfaces.simbus import IFS_BITS, SimChannel
-from can_bus.timing import fd_frame_bits, frame_bits
+from fmu_setm.can_bus.busload import busload
+from fmu_setm.can_bus.interfaces.simbus import IFS_BITS, SimChannel
+from fmu_setm.can_bus.timing import fd_frame_bits, frame_bits
 
 BITRATE = 500_000
 BIT_S = 1.0 / BITRATE

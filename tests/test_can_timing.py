@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_bus import timing
-from can_bus.timing import (
+from fmu_setm.can_bus import timing
+from fmu_setm.can_bus.timing import (
     crc15,
     fd_crc_field,
     fd_dlc,

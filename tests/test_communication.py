@@ -9,17 +9,17 @@ import math
 import numpy as np
 import pytest
 
-from can_bus.bus import make_message
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.e2e import TxCounter
+from fmu_setm.can_bus.bus import make_message
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.e2e import TxCounter
 from fmu_setm.control.trigger import (DynamicRule, Trigger, TriggerConfig, dynamic_eta_next, dynamic_fires,
                                       dynamic_slack)
 from fmu_setm.nodes.ecu import Ecu, NeighbourEstimate
 from fmu_setm.nodes.gateway import Gateway, safe_stop_plans
 from fmu_setm.nodes.sensors import AX, AY, FX, FY, VX, VY, X, Y
 from fmu_setm.scenario import load_scenario
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 
 # ---- the dynamic rule ---------------------------------------------------------------------

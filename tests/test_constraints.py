@@ -8,9 +8,9 @@ import can
 import numpy as np
 import pytest
 
-from can_bus.bus import open_bus
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.interfaces.simbus import SimChannel
+from fmu_setm.can_bus.bus import open_bus
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.interfaces.simbus import SimChannel
 from fmu_setm.control import constraint_map as cm
 from fmu_setm.control.law import Bounds, Gains, Neighbour, VehicleLaw
 from fmu_setm.control.safety import Limits, SafetyConfig, acceleration_window
@@ -142,8 +142,8 @@ def test_a_calm_ecu_broadcasts_its_state_every_heartbeat_and_sends_no_command(si
 
 
 def test_the_gateway_takes_a_heartbeat_as_a_live_ecu():
-    from can_bus.bus import make_message
-    from can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.bus import make_message
+    from fmu_setm.can_bus.codec import FrameCodec
     codec = FrameCodec()
     forces = {}
     gw = Gateway(1, lambda i, fx, fy: forces.__setitem__(i, fx), codec=codec, command_timeout_s=1.0)

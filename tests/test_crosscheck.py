@@ -9,7 +9,7 @@ from fmpy import simulate_fmu
 from fmpy.util import read_csv
 
 from fmu_setm.fmi.crosscheck import OUTPUT_NAMES, write_cross_check
-from models.plant import Disturbance, PlantParams, step_rk4
+from fmu_setm.models.plant import Disturbance, PlantParams, step_rk4
 
 
 @pytest.fixture(scope="module")

@@ -19,10 +19,10 @@ import can
 import numpy as np
 import pytest
 
-from can_bus.bus import make_message
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, position_frame_id, state_frame_id, velocity_frame_id
-from can_bus.interfaces.simbus import SimChannel
+from fmu_setm.can_bus.bus import make_message
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, position_frame_id, state_frame_id, velocity_frame_id
+from fmu_setm.can_bus.interfaces.simbus import SimChannel
 from fmu_setm.control.law import Bounds
 from fmu_setm.control.safety import (Limits, SafeStopConfig, SafetyConfig, acceleration_window, safe_stop_accel,
                                      safe_stop_target_mps)
@@ -32,7 +32,7 @@ from fmu_setm.nodes.sensors import RowsSensing, SensorPublisher, SensorReader, s
 from fmu_setm.results.summary import edge_distances_m, violation_mask
 from fmu_setm.scenario import load_scenario
 from fmu_setm.sim import run as run_module
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 LIMITS = Limits(-9000.0, 5400.0, 3000.0)
 B = Bounds((3.0, 16.0), (-1.5, 1.5), (5.0, 20.0), 0.05)
@@ -267,7 +267,7 @@ def test_a_silent_neighbour_is_watched_by_sensors_and_braked_for(simbus_pair):
 
 
 def test_the_sensor_reader_hands_over_the_neighbours_it_watches():
-    from can_bus.bus import open_bus
+    from fmu_setm.can_bus.bus import open_bus
     channel = f"sens-{uuid.uuid4().hex[:6]}"
     tx, rx = open_bus("virtual", channel), open_bus("virtual", channel)
     try:

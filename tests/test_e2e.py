@@ -8,13 +8,13 @@ import random
 import can
 import pytest
 
-from can_bus.codec import COUNTER_MODULO, FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.e2e import (ERROR, OK, OK_SOME_LOST, REPEATED, UNKNOWN, WRONG_SEQUENCE, E2EReceiver,
+from fmu_setm.can_bus.codec import COUNTER_MODULO, FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.e2e import (ERROR, OK, OK_SOME_LOST, REPEATED, UNKNOWN, WRONG_SEQUENCE, E2EReceiver,
                          TxCounter)
-from can_bus.frames import KINDS
-from can_bus.keys import derive_keys, sending_nodes
-from can_bus.protection import make_protection
+from fmu_setm.can_bus.frames import KINDS
+from fmu_setm.can_bus.keys import derive_keys, sending_nodes
+from fmu_setm.can_bus.protection import make_protection
 
 CODEC = FrameCodec()
 FID = actuator_frame_id(2)

@@ -3,15 +3,15 @@
 
 import pytest
 
-from can_bus.bus import make_message
-from can_bus.codec import FrameCodec
-from can_bus.e2e import E2EReceiver, TxCounter
-from can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.bus import make_message
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.e2e import E2EReceiver, TxCounter
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.scenario import load_scenario
 from fmu_setm.nodes.ecu import Ecu, NeighbourEstimate
 from fmu_setm.scenario import build_laws, trigger_config
 from fmu_setm.control.trigger import Trigger
-from models.reference import paper_profile
+from fmu_setm.models.reference import paper_profile
 
 
 def make_ecu(bus, vehicle=2):

@@ -10,8 +10,8 @@ import sys
 import can
 import pytest
 
-from can_bus.dbc import DBC_PATH, actuator_frame_id, state_frame_id
-from can_bus.timing import frame_bits
+from fmu_setm.can_bus.dbc import DBC_PATH, actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.timing import frame_bits
 from fmu_setm import api
 from fmu_setm.errors import InputError
 from fmu_setm.results.plots import FIGURES

@@ -11,7 +11,7 @@ import dataclasses
 import can
 import pytest
 
-from can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm import api
 from fmu_setm.scenario import load_scenario
 

@@ -9,16 +9,16 @@ import numpy as np
 import pytest
 from conftest import drain, simbus_channel
 
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.e2e import E2EReceiver
-from can_bus.interfaces.simbus import IFS_BITS, SimChannel
-from can_bus.timing import frame_bits
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.e2e import E2EReceiver
+from fmu_setm.can_bus.interfaces.simbus import IFS_BITS, SimChannel
+from fmu_setm.can_bus.timing import frame_bits
 from fmu_setm.errors import InputError
 from fmu_setm.faults import ATTACKER_NODE, AttackerStage, FaultPlan, TxFaults
 from fmu_setm.scenario import BUILTIN, builtin_path, load_scenario, parse_scenario
 from fmu_setm.scenario.model import FaultConfig
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 BITRATE = 500_000
 STEP_S = 0.001
@@ -392,7 +392,7 @@ def test_a_counter_following_forger_sends_the_next_counter_after_the_victims(cha
     """follow_counter: the forged frame carries the counter after the one last heard on
     its id (so under E2E it lines up with the genuine stream); the attacker's own frames
     move it on too; before it heard any, it starts at 0."""
-    from can_bus.e2e import E2EReceiver
+    from fmu_setm.can_bus.e2e import E2EReceiver
     name, node = channel
     victim, mon = node("ECU_2"), node("monitor")
     plan = plan_of(dict(kind="forge", frame="ActuatorCmd_2", rate_hz=100.0, from_s=0.02, force_x_n=-9000.0,
@@ -419,8 +419,8 @@ def test_a_counter_following_forger_sends_the_next_counter_after_the_victims(cha
 def test_a_forged_alarm_is_the_reporters_frame_with_its_next_counter(channel):
     name, node = channel
     ecu2, mon = node("ECU_2"), node("monitor")
-    from can_bus.dbc import alarm_frame_id
-    from can_bus.bus import make_message
+    from fmu_setm.can_bus.dbc import alarm_frame_id
+    from fmu_setm.can_bus.bus import make_message
     plan = plan_of(dict(kind="forge_alarm", frame="IdsAlarm_2", about="ActuatorCmd_2", cleared=True,
                         rate_hz=10.0, from_s=0.005, to_s=0.005, follow_counter=True))
     stage = AttackerStage(plan, node(ATTACKER_NODE), codec=CODEC)
@@ -448,7 +448,7 @@ def test_a_forged_alarm_is_the_reporters_frame_with_its_next_counter(channel):
     (dict(kind="forge_alarm", frame="IdsAlarm_9", about="ActuatorCmd_2"), "faults[0].frame"),
 ])
 def test_a_bad_forged_alarm_names_its_key(fault, key):
-    from can_bus.dbc import ALARM_KIND_CODES
+    from fmu_setm.can_bus.dbc import ALARM_KIND_CODES
     from fmu_setm.scenario.model import ALARM_FAULT_KINDS
     assert ALARM_FAULT_KINDS == ALARM_KIND_CODES
     from fmu_setm.errors import InputError
@@ -534,8 +534,8 @@ def test_alarm_lines_fit_the_terminal_and_stop_at_ten():
 # ---- against the real protection (can_bus.protection, SecOC) ---------------------------------
 
 def _secoc():
-    protection = pytest.importorskip("can_bus.protection")
-    keys = pytest.importorskip("can_bus.keys")
+    protection = pytest.importorskip("fmu_setm.can_bus.protection")
+    keys = pytest.importorskip("fmu_setm.can_bus.keys")
     ring = keys.derive_keys(1, keys.sending_nodes(4))
     return protection.make_protection("secoc", codec=CODEC, keys=ring)
 

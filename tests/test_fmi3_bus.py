@@ -19,9 +19,9 @@ from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi3 import FMU3Slave, fmi3Float64, fmi3IntervalQualifier, fmi3ValueReference  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from can_bus import lsbus_can as ls  # noqa: E402
-from can_bus.interfaces.simbus import IFS_BITS  # noqa: E402
-from can_bus.timing import fd_frame_bits, frame_duration_s  # noqa: E402
+from fmu_setm.can_bus import lsbus_can as ls  # noqa: E402
+from fmu_setm.can_bus.interfaces.simbus import IFS_BITS  # noqa: E402
+from fmu_setm.can_bus.timing import fd_frame_bits, frame_duration_s  # noqa: E402
 from fmu_setm.fmi import lsbus_bus_fmu, lsbus_fmu  # noqa: E402
 from fmu_setm.fmi.fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED  # noqa: E402
 from fmi3_support import Log, extracted  # noqa: E402

@@ -43,7 +43,7 @@ pytest.importorskip("fmu_manipulation_toolbox")
 
 from fmpy.fmi3 import FMU3Slave  # noqa: E402
 
-from can_bus import lsbus_can as ls  # noqa: E402
+from fmu_setm.can_bus import lsbus_can as ls  # noqa: E402
 from fmu_setm.fmi.container import BUS_FMU, build_container  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
 from fmu_setm.fmi.fmus.fmu_setm_bus3 import BusFmi3  # noqa: E402

@@ -16,9 +16,9 @@ from fmpy.fmi1 import FMICallException  # noqa: E402
 from fmpy.fmi3 import FMU3Slave  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from can_bus import lsbus_can  # noqa: E402
-from can_bus.codec import FrameCodec  # noqa: E402
-from can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
+from fmu_setm.can_bus import lsbus_can  # noqa: E402
+from fmu_setm.can_bus.codec import FrameCodec  # noqa: E402
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
 from fmu_setm.fmi import lsbus_fmu  # noqa: E402
 from fmu_setm.fmi.fmi3_build import known_fmpy_false_positive  # noqa: E402
 from fmu_setm.scenario import initial_position, initial_velocity, parse_scenario, scenario_text  # noqa: E402

@@ -17,7 +17,7 @@ fmpy = pytest.importorskip("fmpy")
 from fmpy.fmi3 import FMU3Slave, fmi3Float64, fmi3IntervalQualifier, fmi3ValueReference  # noqa: E402
 from fmpy.validation import validate_fmu  # noqa: E402
 
-from can_bus import lsbus_can as ls  # noqa: E402
+from fmu_setm.can_bus import lsbus_can as ls  # noqa: E402
 from fmu_setm.fmi import lsbus_fmu  # noqa: E402
 from fmu_setm.fmi.fmi3_build import known_fmpy_false_positive  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402

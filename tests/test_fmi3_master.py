@@ -22,8 +22,8 @@ pytestmark = pytest.mark.skipif(shutil.which("gcc") is None,
 
 pytest.importorskip("fmpy")
 
-from can_bus.log import DEFAULT_LOG_EPOCH_S, read_log  # noqa: E402
-from can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
+from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, read_log  # noqa: E402
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
 from fmu_setm.errors import InputError  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
 from fmu_setm.fmi.master import simulate_system  # noqa: E402

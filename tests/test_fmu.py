@@ -14,7 +14,7 @@ from fmpy.validation import validate_fmu
 from fmu_setm.fmi.master import logging_callbacks
 
 from fmu_setm.fmi.build import PLANT_FMU_NAME, build_plant_fmu
-from models.plant import (
+from fmu_setm.models.plant import (
     Disturbance,
     PlantParams,
     acceleration_mps2,

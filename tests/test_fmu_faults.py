@@ -20,8 +20,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_bus import fmi_frames
-from can_bus.keys import load_keys, sending_nodes
+from fmu_setm.can_bus import fmi_frames
+from fmu_setm.can_bus.keys import load_keys, sending_nodes
 from fmu_setm import api
 from fmu_setm.errors import SimulationError
 from fmu_setm.fmi.build import KEY_RESOURCE, carries_keys
@@ -320,8 +320,8 @@ def _first_shared_mailbox(lines, sc):
     of one VehicleState id were delivered (None: no such step). The FMI 2.0 bus hands
     each ECU FMU one frame per state id and step (its slot): of two, the ECUs see the
     later only, where the in-process ECUs read both."""
-    from can_bus.dbc import state_frame_id
-    from can_bus.log import DEFAULT_LOG_EPOCH_S
+    from fmu_setm.can_bus.dbc import state_frame_id
+    from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S
     states = {state_frame_id(v) for v in range(1, len(sc.vehicles) + 1)}
     seen, shared_step = set(), None
     for n, line in enumerate(lines):

@@ -23,15 +23,15 @@ from fmpy.validation import validate_fmu
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from can_bus import fmi_frames
-from can_bus.codec import FrameCodec
-from can_bus.crc import e2e_crc
-from can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus import fmi_frames
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.crc import e2e_crc
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.fmi.build import has_status_shim
 from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU
 from fmu_setm.fmi.master import logging_callbacks
-from models.fmi_slave import TIME_LIMIT_S
-from models.plant import PlantParams, max_stable_substep_s
+from fmu_setm.models.fmi_slave import TIME_LIMIT_S
+from fmu_setm.models.plant import PlantParams, max_stable_substep_s
 
 DT_S = 0.001
 ALL = [PLANT_FMU, ECU_FMU, BUS_FMU]

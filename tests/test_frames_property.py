@@ -28,12 +28,12 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.frames import CLASSIC, ERROR, EXTENDED, FD, MALFORMED, REMOTE, frame_kind
-from can_bus.interfaces.simbus import IFS_BITS, SimChannel
-from can_bus.log import DEFAULT_LOG_EPOCH_S, CandumpLogger
-from can_bus.timing import fd_frame_bits, frame_bits, stuffing_region
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.frames import CLASSIC, ERROR, EXTENDED, FD, MALFORMED, REMOTE, frame_kind
+from fmu_setm.can_bus.interfaces.simbus import IFS_BITS, SimChannel
+from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, CandumpLogger
+from fmu_setm.can_bus.timing import fd_frame_bits, frame_bits, stuffing_region
 from fmu_setm.nodes.ecu import Ecu
 from fmu_setm.nodes.gateway import Gateway
 from fmu_setm.nodes.monitor import Monitor

@@ -8,14 +8,14 @@ import can
 import pytest
 from conftest import drain, simbus_channel
 
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.interfaces.simbus import SimChannel
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.interfaces.simbus import SimChannel
 from fmu_setm.faults import ATTACKER_NODE, AttackerStage, FaultPlan
 from fmu_setm.nodes.ids import DegradationPolicy, IntrusionDetector, detector_from_scenario, own_ids
 from fmu_setm.scenario import load_scenario
 from fmu_setm.scenario.model import FaultConfig
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 BITRATE = 500_000
 STEP_S = 0.001
@@ -254,8 +254,8 @@ def test_alarm_frames_carry_an_episode_to_a_listener_that_acts_on_it():
     with a bad CRC, an undecodable kind and the listener's own alarm id are not taken;
     a repeated start is one episode."""
     import can
-    from can_bus.codec import FrameCodec
-    from can_bus.protection import make_protection
+    from fmu_setm.can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.protection import make_protection
     from fmu_setm.nodes.alarms import AlarmListener, AlarmSender
 
     class Wire:
@@ -303,8 +303,8 @@ def test_alarm_frames_carry_an_episode_to_a_listener_that_acts_on_it():
 
 def test_an_alarm_the_bus_refuses_is_counted_not_raised():
     import can
-    from can_bus.codec import FrameCodec
-    from can_bus.protection import make_protection
+    from fmu_setm.can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.protection import make_protection
     from fmu_setm.nodes.alarms import AlarmSender
 
     class Full:
@@ -328,8 +328,8 @@ def _own_check_frames(mode):
     """ECU_2's genuine command and state (sent through the detector's own_sent), a copy of
     each sent again, a bit-flipped copy, a remote frame on its id, a keyless forgery
     with a good E2E CRC, and (secoc) a forgery signed with ECU_2's key."""
-    from can_bus.keys import derive_keys, sending_nodes
-    from can_bus.protection import make_protection
+    from fmu_setm.can_bus.keys import derive_keys, sending_nodes
+    from fmu_setm.can_bus.protection import make_protection
     keys = derive_keys(3, sending_nodes(4))
     prot = make_protection(mode, codec=CODEC, keys=keys if mode == "secoc" else None)
     from fmu_setm.nodes.ids import OwnFrameCheck

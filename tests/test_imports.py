@@ -30,7 +30,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-TOP_PACKAGES = ("models", "can_bus", "fmu_setm")
+# folder -> the package it installs as: can_bus/ and models/ sit beside fmu_setm/ and
+# install inside it (pyproject.toml's package-dir)
+TOP_PACKAGES = {"models": "fmu_setm.models", "can_bus": "fmu_setm.can_bus", "fmu_setm": "fmu_setm"}
+# the layers that import nothing of the rest of fmu_setm
+LAYERS = ("fmu_setm.models", "fmu_setm.can_bus")
 # the sub-packages of fmu_setm that must exist (any other sub-package is a unit too)
 FMU_SETM_SUBPACKAGES = ("scenario", "control", "nodes", "sim", "fmi", "results", "cli")
 
@@ -51,16 +55,18 @@ class Import:
 
 
 def discover(root: Path, tops=TOP_PACKAGES) -> dict[str, Path]:
-    """Module name -> file, for every .py file under the top packages."""
+    """Module name -> file, for every .py file under the top folders (tops: folder names,
+    or folder -> the package name it installs as)."""
+    names = tops if isinstance(tops, dict) else {t: t for t in tops}
     modules = {}
-    for top in tops:
+    for top, package in names.items():
         for path in sorted((root / top).rglob("*.py")):
             if "__pycache__" in path.parts:
                 continue
-            parts = list(path.relative_to(root).with_suffix("").parts)
+            parts = list(path.relative_to(root / top).with_suffix("").parts)
             if parts[-1] == "__init__":
                 parts.pop()
-            modules[".".join(parts)] = path
+            modules[".".join([package, *parts])] = path
     return modules
 
 
@@ -182,7 +188,7 @@ def build_graph(root: Path, tops=TOP_PACKAGES):
 
 
 def unit_of(module: str, modules) -> str:
-    """The package-level unit of a module: models, can_bus, each sub-package of fmu_setm,
+    """The package-level unit of a module: each sub-package of fmu_setm (models and can_bus among them),
     and each top-level module of fmu_setm (fmu_setm itself, fmu_setm.api, ...)."""
     parts = module.split(".")
     if parts[0] != "fmu_setm":
@@ -356,7 +362,7 @@ def test_the_real_graph_is_read():
     modules, edges = build_graph(ROOT)
     for sub in FMU_SETM_SUBPACKAGES:
         assert _is_package(modules, f"fmu_setm.{sub}"), sub
-    assert "can_bus.e2e" in edges["fmu_setm.nodes.ecu"]
+    assert "fmu_setm.can_bus.e2e" in edges["fmu_setm.nodes.ecu"]
     assert "fmu_setm.sim.rig" in edges["fmu_setm.api"]          # a function-level import
     assert "fmu_setm.scenario.model" in edges["fmu_setm.scenario"]  # the package runs its modules
     assert "fmu_setm.control.constraint_map" in edges["fmu_setm.control.law"]  # from pkg import module
@@ -371,16 +377,23 @@ def test_no_cycle_between_modules():
 def test_no_cycle_between_packages():
     modules, edges = build_graph(ROOT)
     units = unit_graph(modules, edges)
-    assert {f"fmu_setm.{s}" for s in FMU_SETM_SUBPACKAGES} | {"models", "can_bus", "fmu_setm"} <= set(units)
+    assert {f"fmu_setm.{s}" for s in FMU_SETM_SUBPACKAGES} | set(LAYERS) | {"fmu_setm"} <= set(units)
     found = cycles(units)
     assert not found, "import cycles between packages:\n" + "\n".join(describe(c, units) for c in found)
 
 
+def _layer(name: str) -> str | None:
+    return next((top for top in LAYERS if name == top or name.startswith(top + ".")), None)
+
+
 def test_models_and_can_bus_import_nothing_of_fmu_setm():
+    """models/ and can_bus/ (fmu_setm.models, fmu_setm.can_bus) import only themselves:
+    nothing else of fmu_setm, its __init__ included, and not each other."""
     _, edges = build_graph(ROOT)
-    bad = [str(why) for importer, targets in sorted(edges.items())
-           if importer.split(".")[0] in ("models", "can_bus")
-           for target, why in targets.items() if target.split(".")[0] == "fmu_setm"]
+    assert any(_layer(m) == "fmu_setm.can_bus" for m in edges) and any(_layer(m) == "fmu_setm.models" for m in edges)
+    bad = [str(why) for importer, targets in sorted(edges.items()) if _layer(importer)
+           for target, why in targets.items()
+           if target.split(".")[0] == "fmu_setm" and _layer(target) != _layer(importer)]
     assert not bad, "models/ and can_bus/ must not import fmu_setm:\n" + "\n".join(bad)
 
 

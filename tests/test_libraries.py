@@ -25,7 +25,7 @@ def test_crccheck_crc8_sae_j1850_has_the_parameters_of_sae_j1850():
 
 
 def test_crc_module_computes_with_crccheck(monkeypatch):
-    import can_bus.crc as crc
+    import fmu_setm.can_bus.crc as crc
     calls = []
     real = Crc8SaeJ1850.calc
     monkeypatch.setattr(crc.Crc8SaeJ1850, "calc", lambda data, *a, **k: calls.append(bytes(data)) or real(data))
@@ -36,7 +36,7 @@ def test_crc_module_computes_with_crccheck(monkeypatch):
 
 def test_committed_frames_are_unchanged():
     """Frames as the package wrote them before it took the CRC from crccheck."""
-    from can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.codec import FrameCodec
     codec = FrameCodec()
     assert codec.encode_state(1, 12.5, 0.0, 20.0, 0.0, 3).hex() == "6a18803ee2043824"
     frame = codec.encode_state(2, 100.0, 0.5, 19.0, -0.1, 7)
@@ -49,7 +49,7 @@ def test_cantools_e2e_helpers_compute_another_crc_than_our_frames():
     id and the payload, in the last byte."""
     import cantools.autosar.end_to_end as e2e
     from crccheck.crc import Crc8Autosar
-    from can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.codec import FrameCodec
     assert Crc8Autosar.poly() != Crc8SaeJ1850.poly()
     codec = FrameCodec()
     agree2 = agree5 = 0

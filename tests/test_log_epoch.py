@@ -15,8 +15,8 @@ import time
 import can
 import pytest
 
-from can_bus import make_message
-from can_bus.log import DEFAULT_LOG_EPOCH_S, CandumpLogger
+from fmu_setm.can_bus import make_message
+from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, CandumpLogger
 from fmu_setm import api
 from fmu_setm.errors import InputError, SetmError
 from fmu_setm.nodes.monitor import Monitor
@@ -164,7 +164,7 @@ def test_log2long_reads_every_frame(short):
 def test_busload_reads_the_log_like_the_run_counted_it(short):
     """Windows align to the first frame: the epoch changes nothing in the load."""
     s, out, _ = short
-    from can_bus.busload import busload
+    from fmu_setm.can_bus.busload import busload
     r = busload(out / "bus.log", 500_000)
     assert (r["frames"], r["total_bits"]) == (s["bus"]["frames"], s["bus"]["total_bits"])
 

@@ -16,9 +16,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_bus import lsbus_can as ls
-from can_bus.interfaces.lsbus import RECENT_PROBLEMS, LsBusCanBus
-from can_bus.lsbus_can import (ArbitrationLost, BaudRateConfiguration, BusError, CanFdTransmit, CanTransmit,
+from fmu_setm.can_bus import lsbus_can as ls
+from fmu_setm.can_bus.interfaces.lsbus import RECENT_PROBLEMS, LsBusCanBus
+from fmu_setm.can_bus.lsbus_can import (ArbitrationLost, BaudRateConfiguration, BusError, CanFdTransmit, CanTransmit,
                                CanXlTransmit, Confirm, Status, decode, encode, encode_all)
 
 EXAMPLES = settings(max_examples=150, deadline=None)

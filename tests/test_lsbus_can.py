@@ -14,8 +14,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from can_bus import lsbus_can as ls
-from can_bus.lsbus_can import (ArbitrationLost, ArbitrationLostConfiguration, BaudRateConfiguration, BusError,
+from fmu_setm.can_bus import lsbus_can as ls
+from fmu_setm.can_bus.lsbus_can import (ArbitrationLost, ArbitrationLostConfiguration, BaudRateConfiguration, BusError,
                                CanFdTransmit, CanTransmit, CanXlTransmit, Confirm, FormatError, MalformedBuffer,
                                Status, Wakeup, decode, decode_strict, encode, encode_all)
 

@@ -6,13 +6,13 @@ import uuid
 import can
 import pytest
 
-from can_bus.bus import make_message, open_bus
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, position_frame_id, state_frame_id, velocity_frame_id
-from can_bus.e2e import TxCounter
-from can_bus.interfaces.simbus import SimChannel
-from can_bus.log import read_log
-from can_bus.timing import frame_bits
+from fmu_setm.can_bus.bus import make_message, open_bus
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, position_frame_id, state_frame_id, velocity_frame_id
+from fmu_setm.can_bus.e2e import TxCounter
+from fmu_setm.can_bus.interfaces.simbus import SimChannel
+from fmu_setm.can_bus.log import read_log
+from fmu_setm.can_bus.timing import frame_bits
 from fmu_setm.nodes.ecu import Ecu
 from fmu_setm.nodes.gateway import Gateway
 from fmu_setm.nodes.monitor import Monitor, dispatch
@@ -20,7 +20,7 @@ from fmu_setm.nodes.sensors import Sample, SensorPublisher, SensorReader, sample
 from fmu_setm.scenario import load_scenario, neighbours_of
 from fmu_setm.sim.run import _sim_stats
 from fmu_setm.sim.stepper import run_steps
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 CODEC = FrameCodec()
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from models.plant import (
+from fmu_setm.models.plant import (
     Disturbance,
     PlantParams,
     acceleration_mps2,
@@ -198,7 +198,7 @@ def test_command_equal_to_resistance_holds_the_speed():
 
 def _step_rk4_by_calls(t_s, state, fx_cmd_n, fy_cmd_n, dt_s, p, dist, substeps=1):
     """step_rk4 as the stage equations read: acceleration_mps2 at each stage."""
-    from models.plant import acceleration_mps2, saturate_force
+    from fmu_setm.models.plant import acceleration_mps2, saturate_force
     fx, fy = saturate_force(fx_cmd_n, fy_cmd_n, p)
     x, y, vx, vy = state
     h = dt_s / substeps
@@ -243,7 +243,7 @@ def test_the_written_out_rk4_and_disturbance_are_bit_for_bit_the_stage_equations
     the limits and substeps: the recorded bus log depends on every bit."""
     import dataclasses
     import random
-    from models.plant import Disturbance, PlantParams, step_rk4
+    from fmu_setm.models.plant import Disturbance, PlantParams, step_rk4
     rng = random.Random(20261218)
     for trial in range(400):
         p = dataclasses.replace(PlantParams(), mass_kg=rng.uniform(800, 3000), drag_area_m2=rng.uniform(0, 1.5),

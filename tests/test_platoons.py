@@ -9,8 +9,8 @@ import sys
 import pytest
 from conftest import PLATOON64_GROUP
 
-from can_bus import FrameCodec, actuator_frame_id, build_database, state_frame_id
-from can_bus.dbc import DBC_VEHICLES, MAX_VEHICLES_LIMIT, position_frame_id, velocity_frame_id
+from fmu_setm.can_bus import FrameCodec, actuator_frame_id, build_database, state_frame_id
+from fmu_setm.can_bus.dbc import DBC_VEHICLES, MAX_VEHICLES_LIMIT, position_frame_id, velocity_frame_id
 from fmu_setm.errors import InputError
 from fmu_setm.scenario import builtin_path, load_scenario, neighbour_slots, neighbours_of, parse_scenario
 from fmu_setm.scenario.model import MAX_VEHICLES, lanes_of, topology_edges

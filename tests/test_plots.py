@@ -16,13 +16,13 @@ from matplotlib.colors import to_rgba
 from matplotlib.text import Text
 from PIL import Image
 
-from can_bus.dbc import actuator_frame_id
+from fmu_setm.can_bus.dbc import actuator_frame_id
 from fmu_setm.results import plots
 from fmu_setm.results.plots import (FIGURES, MAX_POINTS, curve_styles, downsample_minmax, vehicle_colours,
                                     write_figures)
 from fmu_setm.results.record import RunResult
 from fmu_setm.scenario import load_scenario, reference_profile
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 ECU_SIGNALS = ("e_norm", "threshold", "sigma", "w_norm")
 

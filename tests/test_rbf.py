@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from fmu_setm.control.rbf import RbfConfig, RbfNetwork
-from models.plant import PlantParams, resistance_n
+from fmu_setm.models.plant import PlantParams, resistance_n
 
 LO, HI = (3.0, -1.5), (16.0, 1.5)
 

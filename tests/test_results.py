@@ -16,7 +16,7 @@ from fmu_setm.results.record import RunResult, SignalRecord
 from fmu_setm.results.summary import Summary, summarize
 from fmu_setm.scenario import load_scenario, reference_profile
 from fmu_setm.sim.run import run_scenario
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 
 @pytest.fixture(scope="module")

@@ -20,14 +20,14 @@ from cantools.autosar.secoc import apply_authenticator
 from cryptography.hazmat.primitives import cmac
 from cryptography.hazmat.primitives.ciphers import algorithms
 
-from can_bus.codec import FrameCodec
-from can_bus.dbc import (DBC_VEHICLES, SECOC_DBC_PATH, actuator_frame_id, build_database, secoc_dbc_text,
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import (DBC_VEHICLES, SECOC_DBC_PATH, actuator_frame_id, build_database, secoc_dbc_text,
                          state_frame_id)
-from can_bus.keys import (MAX_KEY_FILE_BYTES, KeyRing, derive_keys, generate_keys, load_keys, scenario_keys, sending_nodes,
+from fmu_setm.can_bus.keys import (MAX_KEY_FILE_BYTES, KeyRing, derive_keys, generate_keys, load_keys, scenario_keys, sending_nodes,
                           write_keys)
-from can_bus.protection import frame_bits_per_kind, make_protection
-from can_bus.secoc import AUTH_FAILURE, REPLAY, SecuredFrames, cmac_aes128, secure_frame, secured_message
-from can_bus.timing import fd_frame_bits, frame_bits
+from fmu_setm.can_bus.protection import frame_bits_per_kind, make_protection
+from fmu_setm.can_bus.secoc import AUTH_FAILURE, REPLAY, SecuredFrames, cmac_aes128, secure_frame, secured_message
+from fmu_setm.can_bus.timing import fd_frame_bits, frame_bits
 
 CODEC = FrameCodec()
 NODES = sending_nodes(4)
@@ -314,7 +314,7 @@ def test_a_key_holder_with_a_bad_inner_crc_is_dropped():
 
 
 def test_rig_frames_stay_e2e_checked_and_other_kinds_are_counted():
-    from can_bus.dbc import position_frame_id
+    from fmu_setm.can_bus.dbc import position_frame_id
     rx = protection().receiver()
     pid = position_frame_id(1)
     for c in range(3):
@@ -331,7 +331,7 @@ def test_rig_frames_stay_e2e_checked_and_other_kinds_are_counted():
 # ---- the modes side by side --------------------------------------------------------------
 
 def test_modes_none_and_e2e_send_classic_frames_as_make_message():
-    from can_bus.bus import make_message
+    from fmu_setm.can_bus.bus import make_message
     for mode in ("none", "e2e"):
         m = make_protection(mode, codec=CODEC).sender("ECU_2").message(FID, cmd(3), 0.25)
         ref = make_message(FID, cmd(3), 0.25)
@@ -608,7 +608,7 @@ def test_senders_and_receivers_deep_copy_with_their_freshness():
 
 
 def test_the_rig_and_gateway_send_classic_frames_under_secoc():
-    from can_bus.dbc import position_frame_id
+    from fmu_setm.can_bus.dbc import position_frame_id
     prot = protection()
     m = prot.sender("RIG").message(position_frame_id(1), CODEC.encode_position(1, 1.0, 0.0, 0), 0.0)
     assert not m.is_fd and len(m.data) == 8

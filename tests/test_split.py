@@ -20,9 +20,9 @@ import can
 import numpy as np
 import pytest
 
-from can_bus.codec import COUNTER_MODULO, FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.e2e import E2EReceiver
+from fmu_setm.can_bus.codec import COUNTER_MODULO, FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.e2e import E2EReceiver
 from fmu_setm import api
 from fmu_setm.nodes.gateway import Gateway
 

@@ -22,7 +22,7 @@ import pytest
 
 import numpy as np
 
-from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
+from fmu_setm.can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 from fmu_setm import api
 from fmu_setm.nodes.security import protection_of
 from fmu_setm.scenario import load_scenario, neighbours_of
@@ -265,8 +265,8 @@ def test_a_flooding_node_is_flagged_by_the_rig_and_the_bounds_hold(tmp_path, fmu
 def alarm_frames(run, vehicle: int):
     """The alarm frames (nodes.alarms) vehicle's node put on the bus (0: the rig's), decoded:
     [(kind, about id, cleared), ...] in order."""
-    from can_bus.codec import FrameCodec
-    from can_bus.dbc import ALARM_KIND_CODES, alarm_frame_id
+    from fmu_setm.can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.dbc import ALARM_KIND_CODES, alarm_frame_id
     codec = FrameCodec()
     out = []
     for m in run.on_bus.get(alarm_frame_id(vehicle), []):
@@ -387,7 +387,7 @@ def test_a_pulsed_counter_aware_forger_and_a_forged_all_clear_get_nothing_under_
         assert run.ecus[v]["trusts"] == []
         assert run.ecus[v]["alarm_frames"]["cleared"] >= 1
     # what reached AV2: at most the first forgery (before ECU_2's alarm arrived), no later pulse
-    from can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.codec import FrameCodec
     codec, r, fid = FrameCodec(), run.result, actuator_frame_id(2)
     forged_steps = {int(round(t / sc.step_s)) for t, i, d in r.frames if i == fid
                     and codec.decode(fid, bytes(d)).values["force_x_n"] == -9000.0}

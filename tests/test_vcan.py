@@ -21,7 +21,7 @@ from pathlib import Path
 import can
 import pytest
 
-from can_bus.dbc import DBC_PATH, actuator_frame_id
+from fmu_setm.can_bus.dbc import DBC_PATH, actuator_frame_id
 from fmu_setm.fmi.build import PLANT_FMU_NAME
 from fmu_setm.scenario import load_scenario
 from fmu_setm.testing import socketcan_available
@@ -248,7 +248,7 @@ def forge_scenario(folder: Path) -> Path:
     assert "\n[security]" not in text and "[[faults]]" not in text
     path = folder / "forge.toml"
     path.write_text(text + SECOC_FORGE)
-    from can_bus.keys import derive_keys, sending_nodes, write_keys
+    from fmu_setm.can_bus.keys import derive_keys, sending_nodes, write_keys
     write_keys(derive_keys(1, sending_nodes(4)), folder / "keys.json", overwrite=True)
     return path
 

@@ -7,7 +7,7 @@ import math
 import os
 import sys
 
-from can_bus.busload import LogReadError, busload
+from fmu_setm.can_bus.busload import LogReadError, busload
 
 from fmu_setm.errors import InputError
 from fmu_setm.cli.table import render

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from can_bus.keys import generate_keys, sending_nodes, write_keys
+from fmu_setm.can_bus.keys import generate_keys, sending_nodes, write_keys
 
 from fmu_setm.errors import InputError
 from fmu_setm.scenario import load_scenario

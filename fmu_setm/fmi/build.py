@@ -23,7 +23,7 @@ import warnings
 import zipfile
 from pathlib import Path
 
-import models
+from fmu_setm import models
 
 PLANT_FMU_NAME = "FmuSetmVehiclePlant.fmu"
 PLANT_SCRIPT_NAME = "fmu_setm_vehicle_plant.py"

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from models.plant import INPUT_NAMES, OUTPUT_NAMES
+from fmu_setm.models.plant import INPUT_NAMES, OUTPUT_NAMES
 
 from ..scenario import Scenario
 from .host import ExtractedFmu

@@ -22,8 +22,8 @@ import hashlib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from can_bus import lsbus_can
-from can_bus.interfaces.simbus import DEFAULT_BITRATE_BPS, DEFAULT_DATA_BITRATE_BPS
+from fmu_setm.can_bus import lsbus_can
+from fmu_setm.can_bus.interfaces.simbus import DEFAULT_BITRATE_BPS, DEFAULT_DATA_BITRATE_BPS
 
 from .fmi3_slave import Variable
 from . import lsbus_fmu

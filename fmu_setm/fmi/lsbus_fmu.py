@@ -25,7 +25,7 @@ import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from can_bus import lsbus_can
+from fmu_setm.can_bus import lsbus_can
 
 from .build import KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE
 from .fmi3_slave import Variable

@@ -86,7 +86,7 @@ def check_can_terminals(path) -> None:
     keep): a terminal of another bus, or of no declared type, is not connected."""
     import xml.etree.ElementTree as ET
 
-    from can_bus.lsbus_can import MIME_TYPE
+    from fmu_setm.can_bus.lsbus_can import MIME_TYPE
     with zipfile.ZipFile(path) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
     for v in root.iter("Binary"):
@@ -130,7 +130,7 @@ def _frames(buffers: list[bytes], t_s: float) -> list[tuple[float, int, bytes, o
     """The frames of one delivery event, in delivery order, from the nodes' Tx buffers:
     every node gets each frame, as a Confirm if it sent it; the sender's Confirm is
     matched with the same frame at any other node."""
-    from can_bus import lsbus_can as ls
+    from fmu_setm.can_bus import lsbus_can as ls
 
     ops = [[op for op in ls.decode(b).operations
             if isinstance(op, (ls.Confirm, ls.CanTransmit, ls.CanFdTransmit))] for b in buffers]
@@ -154,10 +154,10 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
     import can
     from fmpy.fmi3 import fmi3Float64, fmi3IntervalQualifier, fmi3ValueReference
 
-    from can_bus.log import DEFAULT_LOG_EPOCH_S
-    from models.plant import OUTPUT_NAMES
+    from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S
+    from fmu_setm.models.plant import OUTPUT_NAMES
 
-    from can_bus.codec import FrameCodec
+    from fmu_setm.can_bus.codec import FrameCodec
 
     from ..nodes.gateway import Gateway
     from ..nodes.monitor import Monitor

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from pythonfmu.default_experiment import DefaultExperiment
 
-from models.fmi_slave import GuardedSlave
+from fmu_setm.models.fmi_slave import GuardedSlave
 
 from ..scenario import parse_scenario
 from .build import KEY_RESOURCE, SCENARIO_RESOURCE, with_bundled_keys

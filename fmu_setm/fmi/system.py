@@ -15,12 +15,12 @@ run's does (rx_alarm_names).
 
 from __future__ import annotations
 
-from can_bus import fmi_frames
-from can_bus.dbc import actuator_name, state_name
-from can_bus.secoc import AUTH_FAILURE, REPLAY
-from can_bus.log import DEFAULT_LOG_EPOCH_S
+from fmu_setm.can_bus import fmi_frames
+from fmu_setm.can_bus.dbc import actuator_name, state_name
+from fmu_setm.can_bus.secoc import AUTH_FAILURE, REPLAY
+from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S
 
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 from ..nodes.sensors import SENSOR_NAMES
 from ..scenario import Scenario, neighbour_slots, plant_start_values, slot_count

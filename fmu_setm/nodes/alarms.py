@@ -25,8 +25,8 @@ from collections.abc import Callable
 
 import can
 
-from can_bus.codec import ALARM, FrameCodec
-from can_bus.dbc import ALARM_KIND_CODES, RIG_NODE, alarm_frame_id, ecu_node
+from fmu_setm.can_bus.codec import ALARM, FrameCodec
+from fmu_setm.can_bus.dbc import ALARM_KIND_CODES, RIG_NODE, alarm_frame_id, ecu_node
 
 from .ids import id_of_text, id_text
 

@@ -30,10 +30,10 @@ from dataclasses import dataclass, field
 
 import can
 
-from can_bus.codec import FrameCodec, unwrap_x
-from can_bus.e2e import TxCounter
-from can_bus.protection import Protection, make_protection
-from can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
+from fmu_setm.can_bus.codec import FrameCodec, unwrap_x
+from fmu_setm.can_bus.e2e import TxCounter
+from fmu_setm.can_bus.protection import Protection, make_protection
+from fmu_setm.can_bus.dbc import actuator_frame_id, alarm_frame_id, state_frame_id
 
 from ..control.law import Errors, VehicleLaw
 from ..control.trigger import STATE_POLICIES, Trigger, approach_fires

@@ -44,9 +44,9 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.protection import Protection, make_protection
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.protection import Protection, make_protection
 
 from ..control.safety import (Limits, SafeStopConfig, SafetyConfig, acceleration_window, safe_stop_accel,
                               safe_stop_config, safe_stop_target_mps, window_may_bind)

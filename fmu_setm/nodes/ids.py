@@ -62,9 +62,9 @@ from __future__ import annotations
 from collections import Counter, deque
 from collections.abc import Callable
 
-from can_bus.codec import ACTUATOR, STATE, FrameCodec
-from can_bus.frames import CLASSIC, FD, frame_kind
-from can_bus.dbc import (ALARM_KIND_CODES, CLOCK_FRAME_ID, RIG_NODE, actuator_frame_id, alarm_frame_id,
+from fmu_setm.can_bus.codec import ACTUATOR, STATE, FrameCodec
+from fmu_setm.can_bus.frames import CLASSIC, FD, frame_kind
+from fmu_setm.can_bus.dbc import (ALARM_KIND_CODES, CLOCK_FRAME_ID, RIG_NODE, actuator_frame_id, alarm_frame_id,
                          position_frame_id, state_frame_id, velocity_frame_id)
 
 ALARM_KINDS = ALARM_KIND_CODES
@@ -134,7 +134,7 @@ class OwnFrameCheck:
         self._protection = protection
         self._secured = frozenset()
         if self.mode == "secoc":
-            from can_bus.secoc import SecuredFrames
+            from fmu_setm.can_bus.secoc import SecuredFrames
             self._secured = frozenset(SecuredFrames(self.codec).frame_ids)
         # node -> a receiver of its own secured frames: the ones it sent move its
         # freshness, so a copy of any of them is not fresh

@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import math
 
-from can_bus.busload import Frame
-from can_bus.frames import CLASSIC, ERROR, FD, MALFORMED, REMOTE, KindCounter, frame_kind
-from can_bus.log import CandumpLogger
+from fmu_setm.can_bus.busload import Frame
+from fmu_setm.can_bus.frames import CLASSIC, ERROR, FD, MALFORMED, REMOTE, KindCounter, frame_kind
+from fmu_setm.can_bus.log import CandumpLogger
 
 
 def _dlc(msg) -> int | None:

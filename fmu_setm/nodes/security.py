@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from can_bus.bus import SIMULATED_INTERFACES
-from can_bus.codec import FrameCodec
-from can_bus.keys import scenario_keys
-from can_bus.protection import Protection, make_protection
+from fmu_setm.can_bus.bus import SIMULATED_INTERFACES
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.keys import scenario_keys
+from fmu_setm.can_bus.protection import Protection, make_protection
 
 from ..errors import InputError
 

@@ -14,11 +14,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from can_bus.bus import make_message
-from can_bus.codec import CLOCK, POSITION, FrameCodec, unwrap_x
-from can_bus.dbc import CLOCK_FRAME_ID, SENSOR_POSX_RANGE_M, position_frame_id, velocity_frame_id
-from can_bus.e2e import E2EReceiver, TxCounter
-from models.plant import OUTPUT_NAMES
+from fmu_setm.can_bus.bus import make_message
+from fmu_setm.can_bus.codec import CLOCK, POSITION, FrameCodec, unwrap_x
+from fmu_setm.can_bus.dbc import CLOCK_FRAME_ID, SENSOR_POSX_RANGE_M, position_frame_id, velocity_frame_id
+from fmu_setm.can_bus.e2e import E2EReceiver, TxCounter
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 # what an ECU measures of its own plant: (plant output, what the sensor is)
 SENSORS = (("x_m", "longitudinal position sensor"), ("y_m", "lateral position sensor"),

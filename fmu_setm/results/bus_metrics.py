@@ -43,9 +43,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from can_bus.busload import frame_cost
-from can_bus.dbc import actuator_frame_id, ecu_node, state_frame_id
-from can_bus.timing import fd_frame_bits, frame_bits
+from fmu_setm.can_bus.busload import frame_cost
+from fmu_setm.can_bus.dbc import actuator_frame_id, ecu_node, state_frame_id
+from fmu_setm.can_bus.timing import fd_frame_bits, frame_bits
 
 from ..faults import ATTACKER_NODE
 from ..scenario import neighbours_of

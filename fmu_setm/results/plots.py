@@ -28,7 +28,7 @@ from matplotlib.colors import ListedColormap, LogNorm, Normalize
 from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter, NullLocator
 
-from can_bus.dbc import actuator_frame_id
+from fmu_setm.can_bus.dbc import actuator_frame_id
 
 from .record import RunResult
 from .summary import edge_distances_m, frame_times

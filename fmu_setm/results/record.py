@@ -18,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 from ..scenario import reference_profile
 

@@ -6,15 +6,15 @@ from typing import NotRequired, TypedDict
 
 import numpy as np
 
-from can_bus.busload import Frame, busload, id_key
-from can_bus.dbc import (ACTUATOR_LENGTH_BYTES, DBC_PATH, STATE_LENGTH_BYTES, actuator_frame_id,
+from fmu_setm.can_bus.busload import Frame, busload, id_key
+from fmu_setm.can_bus.dbc import (ACTUATOR_LENGTH_BYTES, DBC_PATH, STATE_LENGTH_BYTES, actuator_frame_id,
                          state_frame_id)
-from can_bus.rta import Message as RtaMessage
-from can_bus.rta import analyse
+from fmu_setm.can_bus.rta import Message as RtaMessage
+from fmu_setm.can_bus.rta import analyse
 
-from can_bus.bus import SIMULATED_INTERFACES
-from can_bus.interfaces.simbus import IFS_BITS
-from can_bus.timing import fd_frame_bits, frame_bits
+from fmu_setm.can_bus.bus import SIMULATED_INTERFACES
+from fmu_setm.can_bus.interfaces.simbus import IFS_BITS
+from fmu_setm.can_bus.timing import fd_frame_bits, frame_bits
 
 from ..faults import ATTACKER_NODE, FaultPlan
 from ..nodes.security import alarms_note, keys_note

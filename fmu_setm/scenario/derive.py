@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from models.reference import SpeedProfile
+from fmu_setm.models.reference import SpeedProfile
 
 if TYPE_CHECKING:
     from ..control.law import VehicleLaw
@@ -102,6 +102,6 @@ def plant_start_values(sc: Scenario, i: int) -> dict:
     values = {"mass_kg": float(v.plant_mass), "disturbance_seed": int(sc.seed + i),
               "x0_m": float(x0), "y0_m": float(y0), "vx0_mps": float(vx0), "vy0_mps": float(vy0),
               "substeps": int(p.substeps)}
-    from models.plant import PARAMETER_NAMES
+    from fmu_setm.models.plant import PARAMETER_NAMES
     # every other plant parameter is a [plant] key of the same name
     return {name: values[name] if name in values else float(getattr(p, name)) for name in PARAMETER_NAMES}

@@ -12,8 +12,8 @@ import math
 import random
 from dataclasses import dataclass, field
 
-from can_bus.timing import classic_bitrate_problem
-from models.plant import PlantParams
+from fmu_setm.can_bus.timing import classic_bitrate_problem
+from fmu_setm.models.plant import PlantParams
 
 from ..control.law import SPACING_BARRIERS, Bounds, Gains
 from ..control.rbf import LEARNING_SIGNALS, RbfConfig

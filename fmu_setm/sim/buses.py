@@ -12,7 +12,7 @@ import uuid
 import can
 import can.util
 
-from can_bus.bus import SIMULATED_INTERFACES, interface_configured, open_bus, parse_bus_spec, resolve_bus_config
+from fmu_setm.can_bus.bus import SIMULATED_INTERFACES, interface_configured, open_bus, parse_bus_spec, resolve_bus_config
 
 from ..errors import InputError
 

@@ -32,7 +32,7 @@ from __future__ import annotations
 import sys
 import time
 
-from can_bus.codec import FrameCodec
+from fmu_setm.can_bus.codec import FrameCodec
 
 from ..errors import InputError
 from ..faults import FaultPlan, RxFaults, TxFaults

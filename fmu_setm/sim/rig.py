@@ -41,8 +41,8 @@ from pathlib import Path
 
 import numpy as np
 
-from can_bus.codec import FrameCodec
-from can_bus.dbc import GATEWAY_NODE, RIG_NODE, actuator_frame_id, ecu_node, state_frame_id
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import GATEWAY_NODE, RIG_NODE, actuator_frame_id, ecu_node, state_frame_id
 
 from ..faults import ATTACKER_NODE, AttackerStage, FaultPlan
 from ..fmi.build import ensure_plant_fmu

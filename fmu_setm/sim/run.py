@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
-from can_bus.codec import FrameCodec
-from can_bus.interfaces.simbus import SimChannel
-from can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
-from can_bus.dbc import GATEWAY_NODE
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.interfaces.simbus import SimChannel
+from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
+from fmu_setm.can_bus.dbc import GATEWAY_NODE
 
 from ..errors import InputError, SimulationError
 from ..fmi.build import ensure_plant_fmu

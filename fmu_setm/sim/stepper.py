@@ -26,7 +26,7 @@ from typing import Protocol
 
 import numpy as np
 
-from models.plant import INPUT_NAMES, OUTPUT_NAMES
+from fmu_setm.models.plant import INPUT_NAMES, OUTPUT_NAMES
 
 from .. import signals
 from ..fmi.host import ExtractedFmu

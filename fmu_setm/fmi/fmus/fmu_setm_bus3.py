@@ -24,8 +24,8 @@ import uuid
 
 from can import Message
 
-from can_bus import lsbus_can as ls
-from can_bus.interfaces.simbus import SimBus, SimChannel
+from fmu_setm.can_bus import lsbus_can as ls
+from fmu_setm.can_bus.interfaces.simbus import SimBus, SimChannel
 from fmu_setm.fmi.fmi3_slave import (EVENT, INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED,
                                      Fmi3Error, Fmi3Slave)
 from fmu_setm.fmi.lsbus_bus_fmu import node_terminal, variables

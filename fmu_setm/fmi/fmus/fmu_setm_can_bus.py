@@ -54,13 +54,13 @@ import can
 from pythonfmu import Fmi2Causality, Integer, Real, String
 from pythonfmu.enums import Fmi2Status
 
-from can_bus import fmi_frames
-from can_bus.bus import make_message
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, actuator_name, state_frame_id, state_name
-from can_bus.interfaces.simbus import SimBus, SimChannel
-from can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
-from can_bus.timing import classic_bitrate_problem
+from fmu_setm.can_bus import fmi_frames
+from fmu_setm.can_bus.bus import make_message
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, actuator_name, state_frame_id, state_name
+from fmu_setm.can_bus.interfaces.simbus import SimBus, SimChannel
+from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
+from fmu_setm.can_bus.timing import classic_bitrate_problem
 from fmu_setm.faults import ATTACKER_NODE, GATEWAY_NODE, AttackerStage, FaultPlan
 from fmu_setm.fmi.slave import ScenarioSlave
 from fmu_setm.fmi.system import (RX_ALARM_COUNT, bus_rx_alarm_input, frame_bytes, rx_alarm_kind, rx_alarm_names,
@@ -70,8 +70,8 @@ from fmu_setm.nodes.ids import DegradationPolicy, detector_from_scenario
 from fmu_setm.nodes.monitor import Monitor
 from fmu_setm.nodes.security import protection_of
 from fmu_setm.scenario import build_law, neighbour_slots
-from models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
-from models.plant import OUTPUT_NAMES
+from fmu_setm.models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
+from fmu_setm.models.plant import OUTPUT_NAMES
 
 _P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output
 # rejected frames logged one by one at first, then one line every LOG_EVERY

@@ -41,9 +41,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from can_bus.codec import FrameCodec
-from can_bus.dbc import actuator_frame_id, state_frame_id
-from can_bus.interfaces.lsbus import LsBusCanBus
+from fmu_setm.can_bus.codec import FrameCodec
+from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+from fmu_setm.can_bus.interfaces.lsbus import LsBusCanBus
 from fmu_setm.fmi.fmi3_slave import EVENT, Fmi3Error, Fmi3Slave, Variable
 from fmu_setm.fmi.build import with_bundled_keys
 from fmu_setm.fmi.lsbus_fmu import (BUS_NOTIFICATIONS, KEY_RESOURCE, SCENARIO_RESOURCE, TERMINAL, member_name,
