@@ -18,8 +18,13 @@ Conventions, chosen to read like can-utils' canbusload:
   pass the true start times. duration_s runs from the first frame's timestamp to the
   end of the frame that ends last (its timestamp plus its own bus time), so a single
   frame loads its own duration 100 %.
-- Nothing is clamped at 100 %: a log whose frames could not fit the bus at this bit
-  rate (a simulation that sends a burst at one instant) shows a load above 100 %.
+- That load is the offered one, and nothing is clamped at 100 %: a log whose frames
+  could not fit the bus at this bit rate (a simulation that sends a burst at one
+  instant), or a window that takes the whole of a frame straddling its edge, shows a
+  load above 100 %. The carried load (carried_pct_peak_10ms, carried_pct_peak_1s) is what
+  the wire can have carried: each frame starts at its timestamp or when the one before
+  it ended, whichever is later, and its bus time counts in each window by the part of it
+  that falls there; it never exceeds 100 %.
 - Error frames in a log are skipped and counted: a log records that a controller saw
   an error, not how many bits the error flags took.
 - Streamed: a log is read frame by frame and each window is kept only while a frame can
@@ -331,6 +336,19 @@ class _Windows:
             elif self.listed:
                 self.not_listed += 1
 
+    def add_span(self, start_us: float, end_us: float) -> None:
+        """Bus time from start_us to end_us, split over the windows it falls in (the
+        carried load; spans come in time order, so none falls in a closed window)."""
+        k = int((start_us - self.t0_us) // self.window_us)
+        while True:
+            lo = self.t0_us + k * self.window_us
+            part = min(end_us, lo + self.window_us) - max(start_us, lo)
+            if part > 0:
+                self.add(lo, part / _US_PER_S)
+            if end_us <= lo + self.window_us:
+                break
+            k += 1
+
     def finish(self) -> None:
         self._close(lambda j: True)
 
@@ -343,7 +361,8 @@ def busload(frames: Iterable | str | os.PathLike, bitrate_bps: float, fd_bitrate
 
     Returns frames, fd_frames, error_frames_skipped, total_bits, busy_s, duration_s,
     t_first_s, load_pct_mean, load_pct_peak_10ms (+ _start_s), load_pct_peak_1s
-    (+ _start_s), load_pct_per_1s and load_pct_per_1s_start_s (the 1 s windows from the
+    (+ _start_s) (offered), carried_pct_peak_10ms and carried_pct_peak_1s (carried, at
+    most 100 %), load_pct_per_1s and load_pct_per_1s_start_s (the 1 s windows from the
     first frame that hold a frame), by_id {candump id: frames, bits, load_pct_mean},
     frames_out_of_order, warnings and truncated (a log cut off), and the settings used.
     """
@@ -354,6 +373,8 @@ def busload(frames: Iterable | str | os.PathLike, bitrate_bps: float, fd_bitrate
     source, skipped = _frames_of(frames, report)
 
     windows: dict[str, _Windows] = {}
+    carried: dict[str, _Windows] = {}
+    wire_free_us = 0.0
     by_id: dict[tuple[bool, int], list] = {}
     n_frames = total_bits = fd_frames = late = 0
     busy_total_s = 0.0
@@ -372,7 +393,14 @@ def busload(frames: Iterable | str | os.PathLike, bitrate_bps: float, fd_bitrate
         if not windows:
             windows = {name: _Windows(t_us, w, MAX_LISTED_WINDOWS if name == "1s" else 0)
                        for name, w in WINDOWS_S.items()}
+            carried = {name: _Windows(t_us, w) for name, w in WINDOWS_S.items()}
+            wire_free_us = float(t_us)
         in_window = [w.add(t_us, duration_s) for w in windows.values()]
+        # the wire: this frame starts when it is stamped or when the one before ended
+        start_us = max(float(t_us), wire_free_us)
+        wire_free_us = start_us + duration_s * _US_PER_S
+        for w in carried.values():
+            w.add_span(start_us, wire_free_us)
         late += not all(in_window)
         n_frames += 1
         busy_total_s += duration_s
@@ -407,6 +435,7 @@ def busload(frames: Iterable | str | os.PathLike, bitrate_bps: float, fd_bitrate
         return result | {"duration_s": 0.0, "t_first_s": None, "load_pct_mean": 0.0,
                          "load_pct_peak_10ms": 0.0, "load_pct_peak_10ms_start_s": None,
                          "load_pct_peak_1s": 0.0, "load_pct_peak_1s_start_s": None,
+                         "carried_pct_peak_10ms": 0.0, "carried_pct_peak_1s": 0.0,
                          "load_pct_per_1s": [], "load_pct_per_1s_start_s": [], "by_id": {}}
 
     t_first_s = first_us / _US_PER_S
@@ -425,6 +454,10 @@ def busload(frames: Iterable | str | os.PathLike, bitrate_bps: float, fd_bitrate
             if w.not_listed:
                 result["warnings"].append(f"{w.not_listed} more 1 s windows with frames are not listed "
                                           f"(at most {MAX_LISTED_WINDOWS})")
+    for name, w in carried.items():
+        w.finish()
+        # the split shares add up a microsecond's rounding over 100 %: none is carried
+        result[f"carried_pct_peak_{name}"] = min(100.0 * w.peak_busy_s / WINDOWS_S[name], 100.0)
     result["by_id"] = {id_key(fid, ext): {"frames": n, "bits": b, "load_pct_mean": 100.0 * s / duration_s}
                        for (ext, fid), (n, b, s) in sorted(by_id.items())}
     return result

@@ -299,6 +299,27 @@ def test_the_run_table_shows_the_counts_within_100_columns(run4):
     assert "RMS" in text
 
 
+def test_inter_event_times_read_in_ms_with_their_digits_and_never_reads_as_never(run4):
+    """Issue 24, item 5: 0.798 ms printed as 0.001 s and 0.208 ms as 0.000 s read as Zeno;
+    "error < 0.5 m from never s on"."""
+    import copy
+    _, s = run4
+    s = copy.deepcopy(s)
+    s["vehicles"][0]["min_inter_event_s"] = 0.000798
+    s["vehicles"][1]["min_inter_event_s"] = 0.000208
+    s["vehicles"][2]["mean_inter_event_s"] = 0.3125
+    s["formation"]["settling_time_s"] = None
+    text = run_cli.report(s)
+    _fits(text)
+    assert "min IET ms" in text and "mean IET ms" in text
+    rows = {}
+    for line in text.splitlines():          # the first table: communication per vehicle
+        if line.strip().startswith("AV"):
+            rows.setdefault(line.split()[0], line.split())
+    assert "0.798" in rows["AV1"] and "0.208" in rows["AV2"] and "312" in rows["AV3"]
+    assert "from never" not in text and "error never stays < " in text
+
+
 def test_the_compare_table_fits_with_the_widest_numbers(run4):
     _, s = run4
     rows = {m: headline(s) for m in api.COMPARE_MODES}

@@ -163,3 +163,42 @@ def test_cli_text_report(log, capsys):
     assert "5 frames" in out and "total bits 432" in out
     assert "peak 10 ms 5.06 %" in out
     assert "1FFFFFFF" in out
+
+
+# ---- offered and carried (issue 24, item 5) -------------------------------------------------------
+
+def test_carried_load_never_exceeds_100_percent_where_the_offered_one_does():
+    """A burst of 40 8-byte frames stamped at one instant (10.3 ms of bus time at 500
+    kbit/s) and a frame straddling a 10 ms edge: the offered load (whole frames per
+    window, canbusload's way) is above 100 %, the carried one (the wire after the frame
+    before, split at the edges) is exactly 100 % where the wire is busy, never above."""
+    from fmu_setm.can_bus.timing import frame_bits
+    bit_s = 1 / 500_000
+    d = frame_bits(0x100, 8) * bit_s
+    burst = [Frame(1.0, 0x100, bytes(8)) for _ in range(40)]
+    res = busload(burst, 500_000)
+    assert res["load_pct_peak_10ms"] == pytest.approx(100 * 40 * d / 0.010)
+    assert res["load_pct_peak_10ms"] > 100 and res["carried_pct_peak_10ms"] == pytest.approx(100.0)
+    assert res["carried_pct_peak_10ms"] <= 100.0
+    # back to back frames whose 10 ms windows each take a frame cut by their edge
+    frames = [Frame(1.0 + k * d, 0x100, bytes(8)) for k in range(200)]
+    res = busload(frames, 500_000)
+    assert res["load_pct_peak_10ms"] > 100.0 >= res["carried_pct_peak_10ms"] > 99.9
+    # a quiet bus: both the same
+    calm = busload([Frame(1.0 + 0.1 * k, 0x100, bytes(8)) for k in range(20)], 500_000)
+    assert calm["carried_pct_peak_10ms"] == pytest.approx(calm["load_pct_peak_10ms"])
+    assert calm["carried_pct_peak_1s"] == pytest.approx(calm["load_pct_peak_1s"])
+
+
+def test_the_text_report_gives_window_times_from_the_first_frame_and_says_which_load(tmp_path, capsys):
+    import re
+    # the fixture's frames, stamped as a run's bus.log is: 1e9 s plus simulation time
+    log = tmp_path / "epoch.log"
+    log.write_text(re.sub(r"\((\d+\.\d+)\)", lambda m: f"({1e9 + float(m.group(1)):.6f})", LOG))
+    assert cli_main(["busload", str(log), "--bitrate", "500000"]) == 0
+    out = capsys.readouterr().out
+    assert "offered load" in out and "carried load" in out and "at most 100 %" in out
+    assert "times below from the first frame" in out
+    # no window start with the log's epoch still on (the fixture's frames are at 1e9 + t)
+    rows = [line.split() for line in out.splitlines() if line.strip() and line.split()[0].replace(".", "").isdigit()]
+    assert rows and all(float(r[0]) < 1000 for r in rows), rows

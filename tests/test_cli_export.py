@@ -61,7 +61,9 @@ def test_cosim_runs_the_export_and_logs_the_bus(short_export):
     assert frames > 20      # the default rule: 42 frames in 0.5 s
     proc = cli("cosim", d / "out" / "short.ssp", "--stop-time", "0.1", "--order", "jacobi", cwd=d)
     assert proc.returncode == 0, proc.stderr
-    assert (d / "bus.log").is_file()   # the bus FMU's default log_path, in the working directory
+    # without --log: beside the system, nothing in the working directory (issue 24, item 8)
+    assert (d / "out" / "bus.log").is_file() and (d / "out" / "bus.security.json").is_file()
+    assert not (d / "bus.log").exists() and not (d / "bus.security.json").exists()
 
 
 @pytest.mark.parametrize("args, text", [
@@ -103,3 +105,29 @@ def test_cosim_of_an_ssp_with_a_damaged_fmu_exits_2_naming_it(exported, tmp_path
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and f"{bad}: {victim}" in lines[0], lines
     assert ("not a readable FMU" if damage == "corrupt" else "missing") in lines[0]
+
+
+def test_the_exported_system_writes_no_file_where_nobody_asked(short_export, tmp_path):
+    """Issue 24, item 8: the library's master on the system, from a working directory of
+    its own: no bus.log, no bus.security.json there (the bus FMU's log_path is empty and
+    the SSD sets none); FMU_SETM_BUS_LOG, for masters that cannot set Strings, names one."""
+    import os
+    d, _ = short_export
+    ssp = d / "out" / "short.ssp"
+    code = ("import sys; from fmu_setm.fmi.master import simulate_system; "
+            "r = simulate_system(sys.argv[1], stop_time_s=0.05); print(int(r['CAN.frames_delivered'][-1]))")
+    here = tmp_path / "cwd"
+    here.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "FMU_SETM_BUS_LOG"}
+    proc = subprocess.run([sys.executable, "-c", code, str(ssp)], cwd=here, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert int(proc.stdout.split()[-1]) > 0 and list(here.iterdir()) == []
+    log = tmp_path / "named" / "bus.log"
+    log.parent.mkdir()
+    proc = subprocess.run([sys.executable, "-c", code, str(ssp)], cwd=here, capture_output=True, text=True,
+                          timeout=300, env=dict(env, FMU_SETM_BUS_LOG=str(log)))
+    assert proc.returncode == 0, proc.stderr
+    assert list(here.iterdir()) == []
+    assert sum(1 for _ in can.LogReader(str(log))) == int(proc.stdout.split()[-1])
+    assert log.with_suffix(".security.json").is_file()

@@ -92,17 +92,30 @@ def runs(exported, tmp_path_factory):
     from fmu_setm.fmi.ssp import fmpy_parameter_set
     cwd = os.getcwd()
     plants = [f"AV{i}" for i in range(1, 5)]
+    env = os.environ.get("FMU_SETM_BUS_LOG")
     try:
-        # both leave the bus FMU's default log_path, bus.log in the working directory
-        os.chdir(root.joinpath("fmpy").mkdir() or root / "fmpy")
+        # none of them sets log_path: the bus FMU's log is the one the environment names
+        # (it writes none otherwise); each in a working directory that must stay empty
+        for name in ("fmpy", "osp", "sspcosim"):
+            (root / name).mkdir()
+            (root / f"{name}-cwd").mkdir()
+        os.environ["FMU_SETM_BUS_LOG"] = str(root / "fmpy" / "bus.log")
+        os.chdir(root / "fmpy-cwd")
         fmpy_res = simulate_ssp(str(exported.ssp), stop_time=STOP_S, step_size=0.001,
                                 parameter_set=fmpy_parameter_set(exported.ssp))
-        os.chdir(root.joinpath("osp").mkdir() or root / "osp")
+        os.environ["FMU_SETM_BUS_LOG"] = str(root / "osp" / "bus.log")
+        os.chdir(root / "osp-cwd")
         osp = run_libcosim(exported.osp, plants)
-        os.chdir(root.joinpath("sspcosim").mkdir() or root / "sspcosim")
+        os.environ["FMU_SETM_BUS_LOG"] = str(root / "sspcosim" / "bus.log")
+        os.chdir(root / "sspcosim-cwd")
         ssp_lc = run_libcosim(exported.ssp, plants)
     finally:
         os.chdir(cwd)
+        if env is None:
+            os.environ.pop("FMU_SETM_BUS_LOG", None)
+        else:
+            os.environ["FMU_SETM_BUS_LOG"] = env
+    assert not any(any((root / f"{name}-cwd").iterdir()) for name in ("fmpy", "osp", "sspcosim"))
     return {"sc": sc, "inproc": inproc, "gs": gs, "jacobi": jac, "fmpy": fmpy_res, "osp": osp, "ssp_lc": ssp_lc,
             "logs": {k: root / p for k, p in (("inproc", "inproc/bus.log"), ("gs", "gs.log"), ("jacobi", "jacobi.log"),
                                               ("fmpy", "fmpy/bus.log"), ("osp", "osp/bus.log"),

@@ -198,7 +198,7 @@ def test_the_gateway_counts_what_a_drop_window_leaves_visible(dropped):
     gw = Gateway(4, lambda i, fx, fy: applied.append((i, fx)), codec=codec, drop=[(fid, lo, hi)],
                  command_timeout_s=None)
     frames = [(k * dt, codec.encode_actuator(2, 100.0 + k, 0.0, k % COUNTER_MODULO))
-              for k in range(900, 1000 + dropped + 50)]
+              for k in range(896, 1000 + dropped + 50)]   # from counter 0: a stream the gateway heard start
     for t, data in frames:
         gw.on_frame(can.Message(arbitration_id=fid, data=data, is_extended_id=False), t)
     stats = gw.stats()

@@ -275,7 +275,7 @@ def test_the_default_local_cluster_gives_the_same_rows(external_sweep, tmp_path)
     proc = run_cli("sweep", "paper", "--set", "bus.interface=simbus,nosuchbus", "--duration", 0.3,
                    "--workers", 1, "--out", tmp_path / "fails")
     assert proc.returncode == 1, proc.stderr
-    assert "1 ok, 1 failed" in proc.stdout and "failed: bus.interface=nosuchbus, seed=1: bus:" in proc.stdout
+    assert "1 ok, 1 failed" in proc.stdout and "failed: bus.interface=nosuchbus, seed=1: bus.interface:" in proc.stdout
 
 
 def _sigint_in_new_group():
@@ -405,6 +405,20 @@ def test_report_table_and_line_plots(external_sweep):
     assert max(len(line) for line in proc.stdout.split("\nwrote ")[0].splitlines()) <= 100
 
 
+def test_the_figures_show_the_updates_the_table_shows():
+    """The table's "updates w/m/b" is the busiest vehicle's; so is updates.png (it drew
+    the sum over the vehicles)."""
+    from fmu_setm.sweep.report import FIGURES, NUMBERS, table_rows
+    assert dict((name, col) for col, name in FIGURES)["updates.png"] == "updates_max"
+    assert dict((c, t) for c, t, _ in NUMBERS)["updates_max"] == "control updates, busiest vehicle"
+    point = {"values": {"seed": 1}, "seeds": [1], "failed": 0,
+             "updates_max": {"worst": 7.0, "median": 5.0, "best": 3.0}, "updates": {"worst": 99.0},
+             "settling_time_s": {"worst": 1.0, "median": 1.0}, "violations": {"worst": 0},
+             "final_error_m": {"worst": 0.01}, "latency_p99_s": {"worst": None}}
+    _, rows = table_rows(["seed"], [point])
+    assert "7/5/3" in rows[0]
+
+
 def test_report_heat_maps_mark_violating_points(tmp_path):
     import matplotlib.image as mpimg
     from fmu_setm.sweep import report as rep
@@ -487,6 +501,7 @@ def test_bench_sweep_measures_both_cluster_sizes():
     assert r["efficiency"] == pytest.approx(many["runs_per_min"] / (2 * one["runs_per_min"]))
     text = format_bench(r)
     assert "efficiency at 2 workers" in text and max(map(len, text.splitlines())) <= 100
+    assert "noise" in text        # an efficiency above 1.00 is a timing's spread, and it says so
 
 
 def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_trace(tmp_path):
@@ -509,10 +524,21 @@ def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_
             import psutil   # a dependency of dask.distributed
             deadline = time.monotonic() + 120
             while p.poll() is None and time.monotonic() < deadline:
-                kids = [c for c in psutil.Process(p.pid).children(recursive=True)
-                        if "resource_tracker" not in " ".join(c.cmdline()) and "forkserver" not in " ".join(c.cmdline())]
-                if len(kids) >= 2:
-                    break
+                def workers():
+                    out = []
+                    for c in psutil.Process(p.pid).children(recursive=True):
+                        try:
+                            line = " ".join(c.cmdline())
+                        except psutil.Error:       # it ended meanwhile (a short-lived helper)
+                            continue
+                        if "resource_tracker" not in line and "forkserver" not in line:
+                            out.append(c)
+                    return out
+                try:
+                    if len(workers()) >= 2:
+                        break
+                except psutil.Error:
+                    pass
                 time.sleep(0.005)
             assert p.poll() is None, "the sweep ended before its cluster started"
             os.killpg(p.pid, signal.SIGINT)

@@ -293,8 +293,8 @@ def test_split_run_under_secoc_matches_the_in_process_run_and_refuses_every_forg
     sent). The attack: every ActuatorCmd on the wire is a 16-byte FD frame; the
     forgeries the rig logged are exactly those an independent SecOC receiver refuses and
     as many as the attacker sent; the gateway refused every one it read; only ECU_2's
-    own commands reached AV2; ECU_2's process raised the spoofing alarm, the gateway the
-    auth_failure alarm; no safe state."""
+    own commands reached AV2; ECU_2's process and the gateway raised auth_failure alarms
+    (no MAC: no spoofing, nobody distrusted); no safe state."""
     import collections
 
     from fmu_setm.nodes.security import protection_of
@@ -345,7 +345,8 @@ def test_split_run_under_secoc_matches_the_in_process_run_and_refuses_every_forg
     wire = [m for m in logged if m.arbitration_id == fid]
     assert wire
     check = protection_of(sc).receiver()
-    forged = collections.Counter(bytes(m.data) for m in wire if check.receive(m, 0.0) is None)
+    # (read without a time: by the freshness counter alone, in the order sent)
+    forged = collections.Counter(bytes(m.data) for m in wire if check.receive(m) is None)
     sec = security_summary(r)
     sent = sec["faults"]["attacker_sent"]["faults[0]"]
     assert sent >= (sc.duration_s - from_s) / sc.step_s
@@ -356,7 +357,10 @@ def test_split_run_under_secoc_matches_the_in_process_run_and_refuses_every_forg
     n_before_end = sum(1 for t, d in read if d in forged and t < t_end - sc.step_s / 2)
     assert n_before_end <= r.gateway_stats["auth_failures"] <= sum(1 for _, d in read if d in forged)
     assert sec["commands_applied"]["AV2"] <= sum(1 for _, d in read if d not in forged) <= rep[2]["events"]
-    spoofs = [a for a in rep[2]["alarms"] if a["kind"] == "spoofing"]
+    # ECU_2's own-id check: frames on its id without its MAC prove nothing against AV2 (an
+    # auth failure, not a spoofing: nobody distrusts it)
+    assert not [a for a in rep[2]["alarms"] if a["kind"] == "spoofing"], ecu_log[2]
+    spoofs = [a for a in rep[2]["alarms"] if a["kind"] == "auth_failure"]
     assert [(a["id"], a["node"]) for a in spoofs] == [("0x082", "ECU_2")], ecu_log[2]
     # stamped with ECU_2's own clock, late or early by its lag behind the rig's
     assert abs(spoofs[0]["t_s"] - from_s) < 0.5

@@ -74,16 +74,22 @@ def report(name: str, res: dict) -> str:
     lines = [f"{name}: {res['frames']} frames{fd}{skipped} at {rates}, {res['stuffing']} stuffing"]
     if not res["frames"]:
         return "\n".join(lines)
+    t0 = res["t_first_s"]
     lines += [f"total bits {res['total_bits']} (interframe space included), busy {res['busy_s']:.6f} s "
-              f"of {res['duration_s']:.6f} s",
-              f"load: mean {res['load_pct_mean']:.2f} %, peak 10 ms {res['load_pct_peak_10ms']:.2f} % "
-              f"(window from {res['load_pct_peak_10ms_start_s']:.3f} s), peak 1 s {res['load_pct_peak_1s']:.2f} % "
-              f"(window from {res['load_pct_peak_1s_start_s']:.3f} s)", ""]
-    rows = [[f"{start_s:.3f}", load] for start_s, load in zip(res["load_pct_per_1s_start_s"], res["load_pct_per_1s"])]
-    lines += ["load per 1 s window (those with frames)", render(["from s", "load %"], rows), ""]
+              f"of {res['duration_s']:.6f} s; times below from the first frame (stamped {t0:.6f})",
+              f"offered load (each frame in the window its timestamp falls in, as canbusload counts): "
+              f"mean {res['load_pct_mean']:.2f} %, peak 10 ms {res['load_pct_peak_10ms']:.2f} % "
+              f"(window from {res['load_pct_peak_10ms_start_s'] - t0:.3f} s), peak 1 s "
+              f"{res['load_pct_peak_1s']:.2f} % (window from {res['load_pct_peak_1s_start_s'] - t0:.3f} s)",
+              f"carried load (each frame on the wire after the one before, split at window edges; at most "
+              f"100 %): peak 10 ms {res['carried_pct_peak_10ms']:.2f} %, peak 1 s {res['carried_pct_peak_1s']:.2f} %",
+              ""]
+    rows = [[f"{start_s - t0:.3f}", load] for start_s, load in zip(res["load_pct_per_1s_start_s"],
+                                                                   res["load_pct_per_1s"])]
+    lines += ["offered load per 1 s window (those with frames)", render(["from s", "load %"], rows), ""]
     rows = [[key, v["frames"], v["bits"], v["load_pct_mean"]] for key, v in res["by_id"].items()]
     lines += ["per id", render(["id", "frames", "bits", "load %"], rows)]
     if res["load_pct_peak_10ms"] > 100:
-        lines += ["", "note: a window above 100 % holds more frames than the bus can carry at this bit rate "
-                      "(timestamps closer than the frames' own bus time)"]
+        lines += ["", "note: an offered window above 100 % holds more frames than the bus can carry at this bit "
+                      "rate (timestamps closer than the frames' own bus time, or a frame cut by the window's edge)"]
     return "\n".join(lines)

@@ -26,7 +26,9 @@ def add_parser(sub):
     p.add_argument("--order", choices=ORDERS, default=None,
                    help="gauss-seidel (default): the in-process master's step; jacobi: as fmpy's SSP master "
                         "and libcosim (.ssp only)")
-    p.add_argument("--log", type=Path, metavar="FILE", help="the bus FMU's candump log (default: bus.log here)")
+    p.add_argument("--log", type=Path, metavar="FILE",
+                   help="the bus FMU's candump log (default: bus.log beside the system: DIR/bus.log for "
+                        "DIR/x.ssp, DIR/fmi3/bus.log for DIR/fmi3)")
     p.set_defaults(func=main)
 
 
@@ -62,9 +64,10 @@ def main(args) -> int:
         raise InputError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
         raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
-    if args.log is not None:
-        check_log(args.log)
-    params = {"CAN.log_path": str(args.log)} if args.log else None
+    # the log beside the system, never in the working directory by default
+    log = args.log if args.log is not None else args.ssp.with_name("bus.log")
+    check_log(log)
+    params = {"CAN.log_path": str(log)}
     system = _read(args.ssp)
     stop_s = system.stop_s if args.stop_time is None else args.stop_time
     steps = (stop_s - system.start_s) / system.step_s if system.step_s > 0 else math.inf
@@ -99,7 +102,7 @@ def _fmi3_main(args) -> int:
                                     "fmi.master3); leave --order out, or give the .ssp")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
         raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
-    log = args.log or Path("bus.log")
+    log = args.log or args.ssp / "bus.log"
     check_log(log)
     res = simulate_fmi3_system(args.ssp, args.stop_time, log_path=log,
                                progress=signals.checked(ProgressBar("cosim fmi3")))

@@ -89,7 +89,7 @@ def report(s: dict) -> str:
     base_s = s["baseline_period_s"]
     second = abs(base_s * PERIODIC_RATE_HZ - 1.0) > 1e-9   # a baseline other than 1 kHz
     comm_headers = ["vehicle", "updates", "frames", "reduction vs 1 kHz %"] \
-        + ([f"vs {_period(base_s)} periodic %"] if second else []) + ["min IET s", "mean IET s"]
+        + ([f"vs {_period(base_s)} periodic %"] if second else []) + ["min IET ms", "mean IET ms"]
     motion_headers = ["vehicle", "settling s", "min spacing m", "vx margin lo/hi m/s",
                       "vy margin lo/hi m/s", "peak accel m/s2"]
     comm, motion = [], []
@@ -104,7 +104,7 @@ def report(s: dict) -> str:
     for v in s["vehicles"]:
         comm.append([v["name"], v["control_updates"], v["frames_sent"], v["reduction_pct"]]
                     + ([v["reduction_vs_baseline_pct"]] if second else [])
-                    + [v["min_inter_event_s"], v["mean_inter_event_s"]])
+                    + [_iet_ms(v["min_inter_event_s"]), _iet_ms(v["mean_inter_event_s"])])
         motion.append([v["name"], v["settling_time_s"], v["min_spacing_m"],
                        f"{fmt(v['vx_margin_low_mps'], 2)}/{fmt(v['vx_margin_high_mps'], 2)}",
                        f"{fmt(v['vy_margin_low_mps'], 2)}/{fmt(v['vy_margin_high_mps'], 2)}",
@@ -128,16 +128,21 @@ def report(s: dict) -> str:
                "(settled) and from 3 s on; back-to-back: commands one step apart; echo: the share of its "
                "updates within 1 ms after a neighbour's state frame arrived, chance: the share of all "
                "steps in such a window")
+    settled = f["settling_time_s"]
+    if settled is None or settled == float("inf"):
+        formed = f"formation: error never stays < {f['threshold_m']} m"
+    else:
+        formed = (f"formation: error < {f['threshold_m']} m from {fmt(settled)} s on "
+                  f"(max after that {fmt(f['max_error_after_settling_m'])} m, RMS "
+                  f"{fmt(f.get('rms_error_after_settling_m'))} m)")
     notes = [
-        f"formation: error < {f['threshold_m']} m from {fmt(f['settling_time_s'])} s on "
-        f"(max after that {fmt(f['max_error_after_settling_m'])} m, RMS "
-        f"{fmt(f.get('rms_error_after_settling_m'))} m), final {fmt(f['final_error_m'], 4)} m",
+        f"{formed}, final {fmt(f['final_error_m'], 4)} m",
         f"constraints: {c['violations']} violations; spacing {fmt(c['min_spacing_m'])}..{fmt(c['max_spacing_m'])} m "
         f"in {c['spacing_bounds_m']}; speeds vx in {c['speed_bounds_mps']['vx']}, vy in {c['speed_bounds_mps']['vy']}",
         f"bus: {b['frames']} frames on {b['interface']}:{b['channel']} ({b['time_base']} time), "
         f"gateway drops crc/counter {b['gateway']['drops_crc']}/{b['gateway']['drops_counter']}",
-        f"bus load at {b['bitrate_bps'] / 1000:g} kbit/s: mean {b['load_pct_mean']:.2f} %, peak "
-        f"{b['load_pct_peak_10ms']:.1f} % (10 ms) / {b['load_pct_peak_1s']:.1f} % (1 s); "
+        f"bus load at {b['bitrate_bps'] / 1000:g} kbit/s{_rate_note(b)}: mean {b['load_pct_mean']:.2f} %, peak "
+        f"carried {_carried(b, '10ms')} % (10 ms) / {_carried(b, '1s')} % (1 s){_offered(b)}; "
         + (f"latency min/mean/p99/max {_ms(b['latency_s'])} ms; queue drops {b['drops']}"
            if b["latency_s"] else "latency not modelled on this bus")]
     lines = [wrap(f"scenario {s['scenario']}: {s['duration_s']:g} s at {s['step_s'] * 1000:g} ms, "
@@ -157,6 +162,35 @@ def report(s: dict) -> str:
     if sec is not None and sec.get("keys_note"):
         lines += [wrap(f"note: {sec['keys_note']}")]
     return "\n".join(lines)
+
+
+def _carried(b: dict, window: str) -> str:
+    value = b.get(f"carried_pct_peak_{window}", b[f"load_pct_peak_{window}"])
+    return f"{value:.1f}"
+
+
+def _offered(b: dict) -> str:
+    """The offered peaks, where they exceed what the wire carried (frames stamped closer
+    together than their own bus time, or a window's edge cutting a frame)."""
+    peaks = [(w, b[f"load_pct_peak_{w}"]) for w in ("10ms", "1s")]
+    high = [f"{v:.1f} % ({'10 ms' if w == '10ms' else '1 s'})" for w, v in peaks if v > 100.0]
+    return f", offered {' / '.join(high)}" if high else ""
+
+
+def _rate_note(b: dict) -> str:
+    """What the bit rate means: simbus runs at it; on any other bus (python-can's virtual
+    has none, vcan none, a real one's is the hardware's) it is the rate the load is
+    computed at."""
+    return "" if b.get("interface") == "simbus" else " (what these frames would take at it: this bus has no bit rate)"
+
+
+def _iet_ms(seconds) -> str | None:
+    """An inter-event time in ms, with the digits it needs: 0.798 (not 0.001 s), 0.208
+    (not 0.000, which reads as Zeno), 312, 2000."""
+    if seconds is None or seconds != seconds or seconds == float("inf"):
+        return None if seconds is None or seconds != seconds else "never"
+    ms = 1000.0 * seconds
+    return f"{ms:.0f}" if ms >= 100 else f"{ms:.1f}" if ms >= 10 else f"{ms:.3f}"
 
 
 def _kbit(bits) -> str | None:

@@ -132,7 +132,11 @@ def ecu_component(i: int, n_vehicles: int) -> str:
     return f"ECU_{_number(i, n_vehicles)}"
 
 
-def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure:
+def system_structure(sc: Scenario, log_path: str = "") -> SystemStructure:
+    """The exported system. log_path: the bus FMU's candump log as an SSD/OSP parameter;
+    "" (the default) leaves it out: a master that applies the system's parameters then
+    writes no log into its working directory (the bus FMU's default; `fmu-setm cosim`
+    and the README's snippets name one)."""
     n = len(sc.vehicles)
     ecus, plants = [], []
     connections = []
@@ -145,7 +149,7 @@ def system_structure(sc: Scenario, log_path: str = "bus.log") -> SystemStructure
     bus = Component(BUS_COMPONENT, BUS_FMU, parameters=[
         ("bitrate_bps", "Integer", int(sc.bus.bitrate_bps)),
         ("tx_queue_depth", "Integer", int(sc.bus.tx_queue_depth)),
-        ("log_path", "String", log_path),
+        *([("log_path", "String", log_path)] if log_path else []),
         ("log_epoch_s", "Real", DEFAULT_LOG_EPOCH_S)])
     for i in range(1, n + 1):
         ecu, plant = ecu_component(i, n), plant_component(i, n)

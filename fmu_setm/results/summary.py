@@ -118,8 +118,14 @@ class BusStatistics(TypedDict):
     """What bus_statistics computes from the frames."""
     bitrate_bps: int
     load_pct_mean: float
+    # offered: every frame's bus time in the window its timestamp falls in, as can-utils'
+    # canbusload counts it (above 100 % when frames come faster than the wire carries)
     load_pct_peak_10ms: float
     load_pct_peak_1s: float
+    # carried: each frame on the wire from its timestamp or the end of the one before,
+    # split over the windows it spans; at most 100 % (can_bus.busload)
+    carried_pct_peak_10ms: float
+    carried_pct_peak_1s: float
     total_bits: int
     latency_s: Spread | None      # None on a bus without timing
     latency_by_id: dict[str, Spread]
@@ -431,6 +437,8 @@ def bus_statistics(r: RunResult) -> BusStatistics:
         "load_pct_mean": 100.0 * load["busy_s"] / sc.duration_s,
         "load_pct_peak_10ms": load["load_pct_peak_10ms"],
         "load_pct_peak_1s": load["load_pct_peak_1s"],
+        "carried_pct_peak_10ms": load["carried_pct_peak_10ms"],
+        "carried_pct_peak_1s": load["carried_pct_peak_1s"],
         "total_bits": load["total_bits"],
     }
     if not sim:

@@ -128,6 +128,8 @@ def format_bench(r: dict) -> str:
                      f"({many['runs']} runs on {many['workers_used']} workers)")
         lines.append(f"  efficiency at {many['workers']} workers: {r['efficiency']:.2f} "
                      "(1.00: linear scaling; the aim is >= 0.85)")
+        lines.append(f"    (one timing each, {one['runs']} and {many['runs']} runs: wall times on a shared machine")
+        lines.append("    vary by 10 % or more, so above 1.00 is that noise, not superlinear scaling)")
     else:
         lines.append("  one core: no scaling to measure")
     lines.append(f"  per-task overhead (1 worker against in-process): {r['per_task_overhead_s'] * 1000:.0f} ms "

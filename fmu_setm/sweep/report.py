@@ -7,7 +7,8 @@ that never settled counts as an infinite settling time (worst: "never"; the medi
 infinite when half the seeds never settled). Only the rows of status "ok" enter the
 numbers; `failed` counts the others.
 
-Figures (report_figures): updates (all vehicles), settling time, violations, the median
+Figures (report_figures): updates (the busiest vehicle's, as the table), settling time,
+violations, the median
 over seeds in each cell or on each line, the worst-to-best band around a line; a point
 with a violation in any seed is marked (a red x on a line, a red frame around a cell;
 a grey cell has no number: never settled). With more than two keys, one heat map
@@ -45,7 +46,8 @@ NUMBERS = (
     ("echo_share", "events within 1 ms of a neighbour's state, mean", ""),
     ("wall_s", "wall time per run", "s"),
 )
-FIGURES = (("updates", "updates.png"), ("settling_time_s", "settling_time.png"), ("violations", "violations.png"))
+# updates of the busiest vehicle, as the terminal table shows them (updates w/m/b)
+FIGURES = (("updates_max", "updates.png"), ("settling_time_s", "settling_time.png"), ("violations", "violations.png"))
 REPORT_JSON = "report.json"
 REPORT_CSV = "report.csv"
 MAX_PANELS = 12

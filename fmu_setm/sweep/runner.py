@@ -192,6 +192,17 @@ def _start_forkserver_deaf() -> None:
     if "forkserver" not in multiprocessing.get_all_start_methods() \
             or threading.current_thread() is not threading.main_thread():
         return
+    import multiprocessing.process
+    import tempfile
+    config = getattr(multiprocessing.process.current_process(), "_config", None)
+    if config is not None and "tempdir" not in config:
+        # the server listens on a socket in multiprocessing's temporary folder, and a
+        # socket's path is at most 107 bytes: under a long TMPDIR (a test's own) it could
+        # not bind; /tmp then. _stop_forkserver removes the folder either way
+        base = tempfile.gettempdir()
+        if len(base) > 60 and os.path.isdir("/tmp"):
+            base = "/tmp"
+        config["tempdir"] = tempfile.mkdtemp(prefix="pymp-", dir=base)
     handler = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         forkserver.ensure_running()
@@ -300,6 +311,7 @@ def sweep(grid: Grid, out_dir, *, workers: int | None = None, scheduler: str | N
             with signals.deferred():
                 client, cluster = open_client(workers, scheduler, quiet=quiet, **kwargs)
         except BaseException:
+            _stop_forkserver()
             if scratch is not None:
                 shutil.rmtree(scratch, ignore_errors=True)
             if created and not any(out.iterdir()):

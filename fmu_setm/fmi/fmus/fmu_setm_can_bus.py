@@ -27,7 +27,9 @@ the force of each actuator (the last accepted command, or the safe state's), AVi
 distrust: bit j-1 for vehicle j), ECU_i_rx{k}_unheard (the campaign's losses at ECU i's
 receiver, drawn here where every frame its node receives passes, as in-process), the
 alarm count, the gateway's authentication failures and the bus statistics. Every
-delivered frame is written to log_path in candump -l format, stamped with its delivery
+delivered frame is written to log_path (empty, the default: the file FMU_SETM_BUS_LOG
+names, else none: an importer's working directory gets nothing it did not ask for) in
+candump -l format, stamped with its delivery
 time plus log_epoch_s (the in-process run's default, can_bus.log.DEFAULT_LOG_EPOCH_S:
 the two logs are equal). At terminate the alarms, safe-state changes, receiver and
 fault statistics go to report_path as JSON (default: beside the log,
@@ -48,6 +50,9 @@ declares canGetAndSetFMUstate="false" and refuses both calls.
 import json
 import os
 import uuid
+
+# the log of an importer that cannot set a String parameter (fmpy's SSP master)
+LOG_ENV = "FMU_SETM_BUS_LOG"
 from pathlib import Path
 
 import can
@@ -97,9 +102,9 @@ class FmuSetmCanBus(ScenarioSlave):
         self.add(Integer, "bitrate_bps", int(sc.bus.bitrate_bps), _P, "bitrate [bit/s]")
         self.add(Integer, "tx_queue_depth", int(sc.bus.tx_queue_depth), _P,
                  "transmit queue depth of each node [frames]; a full queue drops")
-        self.add(String, "log_path", "bus.log", _P,
-                 "candump -l log of every delivered frame (relative to the working directory); "
-                 "empty: no log")
+        self.add(String, "log_path", "", _P,
+                 "candump -l log of every delivered frame (a relative path: from the working directory); "
+                 f"empty: the file the environment variable {LOG_ENV} names, else no log")
         self.add(Real, "log_epoch_s", DEFAULT_LOG_EPOCH_S, _P,
                  "added to every timestamp in the log [s]: simulation time t is logged as "
                  "log_epoch_s + t (>= 0; 0: simulation time as it is, which can-utils' "
@@ -195,10 +200,16 @@ class FmuSetmCanBus(ScenarioSlave):
             return problems
         if self._monitor_log is not None or self._channel is not None:   # a second initialisation
             self._finish()
+        if not self.log_path and os.environ.get(LOG_ENV):
+            # a master that cannot set Strings (fmpy's SSP master): the environment says
+            self.log_path = os.environ[LOG_ENV]
+            self.log(f"log_path from {LOG_ENV}: {os.path.abspath(self.log_path)}", Fmi2Status.ok)
+        if not self.log_path:
+            # nothing written where nobody asked for it (the importer's working directory)
+            self.log(f"no candump log: set the parameter log_path to a file, or the environment variable "
+                     f"{LOG_ENV} for a master that cannot set Strings", Fmi2Status.ok)
         if self.log_path:
             if not os.path.isabs(self.log_path):
-                # a master that cannot set Strings (fmpy's SSP master) leaves the default:
-                # say where the log goes
                 self.log(f"log_path {self.log_path!r} is relative: the candump log goes to "
                          f"{os.path.abspath(self.log_path)}", Fmi2Status.ok)
             try:
