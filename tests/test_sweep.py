@@ -283,6 +283,43 @@ def _sigint_in_new_group():
     signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def _ctrl_c_when(argv, env, ready, poll_s: float = 0.05) -> tuple[int, str]:
+    """Start argv in a process group of its own, and Ctrl-C the whole group (as a terminal
+    does: the worker processes too) once ready(process) is true; (exit status, stderr)."""
+    p = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=_sigint_in_new_group)
+    try:
+        deadline = time.monotonic() + 120
+        while p.poll() is None and time.monotonic() < deadline and not ready(p):
+            time.sleep(poll_s)
+        assert p.poll() is None, "the sweep ended before it could be interrupted"
+        os.killpg(p.pid, signal.SIGINT)
+        _, err = p.communicate(timeout=120)
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
+    return p.returncode, err
+
+
+def _workers(p) -> list:
+    """The worker processes under p (not multiprocessing's resource tracker or fork server)."""
+    import psutil   # a dependency of dask.distributed
+    out = []
+    try:
+        children = psutil.Process(p.pid).children(recursive=True)
+    except psutil.Error:
+        return out
+    for c in children:
+        try:
+            line = " ".join(c.cmdline())
+        except psutil.Error:       # it ended meanwhile (a short-lived helper)
+            continue
+        if "resource_tracker" not in line and "forkserver" not in line:
+            out.append(c)
+    return out
+
+
 def test_ctrl_c_leaves_a_consistent_table_and_the_rerun_completes_it(tmp_path):
     pytest.importorskip("distributed", reason="the sweep runs on dask.distributed: pip install \".[sweep]\"")
     pytest.importorskip("pyarrow", reason="the sweep's tables need pyarrow: pip install \".[sweep]\"")
@@ -294,24 +331,10 @@ def test_ctrl_c_leaves_a_consistent_table_and_the_rerun_completes_it(tmp_path):
     env = dict(ENV, TMPDIR=str(tmpdir))
     argv = [sys.executable, "-m", "fmu_setm", "sweep", "paper", "--set", "controller.k2_per_s=1:5:1",
             "--seeds", "1-4", "--duration", "1", "--workers", "2", "--out", str(out)]
-    p = subprocess.Popen(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         preexec_fn=_sigint_in_new_group)
-    try:
-        deadline = time.monotonic() + 120
-        journal = out / "runs.jsonl"
-        while p.poll() is None and time.monotonic() < deadline:
-            if journal.is_file() and len(journal.read_text().splitlines()) >= 2:
-                break
-            time.sleep(0.05)
-        assert p.poll() is None, "the sweep ended before it could be interrupted"
-        # Ctrl-C on a terminal: the whole process group, the worker processes too
-        os.killpg(p.pid, signal.SIGINT)
-        _, err = p.communicate(timeout=120)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
-    assert p.returncode == 130, err
+    journal = out / "runs.jsonl"
+    returncode, err = _ctrl_c_when(argv, env, lambda p: journal.is_file()
+                                   and len(journal.read_text().splitlines()) >= 2)
+    assert returncode == 130, err
     lines = err.strip().splitlines()
     assert "Traceback" not in err and len(lines) == 2, err    # the start note, then one line
     assert lines[0].startswith("fmu-setm: sweep paper: 20 runs to do"), err
@@ -518,36 +541,9 @@ def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_
         tmpdir.mkdir()
         argv = [sys.executable, "-m", "fmu_setm", "sweep", "paper", "--set", "controller.k2_per_s=1:5:1",
                 "--duration", "1", "--workers", "2", "--out", str(out)]
-        p = subprocess.Popen(argv, env=dict(ENV, TMPDIR=str(tmpdir)), stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_in_new_group)
-        try:
-            import psutil   # a dependency of dask.distributed
-            deadline = time.monotonic() + 120
-            while p.poll() is None and time.monotonic() < deadline:
-                def workers():
-                    out = []
-                    for c in psutil.Process(p.pid).children(recursive=True):
-                        try:
-                            line = " ".join(c.cmdline())
-                        except psutil.Error:       # it ended meanwhile (a short-lived helper)
-                            continue
-                        if "resource_tracker" not in line and "forkserver" not in line:
-                            out.append(c)
-                    return out
-                try:
-                    if len(workers()) >= 2:
-                        break
-                except psutil.Error:
-                    pass
-                time.sleep(0.005)
-            assert p.poll() is None, "the sweep ended before its cluster started"
-            os.killpg(p.pid, signal.SIGINT)
-            _, err = p.communicate(timeout=120)
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-        assert p.returncode == 130, err
+        returncode, err = _ctrl_c_when(argv, dict(ENV, TMPDIR=str(tmpdir)), lambda p: len(_workers(p)) >= 2,
+                                       poll_s=0.005)
+        assert returncode == 130, err
         assert "Traceback" not in err and "resource_tracker" not in err and "KeyboardInterrupt" not in err, err
         lines = err.strip().splitlines()
         assert lines[-1].startswith("fmu-setm: interrupted;") and len(lines) <= 2, err
