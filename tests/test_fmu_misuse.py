@@ -373,14 +373,11 @@ def test_a_wrong_guid_is_refused_at_instantiation_with_a_message(unzipped, name)
     gc.collect()
 
 
-def test_bus_fmu_says_where_a_relative_log_goes(unzipped, tmp_path, monkeypatch):
-    """A master that cannot set Strings leaves log_path at its default, relative to the
-    working directory: the FMU's log says where the candump log goes."""
-    monkeypatch.chdir(tmp_path)
+def _run_bus_briefly(unzipped, name):
     md, unzipdir, vr = unzipped[BUS_FMU]
     messages = []
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="relative-log")
+                    instanceName=name)
     cb = logging_callbacks(lambda status, message: messages.append((status, message)))
     fmu.instantiate(callbacks=cb, loggingOn=True)
     try:
@@ -393,9 +390,24 @@ def test_bus_fmu_says_where_a_relative_log_goes(unzipped, tmp_path, monkeypatch)
         fmu.freeInstance()
         del cb
         gc.collect()
-    said = [m for _, m in messages if "relative" in m]
-    assert said and str(tmp_path / "bus.log") in said[0]
-    assert (tmp_path / "bus.log").is_file()
+    return [m for _, m in messages]
+
+
+def test_bus_fmu_writes_no_log_where_nobody_asked_and_says_how_to_get_one(unzipped, tmp_path, monkeypatch):
+    """A master that cannot set Strings leaves log_path at its default, empty: nothing is
+    written into its working directory, and the FMU's log says how to get the candump log
+    (issue 24, item 8). With FMU_SETM_BUS_LOG (relative here) the log goes there, and the
+    FMU's log says where."""
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("FMU_SETM_BUS_LOG", raising=False)
+    said = _run_bus_briefly(unzipped, "no-log")
+    assert any("no candump log" in m and "FMU_SETM_BUS_LOG" in m for m in said), said
+    assert list(tmp_path.iterdir()) == []
+    monkeypatch.setenv("FMU_SETM_BUS_LOG", "named/bus.log")
+    (tmp_path / "named").mkdir()
+    said = _run_bus_briefly(unzipped, "env-log")
+    assert any(str(tmp_path / "named" / "bus.log") in m for m in said), said
+    assert (tmp_path / "named" / "bus.log").is_file()
 
 
 def test_fmpy_wrappers_raise_on_the_refused_calls(unzipped):

@@ -92,7 +92,9 @@ def test_read_ssp_reads_through_fmpy_and_adds_what_fmpy_leaves_out(ssp, monkeypa
     assert ssd.defaultExperiment is None
     assert (system.start_s, system.stop_s, system.step_s) == (0.0, 50.0, 0.001)
     can_params = {n: (k, v) for n, k, v in system.component("CAN").parameters}
-    assert can_params["log_path"] == ("String", "bus.log")
+    # the SSD names no log: a master that applies its parameters writes none into its
+    # working directory (the bus FMU's default)
+    assert "log_path" not in can_params
     assert can_params["bitrate_bps"] == ("Integer", 500000)
 
 
