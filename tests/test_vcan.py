@@ -58,22 +58,24 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path, fmu_dir):
                            stderr=subprocess.PIPE)
     time.sleep(1.0)
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "fmu_setm", "run", str(scenario), "--bus", "socketcan:vcan0",
-                             "--out", str(out), "--no-figures"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
     # mid-run, frames no node of the platoon sends (issue 23, item 6): a 29-bit id, a
-    # remote frame on ECU_2's own command id, an 11-bit id outside the DBC
+    # remote frame on ECU_2's own command id, an 11-bit id outside the DBC; sent once the
+    # run's own frames are on the wire (its bus.log is written as a whole at the end)
     injected = [can.Message(arbitration_id=0x1FFFFFFF, data=b"\x01\x02", is_extended_id=True),
                 can.Message(arbitration_id=actuator_frame_id(2), is_remote_frame=True, dlc=6, is_extended_id=False),
                 can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False)]
-    deadline = time.monotonic() + 600
-    while not ((out / "bus.log").exists() and (out / "bus.log").stat().st_size > 2000):
-        assert proc.poll() is None and time.monotonic() < deadline, "the run ended before the injection"
-        time.sleep(0.05)
     with can.Bus(interface="socketcan", channel="vcan0") as inject:
+        proc = subprocess.Popen([sys.executable, "-m", "fmu_setm", "run", str(scenario), "--bus",
+                                 "socketcan:vcan0", "--out", str(out), "--no-figures"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        seen, deadline = 0, time.monotonic() + 600
+        while seen < 40:
+            assert proc.poll() is None and time.monotonic() < deadline, "the run ended before the injection"
+            seen += inject.recv(0.5) is not None
         for msg in injected:
             inject.send(msg)
-    stdout, stderr = proc.communicate(timeout=900)
+        assert proc.poll() is None, "the run ended while the frames were injected"
+        stdout, stderr = proc.communicate(timeout=900)
     time.sleep(1.0)
     cap.send_signal(signal.SIGINT)
     cap.wait(10)

@@ -374,11 +374,36 @@ def violation_mask(r: RunResult) -> np.ndarray:
     return ~(inside.all(axis=1) & d_inside.all(axis=1) & finite)
 
 
+def _formats(r: RunResult) -> list | None:
+    """Each frame's format as the monitor read it (extended, rtr), aligned with r.frames;
+    None where the run does not have them."""
+    formats = getattr(r, "frame_formats", None)
+    return formats if formats is not None and len(formats) == len(r.frames) else None
+
+
 def frame_times(r: RunResult) -> dict[int, np.ndarray]:
+    """11-bit id -> the times of its data frames: a 29-bit frame or a remote frame is
+    nobody's command or state, even on a vehicle's id (frames_by_id lists them)."""
+    formats = _formats(r)
     by_id: dict[int, list[float]] = {}
-    for t, fid, _ in r.frames:
+    for k, (t, fid, _) in enumerate(r.frames):
+        if formats is not None and (formats[k].extended or formats[k].rtr):
+            continue
         by_id.setdefault(fid, []).append(t)
     return {k: np.array(v) for k, v in by_id.items()}
+
+
+def frames_by_id(r: RunResult) -> dict[str, int]:
+    """Every frame on the bus by id as candump writes it (0x082, 0x1FFFFFFF for a 29-bit
+    one), a remote frame under its id and " remote"."""
+    formats = _formats(r)
+    out: dict[tuple, int] = {}
+    for k, (_, fid, _) in enumerate(r.frames):
+        f = formats[k] if formats is not None else None
+        key = (bool(f and f.extended), fid, bool(f and f.rtr))
+        out[key] = out.get(key, 0) + 1
+    return {(f"0x{fid:08X}" if ext else f"0x{fid:03X}") + (" remote" if rtr else ""): n
+            for (ext, fid, rtr), n in sorted(out.items())}
 
 
 def _senders(r: RunResult) -> list[str] | None:
@@ -562,7 +587,7 @@ def summarize(r: RunResult) -> Summary:
             "channel": str(cfg.get("channel")),
             "time_base": time_base,
             "log_epoch_s": cfg.get("log_epoch_s") if time_base == "simulation" else None,
-            "frames_by_id": {f"0x{fid:03X}": int(len(t)) for fid, t in sorted(times.items())},
+            "frames_by_id": frames_by_id(r),
             "gateway": r.gateway_stats,
             "neighbour_silences": [{"t_s": t, "vehicle": a, "neighbour": b} for t, a, b in r.neighbour_silences],
         } | bus_stats,
