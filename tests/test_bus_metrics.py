@@ -463,7 +463,8 @@ def test_a_29_bit_and_a_remote_frame_on_a_real_bus_are_counted_in_their_own_form
     assert (tmp_path / "summary.json").is_file()
     by_id = s["bus"]["frames_by_id"]
     # each in its own format: the remote frame under its id and "remote" (nobody's command)
-    assert by_id.get("0x1FFFFFFF", 0) > 0 and by_id.get("0x123 remote", 0) > 0 and "0x123" not in by_id, by_id
+    # (python-can makes a message 29-bit unless told: 0x123 here is a 29-bit id)
+    assert by_id.get("0x1FFFFFFF", 0) > 0 and by_id.get("0x00000123 remote", 0) > 0 and "0x123" not in by_id, by_id
     # every frame of the log in its own format, costed as busload costs it
     import can as _can
     frames = [Frame(float(m.timestamp), m.arbitration_id, bytes(m.data), bool(m.is_extended_id),
