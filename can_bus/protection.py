@@ -142,6 +142,11 @@ class Protection:
     def __repr__(self) -> str:
         return f"Protection({self.mode})"
 
+    @property
+    def secured_ids(self) -> frozenset:
+        """The ids sent as SecOC-secured frames (none outside mode secoc)."""
+        return frozenset(self._frames.frame_ids) if self._frames is not None else frozenset()
+
     def sender(self, node: str):
         """The sender of node (e.g. "ECU_1"): .message(frame_id, pdu, t_s) -> can.Message.
         secoc: ValueError when the key ring has no key for node, except for the gateway
@@ -188,10 +193,11 @@ def make_protection(mode: str, *, codec: FrameCodec | None = None, keys: Mapping
         raise ValueError(f"resync_window must be in 1..65536, got {resync_window}")
     if mode == SECOC and not keys:
         raise ValueError("security mode secoc needs keys (can_bus.keys)")
-    if freshness not in ("time", "counter"):
+    from .secoc import FRESHNESS_SCHEMES, MAX_FRESHNESS_WINDOW_S
+    if freshness not in FRESHNESS_SCHEMES:
         raise ValueError(f"freshness must be 'time' or 'counter', got {freshness!r}")
-    if not 0.0 < freshness_window_s < 2.048:
-        raise ValueError(f"freshness_window_s must be in (0, 2.048) s, got {freshness_window_s}")
+    if not 0.0 < freshness_window_s < MAX_FRESHNESS_WINDOW_S:
+        raise ValueError(f"freshness_window_s must be in (0, {MAX_FRESHNESS_WINDOW_S:g}) s, got {freshness_window_s}")
     return Protection(mode, codec if codec is not None else FrameCodec(), keys, max_delta,
                       freshness_timeout_s, resync_window, freshness, freshness_window_s)
 

@@ -87,6 +87,8 @@ _TICK_WRAP = 1 << (SECOC_FRESHNESS_TX_BITS - FRESHNESS_SEQ_BITS)
 # rig's clock frames) were measured up to 0.15 s apart on a loaded host; a genuine frame
 # a receiver missed and an attacker sends a second later is still refused
 DEFAULT_FRESHNESS_WINDOW_S = 0.5
+# a window of half the tick's wrap or more could not tell a tick from one 4.096 s older [s]
+MAX_FRESHNESS_WINDOW_S = _TICK_WRAP * FRESHNESS_TICK_S / 2
 
 
 def freshness_tick(t_s: float) -> int:
@@ -313,9 +315,8 @@ class SecocReceiver:
             raise ValueError(f"resync_window must be in 1..{FRESHNESS_TX_MODULO}, got {resync_window}")
         if freshness not in FRESHNESS_SCHEMES:
             raise ValueError(f"freshness must be one of {', '.join(FRESHNESS_SCHEMES)}, not {freshness!r}")
-        # a window of half the tick's wrap or more could not tell a tick from one 4.096 s older
-        if not 0.0 < window_s < _TICK_WRAP * FRESHNESS_TICK_S / 2:
-            raise ValueError(f"window_s must be in (0, {_TICK_WRAP * FRESHNESS_TICK_S / 2:g}) s, got {window_s}")
+        if not 0.0 < window_s < MAX_FRESHNESS_WINDOW_S:
+            raise ValueError(f"window_s must be in (0, {MAX_FRESHNESS_WINDOW_S:g}) s, got {window_s}")
         self.time_based = freshness == TIME
         self.window_ticks = int(round(window_s / FRESHNESS_TICK_S))
         self.codec = codec if codec is not None else FrameCodec()

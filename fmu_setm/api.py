@@ -24,8 +24,8 @@ from .results.summary import summarize
 from .results.trace import write_trace
 from .scenario import Scenario, load_scenario, with_trigger_mode
 from .nodes.security import protection_of, refuse_derived_keys_on
-from .sim.buses import bus_key, bus_settings, check_opens, is_simulated, parse_bus
-from .sim.run import run_scenario
+from .sim.buses import bus_key, bus_settings, check_opens, parse_bus
+from .sim.run import log_epoch_of, run_scenario
 
 SUMMARY = "summary.json"
 
@@ -121,21 +121,19 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     # a sample period longer than the run samples t = 0 and nothing else
     every = max(min(int(round(every_s / sc.step_s)), sc.n_steps + 1), 1)
     bus_spec = parse_bus(bus)
-    bus_cfg = bus_settings(sc, bus_spec, bus_key(sc, bus_spec))
+    key = bus_key(sc, bus_spec)
+    bus_cfg = bus_settings(sc, bus_spec, key)
     refuse_derived_keys_on(sc, bus_cfg["interface"])
     # every input checked before the output folder is touched (a previous result stays):
     # the epoch, the keys, the campaign, then whether the bus opens
-    if epoch_s is not None and not is_simulated(bus_cfg):
-        raise InputError("log_epoch_s", f"only a simulated bus's log takes an epoch; on "
-                                        f"{bus_cfg['interface']}:{bus_cfg.get('channel')} frames carry the "
-                                        "kernel's clock")
-    protection_of(sc)
-    FaultPlan.from_scenario(sc)
-    check_opens(bus_cfg, bus_key(sc, bus_spec))
+    log_epoch_of(bus_cfg, epoch_s)
+    protection = protection_of(sc)
+    plan = FaultPlan.from_scenario(sc)
+    check_opens(bus_cfg, key)
     _prepare(out)
     fmu_dir = _plant_fmu_dir(fmu_dir, out)
-    result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec,
-                          progress=progress, realtime=realtime, log_epoch_s=epoch_s)
+    result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec, progress=progress, realtime=realtime,
+                          log_epoch_s=epoch_s, protection=protection, plan=plan)
     job = None
     try:
         summary = summarize(result)

@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from fmu_setm.can_bus.busload import id_key
 from fmu_setm.can_bus.codec import ACTUATOR, ALARM, STATE, FrameCodec
 from fmu_setm.can_bus.dbc import ALARM_KIND_CODES, RIG_NODE, ecu_node
 
@@ -299,7 +300,7 @@ def _frame_text(f: Fault) -> str:
         return "every frame"
     if len(f.ids) == 1:
         fid = f.frame_id
-        idtxt = f"0x{fid:08X}" if f.extended else f"0x{fid:03X}"
+        idtxt = f"0x{id_key(fid, f.extended)}"
         return f"{f.names[0]} ({idtxt})" if f.names else idtxt
     return f"{f.spec} ({len(f.ids)} ids)"
 
@@ -327,11 +328,8 @@ def _describe(f: Fault) -> str:
         text = f"{what} flooded {rate}"
     elif f.kind == "forge_alarm":
         fid, ext = f.about
-        about = f"0x{fid:08X}" if ext else f"0x{fid:03X}"
         end = "ended" if c.cleared else "started"
-        text = f"{what} {rate}: {c.alarm_kind} of {about} {end}"
-        if c.follow_counter:
-            text += ", counter+1"
+        text = f"{what} {rate}: {c.alarm_kind} of 0x{id_key(fid, ext)} {end}"
     else:
         keys = "victim's key" if c.with_keys else "no key"
         if f.victim_kind == ACTUATOR:
@@ -339,8 +337,8 @@ def _describe(f: Fault) -> str:
         else:
             lie = f"offset ({c.offset_m[0]:g}, {c.offset_m[1]:g}) m"
         text = f"{what} {rate}, {lie}, {keys}"
-        if c.follow_counter:
-            text += ", counter+1"
+    if f.kind in ("forge", "spoof_state", "forge_alarm") and c.follow_counter:
+        text += ", counter+1"
     return f"{f.key} {f.kind}: {text}, {_window_text(f)}"
 
 

@@ -148,8 +148,12 @@ def can_rig(tmp_path):
         frame (simulation time)."""
         # a SocketCAN bus that cannot exist here (no CAN in the kernel, no such channel):
         # the test is skipped, saying why and how to make the bus, as the vcan marker's are
-        channels = [spec.split(":", 1)[1] for spec in (bus, sensor_bus)
-                    if spec.split(":", 1)[0] == "socketcan" and ":" in spec]
+        from fmu_setm.can_bus.bus import parse_bus_spec
+        try:
+            specs = [parse_bus_spec(spec) for spec in (bus, sensor_bus)]
+        except ValueError:
+            specs = []   # a bad bus: the rig and ECU processes say what is wrong with it
+        channels = [channel for interface, channel in specs if interface == "socketcan" and channel]
         if channels:
             why = socketcan_available(*channels)
             if why is not None:

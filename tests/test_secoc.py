@@ -764,3 +764,17 @@ def test_a_sender_may_run_ahead_within_the_window_not_beyond_and_a_burst_in_one_
 def test_bad_freshness_settings_are_refused(bad):
     with pytest.raises(ValueError, match="freshness"):
         timed(**bad)
+
+
+def test_the_scenario_takes_the_freshness_settings_the_receiver_takes():
+    """[security] freshness and freshness_window_s are checked where the scenario loads
+    (it loads no CAN library, so with its own literals): the same bounds as the SecOC
+    receiver's, held together here."""
+    from fmu_setm.can_bus.secoc import FRESHNESS_SCHEMES, MAX_FRESHNESS_WINDOW_S
+    from fmu_setm.errors import InputError
+    from fmu_setm.scenario.model import SecuritySection
+    for scheme in FRESHNESS_SCHEMES:
+        SecuritySection(freshness=scheme).validate()
+    SecuritySection(freshness_window_s=MAX_FRESHNESS_WINDOW_S - 0.001).validate()
+    with pytest.raises(InputError):
+        SecuritySection(freshness_window_s=MAX_FRESHNESS_WINDOW_S).validate()

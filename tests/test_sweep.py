@@ -302,7 +302,7 @@ def _ctrl_c_when(argv, env, ready, poll_s: float = 0.05) -> tuple[int, str]:
     return p.returncode, err
 
 
-def _workers(p) -> list:
+def _worker_processes(p) -> list:
     """The worker processes under p (not multiprocessing's resource tracker or fork server)."""
     import psutil   # a dependency of dask.distributed
     out = []
@@ -541,7 +541,7 @@ def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_
         tmpdir.mkdir()
         argv = [sys.executable, "-m", "fmu_setm", "sweep", "paper", "--set", "controller.k2_per_s=1:5:1",
                 "--duration", "1", "--workers", "2", "--out", str(out)]
-        returncode, err = _ctrl_c_when(argv, dict(ENV, TMPDIR=str(tmpdir)), lambda p: len(_workers(p)) >= 2,
+        returncode, err = _ctrl_c_when(argv, dict(ENV, TMPDIR=str(tmpdir)), lambda p: len(_worker_processes(p)) >= 2,
                                        poll_s=0.005)
         assert returncode == 130, err
         assert "Traceback" not in err and "resource_tracker" not in err and "KeyboardInterrupt" not in err, err

@@ -165,8 +165,7 @@ def report(s: dict) -> str:
 
 
 def _carried(b: dict, window: str) -> str:
-    value = b.get(f"carried_pct_peak_{window}", b[f"load_pct_peak_{window}"])
-    return f"{value:.1f}"
+    return f"{b[f'carried_pct_peak_{window}']:.1f}"
 
 
 def _offered(b: dict) -> str:
@@ -187,8 +186,10 @@ def _rate_note(b: dict) -> str:
 def _iet_ms(seconds) -> str | None:
     """An inter-event time in ms, with the digits it needs: 0.798 (not 0.001 s), 0.208
     (not 0.000, which reads as Zeno), 312, 2000."""
-    if seconds is None or seconds != seconds or seconds == float("inf"):
-        return None if seconds is None or seconds != seconds else "never"
+    if seconds is None or seconds != seconds:
+        return None
+    if seconds == float("inf"):
+        return "never"
     ms = 1000.0 * seconds
     return f"{ms:.0f}" if ms >= 100 else f"{ms:.1f}" if ms >= 10 else f"{ms:.3f}"
 

@@ -132,10 +132,7 @@ class OwnFrameCheck:
         self.mode = protection.mode
         self.codec = protection.codec
         self._protection = protection
-        self._secured = frozenset()
-        if self.mode == "secoc":
-            from fmu_setm.can_bus.secoc import SecuredFrames
-            self._secured = frozenset(SecuredFrames(self.codec).frame_ids)
+        self._secured = protection.secured_ids
         # node -> a receiver of its own secured frames: the ones it sent move its
         # freshness, so a copy of any of them is not fresh
         self._verifiers: dict[str, object] = {}
@@ -357,8 +354,8 @@ class DegradationPolicy:
         self.gateway = gateway
         self.authenticated = authenticated
         self.codec = codec if codec is not None else FrameCodec()
-        # (who, j) -> the episodes behind the distrust
-        self._holds: Counter = Counter()
+        # (who, j) distrusted: once, for the rest of the run
+        self._distrusted: set[tuple[str, int]] = set()
         self.actions: list[tuple[float, str, str, int]] = []   # (t_s, who, "distrust", j)
         self.cleared = 0                                       # episodes that ended (nothing trusted again)
 
@@ -380,8 +377,8 @@ class DegradationPolicy:
         j, t = alarm["vehicle"], alarm["t_s"]
         reason = f"{alarm['kind']} of {alarm['id']}"
         for who, name in self._targets(alarm):
-            self._holds[(name, j)] += 1
-            if self._holds[(name, j)] == 1:
+            if (name, j) not in self._distrusted:
+                self._distrusted.add((name, j))
                 who.distrust(j, t, reason)
                 self.actions.append((t, name, "distrust", j))
 

@@ -60,14 +60,33 @@ LATE_FROM_S = 3.0
 _GRID_TOL_S = 1e-9
 
 
+def frame_formats(r) -> list | None:
+    """Each frame's format as the monitor read it (can_bus.busload.Frame: extended, rtr,
+    fd ...), aligned with r.frames; None where the run did not record them."""
+    formats = getattr(r, "frame_formats", None)
+    return formats if formats is not None and len(formats) == len(r.frames) else None
+
+
+def data_frame_flags(r) -> list[bool]:
+    """Per frame of r.frames: an 11-bit data frame, what a vehicle's command or state can
+    be; a 29-bit or a remote frame is nobody's, even on a vehicle's id (all True where
+    the formats were not recorded)."""
+    formats = frame_formats(r)
+    if formats is None:
+        return [True] * len(r.frames)
+    return [not (f.extended or f.rtr) for f in formats]
+
+
 def own_frame_indices(r, senders: Sequence[str] | None) -> dict[int, list[int]]:
     """id -> the indices in r.frames of the ActuatorCmd_n and VehicleState_n frames that
-    vehicle n's own ECU sent (see summary.own_frame_times); every frame of the id where
-    the bus names no senders."""
+    vehicle n's own ECU sent (see summary.own_frame_times); every data frame of the id
+    where the bus names no senders."""
+    data = data_frame_flags(r)
     if senders is None:
         out: dict[int, list[int]] = {}
         for k, (_, fid, _) in enumerate(r.frames):
-            out.setdefault(fid, []).append(k)
+            if data[k]:
+                out.setdefault(fid, []).append(k)
         return out
     owner = {}
     for i in range(len(r.scenario.vehicles)):
@@ -76,7 +95,7 @@ def own_frame_indices(r, senders: Sequence[str] | None) -> dict[int, list[int]]:
     out = {}
     for k, ((_, fid, _), sender) in enumerate(zip(r.frames, senders)):
         own = owner.get(fid)
-        if own is not None and (sender == own or (own not in present and sender != ATTACKER_NODE)):
+        if own is not None and data[k] and (sender == own or (own not in present and sender != ATTACKER_NODE)):
             out.setdefault(fid, []).append(k)
     return out
 
@@ -97,8 +116,8 @@ def wire_bits(r) -> list[int]:
     if trs is not None:
         return [int(tr.bits) for tr in trs]
     sc = r.scenario
-    formats = getattr(r, "frame_formats", None)
-    if formats is not None and len(formats) == len(r.frames):
+    formats = frame_formats(r)
+    if formats is not None:
         # each frame in its own format (a 29-bit id or a remote frame a real bus carried)
         return [int(frame_cost(f, sc.bus.bitrate_bps, sc.bus.data_bitrate_bps)[0]) for f in formats]
     out = []

@@ -19,7 +19,7 @@ from fmu_setm.can_bus.timing import fd_frame_bits, frame_bits
 from ..faults import ATTACKER_NODE, FaultPlan
 from ..nodes.security import alarms_note, keys_note
 from ..scenario import Scenario
-from .bus_metrics import own_frame_indices, vehicle_bus_metrics
+from .bus_metrics import data_frame_flags, frame_formats, own_frame_indices, vehicle_bus_metrics
 from .record import RunResult
 
 SETTLING_THRESHOLD_M = 0.5
@@ -374,36 +374,27 @@ def violation_mask(r: RunResult) -> np.ndarray:
     return ~(inside.all(axis=1) & d_inside.all(axis=1) & finite)
 
 
-def _formats(r: RunResult) -> list | None:
-    """Each frame's format as the monitor read it (extended, rtr), aligned with r.frames;
-    None where the run does not have them."""
-    formats = getattr(r, "frame_formats", None)
-    return formats if formats is not None and len(formats) == len(r.frames) else None
-
-
 def frame_times(r: RunResult) -> dict[int, np.ndarray]:
     """11-bit id -> the times of its data frames: a 29-bit frame or a remote frame is
     nobody's command or state, even on a vehicle's id (frames_by_id lists them)."""
-    formats = _formats(r)
+    data = data_frame_flags(r)
     by_id: dict[int, list[float]] = {}
     for k, (t, fid, _) in enumerate(r.frames):
-        if formats is not None and (formats[k].extended or formats[k].rtr):
-            continue
-        by_id.setdefault(fid, []).append(t)
+        if data[k]:
+            by_id.setdefault(fid, []).append(t)
     return {k: np.array(v) for k, v in by_id.items()}
 
 
 def frames_by_id(r: RunResult) -> dict[str, int]:
     """Every frame on the bus by id as candump writes it (0x082, 0x1FFFFFFF for a 29-bit
     one), a remote frame under its id and " remote"."""
-    formats = _formats(r)
+    formats = frame_formats(r)
     out: dict[tuple, int] = {}
     for k, (_, fid, _) in enumerate(r.frames):
         f = formats[k] if formats is not None else None
         key = (bool(f and f.extended), fid, bool(f and f.rtr))
         out[key] = out.get(key, 0) + 1
-    return {(f"0x{fid:08X}" if ext else f"0x{fid:03X}") + (" remote" if rtr else ""): n
-            for (ext, fid, rtr), n in sorted(out.items())}
+    return {f"0x{id_key(fid, ext)}" + (" remote" if rtr else ""): n for (ext, fid, rtr), n in sorted(out.items())}
 
 
 def _senders(r: RunResult) -> list[str] | None:
@@ -453,8 +444,7 @@ def bus_statistics(r: RunResult) -> BusStatistics:
     else:
         # each frame in the format the monitor read (29-bit, remote, FD); without them a
         # frame longer than 8 bytes is CAN FD (the secured layout), with bit rate switch
-        formats = getattr(r, "frame_formats", None)
-        formats = formats if formats is not None and len(formats) == len(frames) else None
+        formats = frame_formats(r)
         load = busload(formats or [Frame(t, fid, d, fd=len(d) > 8, brs=len(d) > 8) for t, fid, d in frames], bitrate,
                        fd_bitrate_bps=sc.bus.data_bitrate_bps)
     out = {

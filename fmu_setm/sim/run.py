@@ -159,9 +159,28 @@ class EcuStage:
         return out
 
 
+def log_epoch_of(cfg: dict, log_epoch_s: float | None) -> float | None:
+    """The epoch bus.log is stamped from on the bus of cfg (run_scenario's log_epoch_s):
+    DEFAULT_LOG_EPOCH_S unless given on a simulated bus; None on a real one, whose log
+    carries the kernel's clock (InputError if one was given, or for a bad one)."""
+    if not is_simulated(cfg):
+        if log_epoch_s is not None:
+            raise InputError("log_epoch_s", f"only a simulated bus's log takes an epoch; on "
+                                            f"{cfg['interface']}:{cfg.get('channel')} frames carry the kernel's clock")
+        return None
+    log_epoch_s = DEFAULT_LOG_EPOCH_S if log_epoch_s is None else float(log_epoch_s)
+    problem = log_epoch_problem(log_epoch_s)
+    if problem:
+        raise InputError("log_epoch_s", problem)
+    return log_epoch_s
+
+
 def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tuple[str, str] | None = None,
-                 progress=None, realtime: float | None = None, log_epoch_s: float | None = None) -> RunResult:
+                 progress=None, realtime: float | None = None, log_epoch_s: float | None = None,
+                 protection=None, plan: FaultPlan | None = None) -> RunResult:
     """Run the scenario; write bus.log into out_dir; return every sampled signal.
+    protection, plan: the scenario's (nodes.security.protection_of, FaultPlan), where the
+    caller checked them already (None: made here).
     realtime: pace the run to the wall clock at this speed factor (None: as fast as it
     can). log_epoch_s: on a simulated bus, bus.log is stamped with simulation time plus
     this (None: DEFAULT_LOG_EPOCH_S); a real bus's log carries the kernel's clock, so
@@ -172,14 +191,7 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
     n, dt, n_veh = sc.n_steps, sc.step_s, len(sc.vehicles)
     cfg = bus_settings(sc, bus_spec)
     simulated = is_simulated(cfg)
-    if not simulated and log_epoch_s is not None:
-        raise InputError("log_epoch_s", f"only a simulated bus's log takes an epoch; on "
-                                        f"{cfg['interface']}:{cfg.get('channel')} frames carry the kernel's clock")
-    if simulated:
-        log_epoch_s = DEFAULT_LOG_EPOCH_S if log_epoch_s is None else float(log_epoch_s)
-        problem = log_epoch_problem(log_epoch_s)
-        if problem:
-            raise InputError("log_epoch_s", problem)
+    log_epoch_s = log_epoch_of(cfg, log_epoch_s)
     log_path = out_dir / "bus.log"
     pace = wall_clock_pacer(realtime) if realtime is not None else None
     with ExitStack() as stack:
@@ -187,8 +199,8 @@ def run_scenario(sc, out_dir: Path, *, fmu_dir: Path | None = None, bus_spec: tu
             stack.callback(SimChannel.discard, str(cfg["channel"]))
         plants = open_plants(stack, sc, fmu_path)
         codec = FrameCodec()
-        protection = protection_of(sc, codec)
-        plan = FaultPlan.from_scenario(sc, codec)
+        protection = protection if protection is not None else protection_of(sc, codec)
+        plan = plan if plan is not None else FaultPlan.from_scenario(sc, codec)
         ids = detector_from_scenario(sc, codec=codec, bus_time_is_simulation=simulated, protection=protection)
         fd = fd_kwargs(cfg, protection)   # SecOC's CAN FD frames on a SocketCAN socket
         node = open_node(cfg, "monitor", **fd)

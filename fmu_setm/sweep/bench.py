@@ -23,7 +23,7 @@ from statistics import median
 from .. import signals
 from ..errors import InputError
 from .grid import build_grid
-from .runner import default_workers, open_client, require_dask, task_of, workers_info
+from .runner import close_client, default_workers, open_client, require_dask, task_of, workers_info
 from .task import remove_worker_fmu_dir, run_point
 
 DEFAULT_RUNS_PER_WORKER = 4
@@ -67,8 +67,7 @@ def _timed_on_cluster(task: dict, n_workers: int, runs: int) -> dict:
         wall_s = time.perf_counter() - t0
         rows = client.gather(futures)
     finally:
-        client.close(timeout=10)
-        cluster.close(timeout=30)
+        close_client(client, cluster)
     bad = [r for r in rows if r["status"] != "ok"]
     if bad:
         raise InputError("scenario", f"the benchmark's run fails on a worker: {bad[0]['error']}")

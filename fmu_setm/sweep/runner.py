@@ -409,7 +409,7 @@ def sweep(grid: Grid, out_dir, *, workers: int | None = None, scheduler: str | N
         journal.close()
         if own:
             try:
-                _close(client, cluster)
+                close_client(client, cluster)
             finally:
                 if scratch is not None:
                     shutil.rmtree(scratch, ignore_errors=True)
@@ -430,7 +430,8 @@ def _cancel(client, futures) -> None:
         pass
 
 
-def _close(client, cluster) -> None:
+def close_client(client, cluster) -> None:
+    """Close what open_client opened: the client, a local cluster and its fork server."""
     try:
         client.close(timeout=10)
     finally:
