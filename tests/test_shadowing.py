@@ -41,13 +41,30 @@ def test_a_project_with_its_own_models_and_can_bus_modules_runs_the_library(tmp_
     assert cli.returncode == 0, cli.stderr
 
 
-def test_nothing_but_fmu_setm_is_installed_at_the_top():
-    """The distribution's top-level names, as the installed metadata lists them."""
-    from importlib import metadata
-    dist = metadata.distribution("fmu-setm")
-    tops = (dist.read_text("top_level.txt") or "").split()
-    files = [str(f) for f in dist.files or []]
-    if tops:
-        assert tops == ["fmu_setm"], tops
+def test_nothing_but_fmu_setm_is_installed_at_the_top(tmp_path):
+    """What an installed fmu-setm puts on sys.path, asked from a folder that is not the checkout
+    with python -I (no current folder, no PYTHONPATH on sys.path): in the checkout itself, the
+    build's own fmu_setm.egg-info lists the source tree, not what was installed."""
+    code = textwrap.dedent("""\
+        import importlib.util, json
+        from importlib import metadata
+        dist = metadata.distribution("fmu-setm")
+        print(json.dumps({
+            "tops": (dist.read_text("top_level.txt") or "").split(),
+            "files": [str(f) for f in dist.files or []],
+            "models": importlib.util.find_spec("models") is not None,
+            "can_bus": importlib.util.find_spec("can_bus") is not None,
+            "inner": [importlib.util.find_spec(n) is not None
+                      for n in ("fmu_setm", "fmu_setm.models", "fmu_setm.can_bus")],
+        }))
+    """)
+    proc = subprocess.run([sys.executable, "-I", "-c", code], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["inner"] == [True, True, True]
+    assert not out["models"] and not out["can_bus"], out
+    if out["tops"]:
+        assert out["tops"] == ["fmu_setm"], out["tops"]
     # an editable install lists its finder, a wheel the files: no models/ or can_bus/ at the top
-    assert not any(f.startswith(("models/", "can_bus/")) for f in files), files[:20]
+    assert not any(f.startswith(("models/", "can_bus/")) for f in out["files"]), out["files"][:20]
