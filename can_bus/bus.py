@@ -56,10 +56,80 @@ def resolve_bus_config(interface: str | None = None, channel: Any = None,
 
 def open_bus(interface: str | None = None, channel: Any = None, **kwargs: Any) -> can.BusABC:
     """A python-can bus; with nothing given, whatever python-can's configuration names,
-    else a virtual bus on channel 'fmu-setm'. Call shutdown() (or use `with`) when done."""
+    else a virtual bus on channel 'fmu-setm'. Call shutdown() (or use `with`) when done.
+    With can_filters on an interface that filters in Python (python-can's virtual among
+    them) the bus is a PollFilteredBus, so that recv(0) drains every frame that passes."""
     config = resolve_bus_config(interface, channel, **kwargs)
+    filters = config.pop("can_filters", None)
     # The configuration is already resolved; a second lookup could only re-add values.
-    return can.Bus(ignore_config=True, **config)
+    bus = can.Bus(ignore_config=True, **config)
+    if not filters:
+        return bus
+    if filters_in_python(bus):
+        return PollFilteredBus(bus, filters)
+    bus.set_filters(filters)
+    return bus
+
+
+def filters_in_python(bus: can.BusABC) -> bool:
+    """True when bus leaves its acceptance filters to BusABC, which tests them in recv()
+    (its interface does not apply them in the kernel, the hardware or at delivery)."""
+    return type(bus)._apply_filters is can.BusABC._apply_filters
+
+
+class PollFilteredBus(can.BusABC):
+    """A bus whose filters are tested here, over every frame already received.
+
+    BusABC.recv(0) answers None at the first queued frame its filters reject, with frames
+    that pass still queued behind it (python-can pull request 1686). A node that drains
+    its bus each step with recv(0) until None then reads a frame one step late for every
+    rejected frame ahead of it, and the backlog grows with the traffic: on python-can's
+    virtual bus the paper's published rule lost its formation (frames read up to 1 s after
+    they were sent, neighbours taken for silent). The wrapped bus carries no filters, so
+    its None means nothing is left."""
+
+    def __init__(self, bus: can.BusABC, can_filters) -> None:
+        self._bus = bus
+        super().__init__(channel=getattr(bus, "channel", None), can_filters=can_filters)
+        self.channel_info = f"{bus.channel_info} (filters tested over every queued frame)"
+
+    def _recv_internal(self, timeout: float | None):
+        import time
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
+            msg = self._bus.recv(left)
+            if msg is None:
+                return None, True
+            if self._matches_filters(msg):
+                return msg, True
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._bus.send(msg, timeout)
+
+    @property
+    def protocol(self):
+        return self._bus.protocol
+
+    @property
+    def state(self):
+        return self._bus.state
+
+    def flush_tx_buffer(self) -> None:
+        self._bus.flush_tx_buffer()
+
+    def shutdown(self) -> None:
+        try:
+            self._bus.shutdown()
+        finally:
+            super().shutdown()
+
+    def __getattr__(self, name: str):
+        # what only the wrapped interface has (a virtual bus's receive_own_messages, ...)
+        bus = self.__dict__.get("_bus")
+        if bus is None:
+            raise AttributeError(name)
+        return getattr(bus, name)
 
 
 def parse_bus_spec(spec: str) -> tuple[str, str]:
