@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from .api import compare, run
     from .fmi.export import export as export_system
     from .fmi.master import simulate_system
+    from .results.tables import read_runs, read_trace
     from .scenario import Scenario, load_scenario
 
 _EXPORTS = {
@@ -33,6 +34,8 @@ _EXPORTS = {
     "load_scenario": ("scenario", "load_scenario"),
     "simulate_system": ("fmi.master", "simulate_system"),
     "export_system": ("fmi.export", "export"),
+    "read_trace": ("results.tables", "read_trace"),
+    "read_runs": ("results.tables", "read_runs"),
 }
 
 __all__ = sorted(_EXPORTS)

@@ -93,7 +93,7 @@ def test_trace_and_figures(short_run):
         rows = list(csv.DictReader(fh))
     assert len(rows) == s["trace"]["rows"] == int(sc.duration_s / 0.01) + 1
     assert float(rows[1]["t_s"]) == pytest.approx(0.01)
-    events = sum(int(r[f"{v.name}.events"]) for r in rows for v in sc.vehicles)
+    events = sum(int(r[f"{v.name}_events"]) for r in rows for v in sc.vehicles)
     assert events == sum(v["control_updates"] for v in s["vehicles"])
     for name in FIGURES:
         assert (out / name).stat().st_size > 5000

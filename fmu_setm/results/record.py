@@ -70,6 +70,12 @@ class SignalRecord(Mapping):
     def __iter__(self) -> Iterator[str]:
         return (f"{c}.{v}" for c in self.components() for v in self.variables(c))
 
+    def to_pandas(self, layout: str = "wide"):
+        """Every signal as a pandas DataFrame indexed by t_s [s]: columns (component,
+        variable), or layout="long", one row per (t_s, component) (results.tables)."""
+        from .tables import record_to_pandas
+        return record_to_pandas(self, layout)
+
     def __len__(self) -> int:
         return sum(len(self.variables(c)) for c in self.components())
 

@@ -1,4 +1,6 @@
-"""trace.csv: one row per sample time, columns per vehicle ('AV1.x_m', ...)."""
+"""trace.csv: one row per sample time, columns per vehicle ('AV1_x_m', ...; the names
+results.tables gives, which numpy.genfromtxt keeps; results.tables.read_trace reads it
+into pandas)."""
 
 from __future__ import annotations
 
@@ -8,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .record import RunResult
+from .tables import trace_prefixes
 
 COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "ref_x_m", "ref_y_m", "ref_vx_mps",
            "z1_x_m", "z1_y_m", "z2_x", "z2_y", "u_x_n", "u_y_n", "events")
@@ -27,7 +30,7 @@ def write_trace(r: RunResult, path: Path, every_steps: int) -> int:
     x, y, vx, vy, z1x, z1y, z2x, z2y, ux, uy = (
         r.signal(name)[idx] for name in ("x_m", "y_m", "vx_mps", "vy_mps", "z1_x_m", "z1_y_m",
                                          "z2_x", "z2_y", "force_x_n", "force_y_n"))
-    header = ["t_s"] + [f"{v.name}.{c}" for v in sc.vehicles for c in COLUMNS]
+    header = ["t_s"] + [f"{p}_{c}" for p in trace_prefixes(v.name for v in sc.vehicles) for c in COLUMNS]
     tmp = path.with_suffix(".csv.part")
     with open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
