@@ -90,6 +90,41 @@ def check_name(name: str, key: str = "name") -> None:
                               "must not lead out of them")
 
 
+@dataclasses.dataclass(frozen=True)
+class Preflight:
+    """What preflight() found: the run's bus, its protection and its fault plan."""
+    bus_spec: tuple[str, str] | None
+    bus: dict                     # open_bus's keyword arguments
+    protection: object            # can_bus.protection.Protection
+    plan: FaultPlan
+
+
+def preflight(sc: Scenario, bus: str | None = None, log_epoch_s: float | None = None) -> Preflight:
+    """Every check of a run beyond the scenario's own rules (scenario_with), in the order
+    run() makes them, before it writes anything: the bus spec, keys derived from the
+    seed refused on a real bus, the log epoch on that bus, the protection (SecOC: the key
+    file read and checked), the fault campaign resolved against the DBC, and whether a
+    bus other than an in-process one opens. `fmu-setm scenario check` makes the same."""
+    bus_spec = parse_bus(bus)
+    key = bus_key(sc, bus_spec)
+    bus_cfg = bus_settings(sc, bus_spec, key)
+    refuse_derived_keys_on(sc, bus_cfg["interface"])
+    log_epoch_of(bus_cfg, log_epoch_s)
+    protection = protection_of(sc)
+    plan = FaultPlan.from_scenario(sc)
+    check_opens(bus_cfg, key)
+    return Preflight(bus_spec, bus_cfg, protection, plan)
+
+
+def check(scenario="paper", *, bus: str | None = None, bitrate_bps: int | None = None) -> Scenario:
+    """Every check run() makes of this scenario (and bus), without running it: the
+    scenario's rules, what it must be to run here (check_runnable), then preflight().
+    Returns the scenario; InputError names the first problem."""
+    sc = scenario_with(scenario, bitrate_bps)
+    preflight(sc, bus)
+    return sc
+
+
 def default_out_dir(sc: Scenario) -> Path:
     check_name(sc.name)
     return Path("results") / sc.name
@@ -120,20 +155,12 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     check_realtime(realtime)
     # a sample period longer than the run samples t = 0 and nothing else
     every = max(min(int(round(every_s / sc.step_s)), sc.n_steps + 1), 1)
-    bus_spec = parse_bus(bus)
-    key = bus_key(sc, bus_spec)
-    bus_cfg = bus_settings(sc, bus_spec, key)
-    refuse_derived_keys_on(sc, bus_cfg["interface"])
-    # every input checked before the output folder is touched (a previous result stays):
-    # the epoch, the keys, the campaign, then whether the bus opens
-    log_epoch_of(bus_cfg, epoch_s)
-    protection = protection_of(sc)
-    plan = FaultPlan.from_scenario(sc)
-    check_opens(bus_cfg, key)
+    # every input checked before the output folder is touched (a previous result stays)
+    pre = preflight(sc, bus, epoch_s)
     _prepare(out)
     fmu_dir = _plant_fmu_dir(fmu_dir, out)
-    result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=bus_spec, progress=progress, realtime=realtime,
-                          log_epoch_s=epoch_s, protection=protection, plan=plan)
+    result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=pre.bus_spec, progress=progress, realtime=realtime,
+                          log_epoch_s=epoch_s, protection=pre.protection, plan=pre.plan)
     job = None
     try:
         summary = summarize(result)

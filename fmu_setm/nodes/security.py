@@ -55,8 +55,10 @@ def protection_of(sc, codec: FrameCodec | None = None, base_dir: str | Path | No
         try:
             keys = scenario_keys(len(sc.vehicles), sec.key_file, sc.seed, base_dir)
         except ValueError as exc:
-            raise InputError("security.key_file", f"{exc}; write one with: fmu-setm keys generate SCENARIO "
-                                                  "--out FILE") from None
+            # the advice once: can_bus.keys gives it for a missing file already
+            advice = "" if "fmu-setm keys generate" in str(exc) else \
+                "; write one with: fmu-setm keys generate SCENARIO --out FILE"
+            raise InputError("security.key_file", f"{exc}{advice}") from None
     return make_protection(sec.mode, codec=codec, keys=keys, max_delta=sec.max_delta,
                            freshness_timeout_s=sec.freshness_timeout_s, resync_window=sec.resync_window,
                            freshness=sec.freshness, freshness_window_s=sec.freshness_window_s)

@@ -43,6 +43,13 @@ def load_scenario(spec: str | Path) -> Scenario:
     return sc
 
 
+def unchecked_scenario(spec: str | Path) -> Scenario:
+    """The Scenario of a built-in name or a TOML file as written, every key's type
+    checked and every key left out at its default, but not validated: a [layout] not
+    yet expanded, edges, directed and pinned as given (fmu-setm scenario show prints it)."""
+    return _build(Scenario, scenario_data(*scenario_text(spec)), "")
+
+
 def scenario_text(spec: str | Path) -> tuple[str, str]:
     """(TOML text, source name) of a built-in name or a TOML file."""
     spec_str = str(spec)

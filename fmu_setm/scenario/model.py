@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import math
 import random
-from dataclasses import dataclass, field
+from dataclasses import MISSING, dataclass, field
 
-from fmu_setm.can_bus.timing import classic_bitrate_problem
+from fmu_setm.can_bus.timing import CLASSIC_BITRATE_MAX_BPS, CLASSIC_BITRATE_MIN_BPS, classic_bitrate_problem
 from fmu_setm.models.plant import PlantParams
 
 from ..control.law import SPACING_BARRIERS, Bounds, Gains
@@ -41,6 +41,19 @@ _RBF = RbfConfig()
 _TRIGGER = TriggerConfig()
 
 
+def key(default=MISSING, unit: str = "-", meaning: str = "", *, limits: str = "", choices: tuple = (),
+        length: int | None = None, factory=MISSING):
+    """A scenario key: a dataclass field that carries what the reference says of it
+    (scenario.reference writes docs/scenario.md and the JSON Schema from these, and
+    tests/test_reference.py fails on a field without them). unit: "-" for none;
+    meaning: one line; limits: the interval the value (or each number of a list) lies
+    in, "(0, inf)", "[1, 14]", "[0.001, 2.048)"; choices: the strings it may be; length:
+    the entries of each innermost list. The rules that join keys stay in validate()."""
+    return field(default=default, default_factory=factory,
+                 metadata={"unit": unit, "meaning": meaning, "limits": limits, "choices": tuple(choices),
+                           "length": length})
+
+
 def _pair(key: str, v: list[float]) -> tuple[float, float]:
     if len(v) != 2:
         raise InputError(key, "must have exactly two entries")
@@ -63,6 +76,7 @@ def _positive(key: str, v: float):
 # force limits leave every float range the FMU checks (a mass of 1e-300 kg made the
 # first doStep refuse with no reason given)
 VEHICLE_MASS_RANGE_KG = (50.0, 1.0e5)
+_MASS_LIMITS = f"[{VEHICLE_MASS_RANGE_KG[0]:g}, {VEHICLE_MASS_RANGE_KG[1]:g}]"
 
 
 def _vehicle_mass(key: str, v: float):
@@ -79,8 +93,11 @@ def _non_negative(key: str, v: float, why: str = ""):
 @dataclass
 class ReferenceConfig:
     """Piecewise-linear reference speed of the formation (the pinned vehicles see it)."""
-    times_s: list[float] = field(default_factory=lambda: [0.0, 25.0, 35.0])
-    speeds_mps: list[float] = field(default_factory=lambda: [12.0, 12.0, 6.0])
+    times_s: list[float] = key(factory=lambda: [0.0, 25.0, 35.0], unit="s", meaning=(
+        "the breakpoints of the reference speed, strictly increasing; linear between them, "
+        "held after the last"))
+    speeds_mps: list[float] = key(factory=lambda: [12.0, 12.0, 6.0], unit="m/s", meaning=(
+        "the reference speed at each of times_s, inside constraints.vx_mps by margin_mps"))
 
     def validate(self) -> None:
         if len(self.times_s) != len(self.speeds_mps) or not self.times_s:
@@ -112,13 +129,26 @@ class FormationConfig:
     After validate(), edges, directed and pinned hold what the topology and the rule
     resolved to (validating again is a no-op), so every consumer reads plain lists.
     """
-    topology: str = "edges"
-    edges: list[list[int]] | None = None   # None: the topology's (for "edges", PAPER_EDGES)
-    directed: bool | None = None           # None: the topology's (for "edges", undirected)
-    lane_coupling: str = "none"
-    edge_weight: float = 1.0           # a_ij of every edge
-    pinned: list[int] | str = field(default_factory=lambda: [1])   # 1-based vehicles that see the reference
-    pinning_weight: float = 1.0        # b_i
+    topology: str = key("edges", meaning=(
+        "who talks to whom: \"edges\" as listed in edges, or made from the vehicles' numbers "
+        "(\"ring\") or lanes (\"predecessor-follower\", directed; \"bidirectional\")"),
+        choices=TOPOLOGIES)
+    edges: list[list[int]] | None = key(None, meaning=(
+        "pairs [i, j] of 1-based vehicle numbers that talk; unset: the topology's (for "
+        "\"edges\" the paper's square [[1, 2], [2, 3], [3, 4], [4, 1]]); topology = \"edges\" only"),
+        limits="[1, inf)", length=2)
+    directed: bool | None = key(None, meaning=(
+        "true: an edge [i, j] means i listens to j, not j to i; unset: the topology's (for "
+        "\"edges\" undirected); topology = \"edges\" only"))
+    lane_coupling: str = key("none", meaning=(
+        "lane topologies: links between adjacent lanes, between their front vehicles "
+        "(\"leaders\") or every two vehicles of the same rank (\"beside\")"), choices=LANE_COUPLINGS)
+    edge_weight: float = key(1.0, meaning="a_ij, the weight of every edge in the law", limits="(0, inf)")
+    pinned: list[int] | str = key(factory=lambda: [1], meaning=(
+        "the vehicles that see the reference: 1-based numbers, or \"lane-leaders\" or \"all\"; the "
+        "first is the leader the formation error is measured from"), limits="[1, inf)", choices=PINNED_RULES)
+    pinning_weight: float = key(1.0, meaning="b_i, the weight of the reference in a pinned vehicle's law",
+                                limits="(0, inf)")
 
     def validate(self, offsets: list[tuple[float, float]]) -> set[tuple[int, int]]:
         """The edges as a set of sorted pairs (whatever the direction), once they are
@@ -234,16 +264,25 @@ def _unreached(n: int, edges, directed: bool, pinned) -> list[int]:
 
 @dataclass
 class ConstraintsConfig:
-    vx_mps: list[float] = field(default_factory=lambda: list(_BOUNDS.vx_mps))
-    vy_mps: list[float] = field(default_factory=lambda: list(_BOUNDS.vy_mps))
-    spacing_m: list[float] = field(default_factory=lambda: list(_BOUNDS.spacing_m))
-    margin_mps: float = _BOUNDS.margin_mps
+    vx_mps: list[float] = key(factory=lambda: list(_BOUNDS.vx_mps), unit="m/s", meaning=(
+        "[lower, upper] bound of every vehicle's longitudinal speed"), length=2)
+    vy_mps: list[float] = key(factory=lambda: list(_BOUNDS.vy_mps), unit="m/s", meaning=(
+        "[lower, upper] bound of every vehicle's lateral speed"), length=2)
+    spacing_m: list[float] = key(factory=lambda: list(_BOUNDS.spacing_m), unit="m", meaning=(
+        "[lower, upper] bound of the distance between the two vehicles of an edge"),
+        limits="(0, inf)", length=2)
+    margin_mps: float = key(_BOUNDS.margin_mps, "m/s", (
+        "the paper's eta: the virtual velocity is kept this far inside the speed bounds"), limits="(0, inf)")
     # the safety filter also at the actuator, every step, from the vehicle's own sensors
     # (nodes.gateway.Gateway.filter_held): a held command cannot cross a bound between events
-    at_actuator: bool = False
+    at_actuator: bool = key(False, meaning=(
+        "the safety filter also at the actuator, every step, on the vehicle's own sensors, so a "
+        "held command cannot cross a bound between events"))
     # what a vehicle's safe stop (an ECU dead or its commands forged: nodes.gateway) keeps
     # between it and each spacing bound to its neighbours [m]
-    safe_stop_margin_m: float = 1.0
+    safe_stop_margin_m: float = key(1.0, "m", (
+        "what a vehicle's safe stop keeps between it and each spacing bound to its neighbours; "
+        "below half the distance between the spacing bounds"), limits="[0, inf)")
 
     def validate(self) -> None:
         _bounds("constraints.vx_mps", self.vx_mps)
@@ -261,14 +300,22 @@ class ConstraintsConfig:
 
 @dataclass
 class RbfSection:
-    nodes_x: int = _RBF.nodes_x
-    nodes_y: int = _RBF.nodes_y
-    width_scale: float = _RBF.width_scale
-    gamma: float = _RBF.gamma
-    sigma_leak_per_s: float = _RBF.sigma_leak_per_s
-    max_drift_mps2: float = _RBF.max_drift_mps2   # |W^T phi| never exceeds this (the weight ball)
-    adapt_period_s: float = _RBF.adapt_period_s   # the ECU adapts this often, with current data
-    signal: str = _RBF.signal   # the weight law's learning signal: "mapped" (the paper's) or "velocity"
+    nodes_x: int = key(_RBF.nodes_x, meaning=(
+        "Gaussian centres along the longitudinal speed (nodes_x x nodes_y at most 10000)"), limits="[1, inf)")
+    nodes_y: int = key(_RBF.nodes_y, meaning="Gaussian centres along the lateral speed", limits="[1, inf)")
+    width_scale: float = key(_RBF.width_scale, meaning=(
+        "each Gaussian's width as a multiple of the spacing of the centres, per axis"), limits="(0, inf)")
+    gamma: float = key(_RBF.gamma, meaning="the adaptation gain of the weight law (0: no learning)",
+                       limits="[0, inf)")
+    sigma_leak_per_s: float = key(_RBF.sigma_leak_per_s, "1/s", "the weights' leakage (sigma-modification)",
+                                  limits="(0, inf)")
+    max_drift_mps2: float = key(_RBF.max_drift_mps2, "m/s^2", (
+        "the largest drift estimate |W^T phi| per axis (the weight ball)"), limits="(0, inf)")
+    adapt_period_s: float = key(_RBF.adapt_period_s, "s", (
+        "how often the ECU adapts the weights, with the data of that step"), limits="(0, inf)")
+    signal: str = key(_RBF.signal, meaning=(
+        "what the weight law learns from: \"mapped\" (the paper's Gamma_v z2) or \"velocity\" "
+        "(z2 / Gamma_v, about v - v* in m/s)"), choices=LEARNING_SIGNALS)
 
     def validate(self) -> None:
         if self.signal not in LEARNING_SIGNALS:
@@ -285,14 +332,19 @@ class RbfSection:
 
 @dataclass
 class ControllerConfig:
-    k1_per_s: float = _GAINS.k1_per_s
-    k2_per_s: float = _GAINS.k2_per_s
-    kd_per_s: float = _GAINS.kd_per_s
-    max_relative_speed_mps: float = _GAINS.max_relative_speed_mps
+    k1_per_s: float = key(_GAINS.k1_per_s, "1/s", "the backstepping gain on the formation error z1",
+                          limits="(0, inf)")
+    k2_per_s: float = key(_GAINS.k2_per_s, "1/s", "the backstepping gain on the velocity error z2",
+                          limits="(0, inf)")
+    kd_per_s: float = key(_GAINS.kd_per_s, "1/s", "the gain of the spacing barrier", limits="[0, inf)")
+    max_relative_speed_mps: float = key(_GAINS.max_relative_speed_mps, "m/s", (
+        "how much faster or slower than the reference a vehicle catches up or waits"), limits="(0, inf)")
     # the spacing barrier inside the catch-up clip (the published law, "in-clip") or its
     # part that grows near a bound, after the clip ("near-bounds")
-    spacing_barrier: str = _GAINS.spacing_barrier
-    rbf: RbfSection = field(default_factory=RbfSection)
+    spacing_barrier: str = key(_GAINS.spacing_barrier, meaning=(
+        "the spacing barrier inside the catch-up clip (\"in-clip\", the published law) or its part "
+        "that grows near a bound, after the clip (\"near-bounds\")"), choices=SPACING_BARRIERS)
+    rbf: RbfSection = key(factory=RbfSection, meaning="the RBF network that learns each vehicle's drift")
 
     def validate(self) -> None:
         for name in ("k1_per_s", "k2_per_s"):
@@ -307,36 +359,63 @@ class ControllerConfig:
 
 @dataclass
 class TriggerSection:
-    mode: str = _TRIGGER.mode
-    delta1: float = _TRIGGER.delta1
-    delta2: float = _TRIGGER.delta2
-    eps: float = _TRIGGER.eps
-    mu: float = _TRIGGER.mu
-    fixed_delta: float = _TRIGGER.fixed_delta
-    period_s: float = _TRIGGER.period_s
+    mode: str = key(_TRIGGER.mode, meaning=(
+        "the rule that sends a command: switched (the paper's), dynamic (this package's), mixed, "
+        "fixed, periodic"), choices=MODES)
+    delta1: float = key(_TRIGGER.delta1, meaning=(
+        "switched and mixed rules: the threshold while |z2| >= eps (transient); below delta2"),
+        limits="(0, 1)")
+    delta2: float = key(_TRIGGER.delta2, meaning="switched and mixed rules: the threshold while |z2| < eps",
+                        limits="(0, 1)")
+    eps: float = key(_TRIGGER.eps, meaning="the level of |z2| at which the switched rule switches",
+                     limits="(0, inf)")
+    mu: float = key(_TRIGGER.mu, meaning="the mixed rule's absolute term (dimensionless, like z2)",
+                    limits="[0, inf)")
+    fixed_delta: float = key(_TRIGGER.fixed_delta, meaning="the fixed rule's one threshold", limits="(0, 1)")
+    period_s: float = key(_TRIGGER.period_s, "s", "the periodic rule's period; at least step_s",
+                          limits="(0, inf)")
     # the dynamic rule (control.trigger.DynamicRule)
-    accel_tol_mps2: float = _TRIGGER.accel_tol_mps2
-    dyn_sigma: float = _TRIGGER.dyn_sigma
-    dyn_lambda_per_s: float = _TRIGGER.dyn_lambda_per_s
-    dyn_theta: float = _TRIGGER.dyn_theta
+    accel_tol_mps2: float = key(_TRIGGER.accel_tol_mps2, "m/s^2", (
+        "the dynamic rule: the absolute tolerance on the held command's acceleration error"),
+        limits="(0, inf)")
+    dyn_sigma: float = key(_TRIGGER.dyn_sigma, meaning=(
+        "the dynamic rule: the tolerance's share of the commanded acceleration"), limits="[0, inf)")
+    dyn_lambda_per_s: float = key(_TRIGGER.dyn_lambda_per_s, "1/s", "the dynamic rule: eta's decay rate",
+                                  limits="(0, inf)")
+    dyn_theta: float = key(_TRIGGER.dyn_theta, meaning="the dynamic rule: eta's weight against the static slack",
+                           limits="(0, inf)")
     # no event-triggered rule fires again sooner than this after its event [s]; at least
     # two steps (so never on consecutive steps), or 0: no minimum (the paper as published)
-    min_inter_event_s: float = _TRIGGER.min_inter_event_s
+    min_inter_event_s: float = key(_TRIGGER.min_inter_event_s, "s", (
+        "no event-triggered rule fires again sooner after its event: 0 (no minimum, the paper as "
+        "published) or at least 2 x step_s"), limits="[0, inf)")
     # state frames: "on-drift" (when the neighbours' constant-velocity prediction of the
     # vehicle is state_drift_m off, plus the heartbeat) or "with-events" (one with every
     # command, the paper's reading)
-    states: str = "with-events"
-    state_drift_m: float = 0.015
+    states: str = key("with-events", meaning=(
+        "when a vehicle sends its state: \"with-events\" (with every command, the paper's reading) "
+        "or \"on-drift\" (when its neighbours' prediction of it is state_drift_m off)"),
+        choices=STATE_POLICIES)
+    state_drift_m: float = key(0.015, "m", (
+        "on-drift: the error of the neighbours' constant-velocity prediction that sends a state"),
+        limits="(0, inf)")
     # a received state's correction of the prediction is faded in over this time [s]
     # (0: at once), so a neighbour's frame does not by itself make the receiver fire
-    estimate_blend_s: float = 0.0
+    estimate_blend_s: float = key(0.0, "s", (
+        "a received state's correction of the prediction fades in over this time (0: at once); "
+        "below bus.state_timeout_s"), limits="[0, inf)")
     # heartbeat: a state broadcast at the latest after this long without one (0: never);
     # below [bus].state_timeout_s, so a calm neighbour is not taken for a dead one
-    max_silence_s: float = 0.5
+    max_silence_s: float = key(0.5, "s", (
+        "the heartbeat: a state frame at the latest this long after the last (0: none); below "
+        "bus.state_timeout_s and bus.command_timeout_s"), limits="[0, inf)")
     # the period of the cheapest periodic controller that runs on this bus (settles, no
     # violation, offered load <= 100 %; fmu-setm compare --find-baseline finds it): the
     # run's second reduction is against it. Default 1 ms: the 1 kHz periodic controller
-    baseline_period_s: float = 0.001
+    baseline_period_s: float = key(0.001, "s", (
+        "the period of the cheapest periodic controller that runs on this bus, which the second "
+        "reduction is against (fmu-setm compare --find-baseline finds it); the default, 1 ms, is "
+        "the 1 kHz controller the first reduction is against already"), limits="(0, inf)")
 
     def validate(self) -> None:
         if self.mode not in MODES:
@@ -366,16 +445,21 @@ class TriggerSection:
 @dataclass
 class PlantSection:
     """Defaults for every vehicle's plant; a vehicle may override mass_kg."""
-    drag_area_m2: float = _PLANT.drag_area_m2
-    air_density_kgpm3: float = _PLANT.air_density_kgpm3
-    rolling_coeff: float = _PLANT.rolling_coeff
-    lateral_damping_nspm: float = _PLANT.lateral_damping_nspm
-    disturbance_n: float = _PLANT.disturbance_n
-    force_x_min_n: float = _PLANT.force_x_min_n
-    force_x_max_n: float = _PLANT.force_x_max_n
-    force_y_max_n: float = _PLANT.force_y_max_n
+    drag_area_m2: float = key(_PLANT.drag_area_m2, "m^2", "drag coefficient times frontal area",
+                              limits="[0, inf)")
+    air_density_kgpm3: float = key(_PLANT.air_density_kgpm3, "kg/m^3", "air density", limits="[0, inf)")
+    rolling_coeff: float = key(_PLANT.rolling_coeff, meaning="rolling resistance coefficient",
+                               limits="[0, inf)")
+    lateral_damping_nspm: float = key(_PLANT.lateral_damping_nspm, "N s/m", (
+        "damping of the lateral motion (tyres and steering)"), limits="[0, inf)")
+    disturbance_n: float = key(_PLANT.disturbance_n, "N", (
+        "bound of the random gust force per axis (vehicle i's seeded by seed + i)"), limits="[0, inf)")
+    force_x_min_n: float = key(_PLANT.force_x_min_n, "N", "the braking force limit", limits="(-inf, 0)")
+    force_x_max_n: float = key(_PLANT.force_x_max_n, "N", "the traction force limit", limits="(0, inf)")
+    force_y_max_n: float = key(_PLANT.force_y_max_n, "N", "the lateral force limit, either way",
+                               limits="(0, inf)")
     # RK4 steps per communication step; a cap keeps a typo from hanging a run
-    substeps: int = 1
+    substeps: int = key(1, meaning="RK4 steps of the plant per communication step", limits="[1, 1000]")
 
     MAX_SUBSTEPS = 1000
 
@@ -391,16 +475,27 @@ class PlantSection:
 
 @dataclass
 class BusSection:
-    interface: str = ""     # empty: python-can's configuration, else the simulated 'simbus'
-    channel: str = ""
-    bitrate_bps: int = 500_000     # simbus: the bitrate of the simulated bus
-    tx_queue_depth: int = 32       # simbus: frames each node can hold waiting for the bus
-    state_timeout_s: float = 1.0   # a neighbour silent this long is reported and dropped
+    interface: str = key("", meaning=(
+        "a python-can interface (simbus, virtual, socketcan, ...); \"\": python-can's configuration "
+        "(CAN_INTERFACE, ~/.canrc), else the simulated simbus"))
+    channel: str = key("", meaning=(
+        "the interface's channel (vcan0); \"\": the configuration's, else a fresh in-process one"))
+    bitrate_bps: int = key(500_000, "bit/s", "simbus: the bitrate of the simulated bus (classic CAN)",
+                           limits=f"[{CLASSIC_BITRATE_MIN_BPS}, {CLASSIC_BITRATE_MAX_BPS}]")
+    tx_queue_depth: int = key(32, "frames", (
+        "simbus: frames each node can hold waiting for the bus; more are dropped"), limits="[1, inf)")
+    state_timeout_s: float = key(1.0, "s", (
+        "a neighbour silent this long is reported, and the ECU falls back on its own sensors"),
+        limits="(0, inf)")
     # an actuator that hears no valid command and no heartbeat from its ECU this long goes
     # to its safe state (nodes.gateway), in every runtime; above trigger.max_silence_s
-    command_timeout_s: float = 1.0
+    command_timeout_s: float = key(1.0, "s", (
+        "an actuator without a valid command or heartbeat from its ECU this long goes to its safe "
+        "state; above trigger.max_silence_s"), limits="(0, inf)")
     # simbus: the data-phase bitrate of CAN FD frames (bit rate switch; security.mode secoc)
-    data_bitrate_bps: int = 2_000_000
+    data_bitrate_bps: int = key(2_000_000, "bit/s", (
+        "simbus: the data-phase bitrate of CAN FD frames (security.mode secoc); at least bitrate_bps"),
+        limits=f"[{CLASSIC_BITRATE_MIN_BPS}, 8000000]")
 
     def validate(self) -> None:
         _positive("bus.state_timeout_s", self.state_timeout_s)
@@ -416,6 +511,7 @@ class BusSection:
 
 
 SECURITY_MODES = ("none", "e2e", "secoc")
+FRESHNESS_KINDS = ("time", "counter")
 # the line every run with [security] derived_keys = true says (and summary.json keeps)
 DERIVED_KEYS_NOTE = "keys derived from the scenario's seed: they protect against nobody who has the scenario"
 
@@ -428,36 +524,52 @@ class SecuritySection:
     protects against random faults only, the default: the paper's numbers); secoc:
     AUTOSAR SecOC, an AES-128-CMAC over data id, payload and the full freshness value,
     the frame carrying a truncated freshness value and MAC (CAN FD frames, can_bus.dbc)."""
-    mode: str = "e2e"
+    mode: str = key("e2e", meaning=(
+        "none: no check; e2e: 4-bit alive counter and CRC-8 (random faults only); secoc: "
+        "AES-128-CMAC over data id, payload and freshness (CAN FD frames)"), choices=SECURITY_MODES)
     # the keys file `fmu-setm keys generate` writes (secoc; relative to the scenario
     # file's folder)
-    key_file: str = ""
+    key_file: str = key("", meaning=(
+        "secoc: the keys file `fmu-setm keys generate` writes, relative to the scenario file's "
+        "folder; \"\": none"))
     # secoc without a key file: keys derived from the scenario's seed, only when asked for
     # here (tests and reproducible studies: anyone with the scenario has them; every run
     # that uses them says so, and no ECU process or rig on a real bus takes them)
-    derived_keys: bool = False
+    derived_keys: bool = key(False, meaning=(
+        "secoc without key_file: keys derived from the seed (anyone with the scenario has them; "
+        "simulated buses only)"))
     # E2E: the largest counter step accepted as "OK, some lost" (1..14): after a loss the
     # newest valid frame is taken if its counter moved by at most this
-    max_delta: int = 2
+    max_delta: int = key(2, "frames", (
+        "e2e: the largest counter step taken as \"OK, some lost\" (the 4-bit counter wraps at 16)"),
+        limits="[1, 14]")
     # the time after which a receiver stops trusting an id it has not heard: a 4-bit
     # counter cannot see a loss of 16 frames, a timeout can (seconds; 0 disables)
-    freshness_timeout_s: float = 0.0
+    freshness_timeout_s: float = key(0.0, "s", (
+        "a receiver stops trusting an id it has not heard this long (0: never)"), limits="[0, inf)")
     # SecOC: how many freshness values past the last accepted one a receiver tries after
     # loss (the resynchronisation window; counter freshness)
-    resync_window: int = 16
+    resync_window: int = key(16, "frames", (
+        "secoc, counter freshness: how many values past the last accepted one a receiver tries"),
+        limits="[1, 65536]")
     # SecOC: "time": time-based freshness values (the sender's time in 1 ms ticks), a
     # receiver takes a frame no older than freshness_window_s, so a genuine frame
     # recorded and sent later is a replay even if the receiver missed the original;
     # "counter": a 64-bit counter per frame id (a missed frame stays fresh until a newer
     # one is taken)
-    freshness: str = "time"
+    freshness: str = key("time", meaning=(
+        "secoc: \"time\" (the sender's clock in 1 ms ticks: a late genuine frame is a replay) or "
+        "\"counter\" (a 64-bit counter per frame id)"), choices=FRESHNESS_KINDS)
     # SecOC, time-based: how old a frame may be when read [s] (and how far a sender's
     # clock may run ahead): above the bus's worst latency and the skew between the
     # nodes' clocks (a split run's ECUs follow the rig's clock frames: measured up to
     # 0.15 s apart), below 2.048 s
-    freshness_window_s: float = 0.5
+    freshness_window_s: float = key(0.5, "s", (
+        "secoc, time freshness: how old a frame may be when read; above the bus's worst latency "
+        "and the clocks' skew"), limits="[0.001, 2.048)")
     # intrusion detection: a node's id at more than this rate is flagged as flooding [Hz]
-    max_rate_hz: float = 2000.0
+    max_rate_hz: float = key(2000.0, "Hz", "intrusion detection: a node's id above this rate is flooding",
+                             limits="(0, inf)")
 
     def validate(self) -> None:
         if self.mode not in SECURITY_MODES:
@@ -469,7 +581,7 @@ class SecuritySection:
         if not 1 <= self.resync_window <= 1 << 16:
             raise InputError("security.resync_window", f"must be in 1..65536 (got {self.resync_window})")
         _positive("security.max_rate_hz", self.max_rate_hz)
-        if self.freshness not in ("time", "counter"):
+        if self.freshness not in FRESHNESS_KINDS:
             raise InputError("security.freshness", f"unknown freshness {self.freshness!r}; use time or counter")
         if not 0.001 <= self.freshness_window_s < 2.048:
             raise InputError("security.freshness_window_s", f"must be in 0.001..2.048 s (got "
@@ -508,22 +620,28 @@ class FaultConfig:
     start or, with `cleared`, its end. follow_counter (forge, spoof_state, forge_alarm):
     the attacker reads the frame's alive counter on the bus and sends the next one, as
     the genuine sender would (else it counts its own, 0, 1, 2, ...)."""
-    kind: str = ""
-    frame: str = ""              # a DBC message name (ActuatorCmd_2) or an id ("0x000"); "" for silent
-    vehicle: int = 0             # silent: the vehicle whose ECU stops (1-based)
-    from_s: float = 0.0
-    to_s: float = -1.0           # < 0: to the end of the run
-    probability: float = 1.0     # loss, corrupt
-    rate_hz: float = 100.0       # forge, spoof_state, flood (0: back to back, flood only)
-    with_keys: bool = False      # forge, spoof_state: the attacker holds the victim's key
-    force_x_n: float = 0.0       # forge of ActuatorCmd: the force commanded [N]
-    force_y_n: float = 0.0
-    offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0])   # spoof_state: the lie about the position [m]
-    delay_s: float = 0.5         # replay: how old the replayed frames are [s]
-    follow_counter: bool = False  # forge, spoof_state, forge_alarm: the next counter after the one last on the bus
-    about: str = ""              # forge_alarm: the frame the forged alarm names (ActuatorCmd_2)
-    alarm_kind: str = "spoofing"  # forge_alarm: what it says was seen
-    cleared: bool = False        # forge_alarm: an episode's end (1) rather than its start (0)
+    kind: str = key("", meaning="what goes wrong (required)", choices=FAULT_KINDS)
+    frame: str = key("", meaning=(
+        "the frame: a DBC message name (ActuatorCmd_2) or an id (\"0x000\"); all kinds but silent"))
+    vehicle: int = key(0, meaning="silent: the 1-based vehicle whose ECU stops")
+    from_s: float = key(0.0, "s", "when it starts (simulation time)", limits="[0, inf)")
+    to_s: float = key(-1.0, "s", "when it ends; < 0: at the end of the run")
+    probability: float = key(1.0, meaning="loss, corrupt: the chance that a frame is hit", limits="[0, 1]")
+    rate_hz: float = key(100.0, "Hz", (
+        "forge, spoof_state, forge_alarm, flood: the attacker's rate (flood: 0 is back to back)"),
+        limits="[0, inf)")
+    with_keys: bool = key(False, meaning="forge, spoof_state: the attacker holds the victim's key")
+    force_x_n: float = key(0.0, "N", "forge of an ActuatorCmd: the longitudinal force commanded")
+    force_y_n: float = key(0.0, "N", "forge of an ActuatorCmd: the lateral force commanded")
+    offset_m: list[float] = key(factory=lambda: [0.0, 0.0], unit="m", meaning=(
+        "spoof_state: how far the stated position is off the truth [x, y]"), length=2)
+    delay_s: float = key(0.5, "s", "replay: how old the replayed frames are", limits="(0, inf)")
+    follow_counter: bool = key(False, meaning=(
+        "forge, spoof_state, forge_alarm: send the counter after the one last on the bus"))
+    about: str = key("", meaning="forge_alarm: the frame the forged alarm names (ActuatorCmd_2, 0x082)")
+    alarm_kind: str = key("spoofing", meaning="forge_alarm: what the alarm says was seen",
+                          choices=ALARM_FAULT_KINDS)
+    cleared: bool = key(False, meaning="forge_alarm: an episode's end rather than its start")
 
     def validate(self, key: str) -> None:
         if self.kind not in FAULT_KINDS:
@@ -556,12 +674,18 @@ class FaultConfig:
 
 @dataclass
 class VehicleConfig:
-    name: str = ""
-    mass_kg: float = _PLANT.mass_kg      # the controller's nominal mass, and the plant's unless:
-    plant_mass_kg: float = 0.0           # > 0: the plant's true mass (a model error); 0: = mass_kg
-    offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    initial_deviation_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    initial_speed_deviation_mps: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    name: str = key("", meaning="the vehicle's name, unique; \"\": AV and its number")
+    mass_kg: float = key(_PLANT.mass_kg, "kg", "the controller's nominal mass, and the plant's too by default",
+                         limits=_MASS_LIMITS)
+    plant_mass_kg: float = key(0.0, "kg", (
+        "the plant's true mass, a model error the controller does not know of; 0: mass_kg"),
+        limits=f"[0, {VEHICLE_MASS_RANGE_KG[1]:g}]")
+    offset_m: list[float] = key(factory=lambda: [0.0, 0.0], unit="m", meaning=(
+        "the vehicle's slot in the formation [x, y] (larger x is ahead); y inside -10..30.95"), length=2)
+    initial_deviation_m: list[float] = key(factory=lambda: [0.0, 0.0], unit="m", meaning=(
+        "where it starts, from its slot [x, y]; the default starts it exactly on its slot"), length=2)
+    initial_speed_deviation_mps: list[float] = key(factory=lambda: [0.0, 0.0], unit="m/s", meaning=(
+        "its start velocity minus the reference's [vx, vy]"), length=2)
 
     @property
     def plant_mass(self) -> float:
@@ -593,14 +717,19 @@ class LayoutConfig:
     mass_kg +- mass_spread_kg, the offset from the slot within +- deviation_m per axis,
     the longitudinal speed within +- speed_deviation_mps; vehicle 1 starts in its slot at
     the reference speed. Zero spreads (the default) give every vehicle the same."""
-    lanes: int = 1
-    per_lane: int = 0
-    spacing_m: float = 12.0
-    lane_spacing_m: float = 12.0
-    mass_kg: float = _PLANT.mass_kg
-    mass_spread_kg: float = 0.0
-    deviation_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    speed_deviation_mps: float = 0.0
+    lanes: int = key(1, meaning="lanes of vehicles side by side", limits="[1, inf)")
+    per_lane: int = key(0, meaning=f"vehicles in each lane (required; lanes x per_lane at most {MAX_VEHICLES})",
+                        limits=f"[1, {MAX_VEHICLES}]")
+    spacing_m: float = key(12.0, "m", "the distance between two slots of a lane", limits="(0, inf)")
+    lane_spacing_m: float = key(12.0, "m", "the distance between two lanes", limits="(0, inf)")
+    mass_kg: float = key(_PLANT.mass_kg, "kg", "every vehicle's mass, give or take mass_spread_kg",
+                         limits=_MASS_LIMITS)
+    mass_spread_kg: float = key(0.0, "kg", "half-width of the masses' spread; below mass_kg", limits="[0, inf)")
+    deviation_m: list[float] = key(factory=lambda: [0.0, 0.0], unit="m", meaning=(
+        "half-width of each start's offset from its slot [x, y]; the default starts every vehicle "
+        "exactly on its slot"), limits="[0, inf)", length=2)
+    speed_deviation_mps: float = key(0.0, "m/s", "half-width of the start speeds' spread around the reference",
+                                     limits="[0, inf)")
 
     def validate(self) -> None:
         if self.lanes < 1:
@@ -653,23 +782,26 @@ _LAYOUT_KEYS = {"initial_deviation_m": "layout.deviation_m", "initial_speed_devi
 
 @dataclass
 class Scenario:
-    name: str = "scenario"
-    description: str = ""
-    duration_s: float = 50.0
-    step_s: float = 0.001
-    seed: int = 1
-    trace_every_s: float = 0.01
-    reference: ReferenceConfig = field(default_factory=ReferenceConfig)
-    formation: FormationConfig = field(default_factory=FormationConfig)
-    constraints: ConstraintsConfig = field(default_factory=ConstraintsConfig)
-    controller: ControllerConfig = field(default_factory=ControllerConfig)
-    trigger: TriggerSection = field(default_factory=TriggerSection)
-    plant: PlantSection = field(default_factory=PlantSection)
-    bus: BusSection = field(default_factory=BusSection)
-    security: SecuritySection = field(default_factory=SecuritySection)
-    faults: list[FaultConfig] = field(default_factory=list)
-    vehicles: list[VehicleConfig] = field(default_factory=list)
-    layout: LayoutConfig | None = None    # expands into vehicles (validate)
+    name: str = key("scenario", meaning=(
+        "names the output folder (results/<name>) and files: letters, digits, _ . + -"))
+    description: str = key("", meaning="one line on what the scenario is")
+    duration_s: float = key(50.0, "s", "how long the run lasts (simulation time)", limits="(0, inf)")
+    step_s: float = key(0.001, "s", (
+        "the communication step: every ECU and plant steps this often; at most duration_s"), limits="(0, inf)")
+    seed: int = key(1, meaning="seeds every disturbance (vehicle i's with seed + i) and a [layout]'s draws")
+    trace_every_s: float = key(0.01, "s", "trace.csv's sample period", limits="(0, inf)")
+    reference: ReferenceConfig = key(factory=ReferenceConfig, meaning="the speed the formation follows")
+    formation: FormationConfig = key(factory=FormationConfig, meaning="who listens to whom, who sees the reference")
+    constraints: ConstraintsConfig = key(factory=ConstraintsConfig, meaning="the bounds every vehicle keeps")
+    controller: ControllerConfig = key(factory=ControllerConfig, meaning="the control law's gains")
+    trigger: TriggerSection = key(factory=TriggerSection, meaning="when a vehicle sends a command and its state")
+    plant: PlantSection = key(factory=PlantSection, meaning="every vehicle's plant")
+    bus: BusSection = key(factory=BusSection, meaning="the CAN bus")
+    security: SecuritySection = key(factory=SecuritySection, meaning="how frames on the bus are protected")
+    faults: list[FaultConfig] = key(factory=list, meaning="a fault and attack campaign, one table per fault")
+    vehicles: list[VehicleConfig] = key(factory=list, meaning=(
+        "the vehicles, one table each (or a [layout]); at least one, at most 64"))
+    layout: LayoutConfig | None = key(None, meaning="a platoon of lanes that expands into [[vehicles]]")
 
     @property
     def n_steps(self) -> int:
