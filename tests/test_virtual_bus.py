@@ -98,3 +98,23 @@ def test_on_the_virtual_bus_every_ecu_reads_its_neighbours_state_frames_the_step
     assert len(lags) > 500
     assert max(lags) <= sc.step_s + 1e-9, max(lags)
     assert s["bus"]["neighbour_silences"] == []
+
+
+def test_the_run_table_says_what_the_bus_load_means_on_a_bus_without_a_bit_rate(tmp_path):
+    """simbus runs at [bus].bitrate_bps; on python-can's virtual bus that rate is only what the
+    load is computed at, and the table says so (whatever the line wrapping)."""
+    import subprocess
+    import sys
+    toml = tmp_path / "short.toml"
+    from fmu_setm.scenario import builtin_path
+    toml.write_text(builtin_path("paper").read_text().replace("duration_s = 50.0", "duration_s = 0.2"))
+    said = {}
+    for bus in ("simbus", "virtual"):
+        proc = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(toml), "--bus", f"{bus}:{next(_names)}",
+                               "--no-figures", "--out", str(tmp_path / bus)], capture_output=True, text=True,
+                              timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        said[bus] = " ".join(proc.stdout.split())
+    note = "bus load at 500 kbit/s (what these frames would take at it: this bus has no bit rate)"
+    assert note in said["virtual"]
+    assert "bus load at 500 kbit/s" in said["simbus"] and "this bus has no bit rate" not in said["simbus"]
