@@ -102,8 +102,7 @@ def test_the_scenario_reference_gives_every_key_with_the_loaders_default():
         for part in t.path.split(".") if t.path else ():
             instance = getattr(instance, part)
         if t.array or t.optional:       # [[vehicles]], [[faults]], [layout]: a fresh entry's defaults
-            instance = t.cls.__new__(t.cls)
-            t.cls.__init__(instance, **({"kind": "loss"} if t.path == "faults" else {}))
+            instance = t.cls()
         for f in dataclasses.fields(t.cls):
             if dataclasses.is_dataclass(f.type) or f.name not in {k.name for k in t.keys}:
                 continue
@@ -115,7 +114,8 @@ def test_the_scenario_reference_gives_every_key_with_the_loaders_default():
             elif value is None:
                 assert line.group(1).startswith("unset")
             else:
-                shown = json.loads(re.match(r"`([^`]*)`", line.group(1)).group(1).replace("true", "true"))
+                # the TOML of a scenario's values reads as JSON too (numbers, strings, booleans, arrays)
+                shown = json.loads(re.match(r"`([^`]*)`", line.group(1)).group(1))
                 assert shown == value, f"{t.header} {f.name}"
     # what a from-scratch file trips over is said plainly
     assert "`[trigger] baseline_period_s = 0.001`" in text
@@ -337,6 +337,12 @@ def test_show_prints_every_section_and_loads_back_to_the_same_scenario(name, cap
     for line in ("command_timeout_s = 1.0", "data_bitrate_bps = 2000000", "max_rate_hz = 2000.0",
                  "adapt_period_s = 0.01", "safe_stop_margin_m = 1.0"):
         assert f"\n{line}\n" in text, line
+    # every key of every table it prints, a value or said to be unset
+    for t in tables():
+        if t.path and not re.search(rf"^\[+{re.escape(t.path)}\]+$", text, re.M):
+            continue
+        for k in t.keys:
+            assert re.search(rf"^({k.name} = |# {k.name}: unset$)", text, re.M), k.path
     # the comments within the width (a value is the file's own: platoon64's description is longer)
     assert max(len(line) for line in text.splitlines() if line.startswith("#")) <= WIDTH
 
@@ -393,7 +399,33 @@ def test_check_resolves_the_fault_plan_and_the_bus_as_run_does(tmp_path, capsys)
     assert exc.value.key == "faults[0].frame"
     assert cli.main(["scenario", "check", "paper", "--bus", "nocolon"]) == 2
     assert "--bus" in capsys.readouterr().err
+    # a real bus the scenario names, which does not exist here: check says so, as run does
+    real = tmp_path / "real.toml"
+    real.write_text(text.replace('interface = ""', 'interface = "socketcan"').replace(
+        'channel = ""', 'channel = "nosuchcan0"'))
+    assert cli.main(["scenario", "check", str(real)]) == 2
+    err = capsys.readouterr().err
+    assert "bus.interface: cannot open socketcan:nosuchcan0" in err
+    with pytest.raises(InputError) as exc:
+        api.run(real, tmp_path / "real-out", figures=False)
+    assert exc.value.key == "bus.interface" and not (tmp_path / "real-out").exists()
     derived = tmp_path / "derived.toml"
     derived.write_text(text + '\n[security]\nmode = "secoc"\nderived_keys = true\n')
     assert cli.main(["scenario", "check", str(derived), "--bus", "virtual:x"]) == 0
     capsys.readouterr()
+
+
+def test_the_cli_prints_the_committed_reference_and_schemas(capsys):
+    assert cli.main(["scenario", "reference"]) == 0
+    assert capsys.readouterr().out == (DOCS / "scenario.md").read_text(encoding="utf-8")
+    assert cli.main(["scenario", "schema"]) == 0
+    assert capsys.readouterr().out == (DOCS / "schemas" / "scenario.schema.json").read_text(encoding="utf-8")
+    assert cli.main(["scenario", "schema", "--summary"]) == 0
+    assert capsys.readouterr().out == (DOCS / "schemas" / "summary.schema.json").read_text(encoding="utf-8")
+
+
+def test_reference_write_makes_every_document(tmp_path, capsys):
+    assert cli.main(["scenario", "reference", "--write", str(tmp_path)]) == 0
+    assert capsys.readouterr().out.count("wrote ") == len(documents())
+    for rel, text in documents().items():
+        assert (tmp_path / rel).read_text(encoding="utf-8") == text

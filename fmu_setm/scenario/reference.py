@@ -298,9 +298,15 @@ def _range_text(k: Key) -> str:
     if k.choices:
         parts.append("one of " + ", ".join(f"`{json.dumps(c)}`" for c in k.choices))
     if k.limits:
-        parts.append(("each " if typing.get_origin(k.type) is list or "list" in str(k.type) else "")
-                     + limits_text(k.limits))
+        parts.append(("each " if _is_array(k.type) else "") + limits_text(k.limits))
     return "; ".join(parts)
+
+
+def _is_array(tp) -> bool:
+    """Whether a key's value is (or may be) an array: its limits hold for each number."""
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        return any(_is_array(a) for a in typing.get_args(tp))
+    return typing.get_origin(tp) is list
 
 
 def _wrap(text: str, first: str = "", rest: str = "") -> list[str]:
@@ -323,7 +329,11 @@ be left out and then has the default below; a key the reference does not list is
 and so is a value of the wrong type or outside its range. `fmu-setm scenario check FILE`
 applies every rule a run does, `fmu-setm scenario show paper` prints the paper's scenario
 with every key, and docs/schemas/scenario.schema.json is this reference as a JSON Schema
-(draft 2020-12) for editors that check TOML against one.
+(draft 2020-12) for editors that check TOML against one: `fmu-setm scenario schema >
+scenario.schema.json` writes it, and Taplo (the TOML language server of Even Better TOML)
+completes and checks a file whose first line is `#:schema ./scenario.schema.json`. The
+rules that join keys (delta1 below delta2, the edges against the vehicles) are the
+loader's alone.
 
 This file is generated from the dataclasses of fmu_setm/scenario/model.py
 (`fmu-setm scenario reference --write docs`); edit those, not this.
