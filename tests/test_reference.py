@@ -217,7 +217,28 @@ def summaries(tmp_path_factory, fmu_dir):
     for name, sc in (("paper", paper), ("campaign", camp)):
         api.run(sc, out / name, figures=False, fmu_dir=fmu_dir)
         found[name] = json.loads((out / name / "summary.json").read_text())
+    found["split"] = _split_summary(paper, out / "split", fmu_dir)
     return found
+
+
+def _split_summary(sc, out: Path, fmu_dir) -> dict:
+    """summary.json of the split rig, its ECUs threads on python-can's virtual buses (as
+    tests/test_split.py runs it)."""
+    import io
+    import threading
+    import uuid
+    tag = uuid.uuid4().hex[:6]
+    bus, sensors = f"virtual:ref-{tag}", f"virtual:refs-{tag}"
+    threads = [threading.Thread(target=api.ecu, args=(sc, v), kwargs=dict(bus=bus, sensor_bus=sensors,
+                                                                          log=io.StringIO()), daemon=True)
+               for v in range(1, len(sc.vehicles) + 1)]
+    for t in threads:
+        t.start()
+    api.rig(sc, out, bus=bus, sensor_bus=sensors, speed=0.5, fmu_dir=fmu_dir, log=io.StringIO())
+    for t in threads:
+        t.join(60)
+    assert not any(t.is_alive() for t in threads), "an ECU thread did not end"
+    return json.loads((out / "summary.json").read_text())
 
 
 @pytest.fixture(scope="module")
@@ -232,6 +253,8 @@ def test_real_summaries_validate(summaries, summary_validator):
     # the campaign is one: the schema sees alarms and rejections, not empty lists only
     assert camp["security"]["mode"] == "secoc" and camp["security"]["alarms"]
     assert camp["security"]["auth_failures"] > 0
+    # the rig's summary has its own optional keys, and none of run's
+    assert "split" in summaries["split"] and "trace" not in summaries["split"]
     for name, s in summaries.items():
         assert [e.message for e in summary_validator.iter_errors(s)] == [], name
 

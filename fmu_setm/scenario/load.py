@@ -68,6 +68,9 @@ def scenario_text(spec: str | Path) -> tuple[str, str]:
 
 
 def parse_scenario(text: str, source: str = "scenario") -> Scenario:
+    """The Scenario of a scenario's TOML text, every key checked and every rule
+    applied, as load_scenario does for a file (InputError names the key and the rule;
+    source names the text in a syntax error)."""
     return scenario_of(scenario_data(text, source))
 
 
