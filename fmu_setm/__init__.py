@@ -24,7 +24,8 @@ if TYPE_CHECKING:
     from .api import compare, run
     from .fmi.export import export as export_system
     from .fmi.master import simulate_system
-    from .results.tables import read_runs, read_trace
+    from .results.tables import read_trace
+    from .sweep.store import read_runs
     from .scenario import Scenario, load_scenario
 
 _EXPORTS = {
@@ -35,7 +36,7 @@ _EXPORTS = {
     "simulate_system": ("fmi.master", "simulate_system"),
     "export_system": ("fmi.export", "export"),
     "read_trace": ("results.tables", "read_trace"),
-    "read_runs": ("results.tables", "read_runs"),
+    "read_runs": ("sweep.store", "read_runs"),
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,4 +1,5 @@
-"""A run's numbers as pandas tables: trace.csv, a run's record, a sweep's runs.parquet.
+"""A run's numbers as pandas tables: trace.csv and a run's record (a sweep's runs.parquet:
+fmu_setm.sweep.store.read_runs).
 
 pandas is optional (`pip install "fmu-setm[analysis]"`); nothing else in the package
 imports it. Every table is indexed by simulation time `t_s` (a sweep's by nothing) and
@@ -23,6 +24,9 @@ from pathlib import Path
 from ..errors import InputError
 
 LAYOUTS = ("wide", "long")
+# trace.csv's quantities, per vehicle, in this order (results.trace writes them)
+TRACE_COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "ref_x_m", "ref_y_m", "ref_vx_mps",
+                 "z1_x_m", "z1_y_m", "z2_x", "z2_y", "u_x_n", "u_y_n", "events")
 
 
 def csv_name(text: str) -> str:
@@ -40,7 +44,8 @@ def trace_prefixes(names) -> list[str]:
     return [p if seen[p] == 1 else f"{p}_{i + 1}" for i, p in enumerate(prefixes)]
 
 
-def _pandas():
+def pandas_module():
+    """pandas, or an InputError that says how to install it."""
     try:
         import pandas
     except ImportError:
@@ -81,8 +86,8 @@ def read_trace(path, layout: str = "wide"):
     """trace.csv (fmu_setm.run's) as a DataFrame indexed by t_s [s]. Wide: columns
     (component, variable), the component the vehicle's column prefix (its name), the
     variables results.trace.COLUMNS; long: one row per (t_s, component)."""
-    from .trace import COLUMNS
-    pd = _pandas()
+    COLUMNS = TRACE_COLUMNS
+    pd = pandas_module()
     layout = _layout(layout)
     path = Path(path)
     try:
@@ -112,20 +117,7 @@ def record_to_pandas(record, layout: str = "wide"):
     """A SignalRecord (RunResult, SystemResult) as a DataFrame indexed by t_s [s]: every
     component.variable it records, columns (component, variable) or, long, one row per
     (t_s, component) (a variable another component lacks is NaN there)."""
-    pd = _pandas()
+    pd = pandas_module()
     layout = _layout(layout)
     columns = {(c, v): record[f"{c}.{v}"] for c in record.components() for v in record.variables(c)}
     return _shaped(pd, record.t_s, columns, layout)
-
-
-def read_runs(sweep_dir):
-    """A sweep's runs.parquet (fmu-setm sweep, compare --pareto) as a DataFrame: one row
-    per run, the swept scenario keys as their columns ("trigger.delta2"), then the
-    metrics of fmu_setm.sweep.task.METRICS."""
-    from ..sweep.store import PARQUET
-    pd = _pandas()
-    path = Path(sweep_dir) / PARQUET
-    if not path.is_file():
-        raise InputError("sweep_dir", f"{sweep_dir} holds no {PARQUET}; give a folder fmu-setm sweep "
-                                      "wrote (its --out)")
-    return pd.read_parquet(path)

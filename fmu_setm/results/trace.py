@@ -10,10 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .record import RunResult
-from .tables import trace_prefixes
-
-COLUMNS = ("x_m", "y_m", "vx_mps", "vy_mps", "ref_x_m", "ref_y_m", "ref_vx_mps",
-           "z1_x_m", "z1_y_m", "z2_x", "z2_y", "u_x_n", "u_y_n", "events")
+from .tables import TRACE_COLUMNS as COLUMNS, trace_prefixes
 
 
 def write_trace(r: RunResult, path: Path, every_steps: int) -> int:

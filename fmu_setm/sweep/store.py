@@ -189,3 +189,16 @@ def prepare(out: Path) -> Path:
     if not os.access(out, os.W_OK):
         raise InputError("out_dir", f"{out} is not writable; choose a writable folder")
     return out
+
+
+def read_runs(sweep_dir):
+    """A sweep's runs.parquet (fmu-setm sweep, compare --pareto) as a pandas DataFrame: one
+    row per run, the swept scenario keys as their columns ("trigger.delta2"), then the
+    metrics of fmu_setm.sweep.task.METRICS. pandas is the optional extra [analysis]."""
+    from ..results.tables import pandas_module
+    pd = pandas_module()
+    path = Path(sweep_dir) / PARQUET
+    if not path.is_file():
+        raise InputError("sweep_dir", f"{sweep_dir} holds no {PARQUET}; give a folder fmu-setm sweep "
+                                      "wrote (its --out)")
+    return pd.read_parquet(path)
