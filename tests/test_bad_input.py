@@ -30,6 +30,8 @@ from fmu_setm import api, cli
 from fmu_setm.errors import InputError
 from fmu_setm.scenario import builtin_path, load_scenario
 
+from cli_text import messages, one_message
+
 ROOT = Path(__file__).resolve().parents[1]
 PAPER = builtin_path("paper").read_text(encoding="utf-8")
 SHORT_S = 0.05   # the runs that get past their checks: 50 steps
@@ -180,10 +182,9 @@ def assert_one_line(code, err, expected=(2,)):
     assert "internal error" not in err, err   # an exception nobody meant: a traceback by another name
     assert code in expected, (code, err)
     if code != 0:
-        lines = err.strip().splitlines()
-        assert len(lines) == 1, err
-        assert lines[0].startswith("fmu-setm"), err
-        return lines[0]
+        line = one_message(err)   # its wrapping at 100 columns undone
+        assert line.startswith("fmu-setm"), err
+        return line
     return None
 
 
@@ -478,7 +479,7 @@ def test_a_name_never_leads_out_of_the_output_folder(files, tmp_path, monkeypatc
     monkeypatch.chdir(tmp_path)
     before = set(Path(tmp_path).parent.parent.iterdir())
     proc = run_cli("run", files["escape.toml"], "--no-figures", timeout=60)
-    assert proc.returncode == 2 and "not a plain name" in proc.stderr
+    assert proc.returncode == 2 and "not a plain name" in one_message(proc.stderr)
     assert set(Path(tmp_path).parent.parent.iterdir()) == before
     assert not (tmp_path / "results").exists()
     with pytest.raises(InputError, match="not a plain name"):
@@ -575,7 +576,7 @@ def test_a_truncated_log_is_a_counted_warning_or_an_error(tmp_path, suffix):
     cut.write_bytes(data[:at])
     proc = run_cli("busload", cut, "--bitrate", "500000", "--json", timeout=60)
     assert "Traceback" not in proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    lines = messages(proc.stderr)
     assert len(lines) == 1, proc.stderr
     if proc.returncode == 0:
         import json

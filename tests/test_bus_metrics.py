@@ -33,6 +33,8 @@ from fmu_setm.scenario import load_scenario, neighbours_of
 from fmu_setm.sim.run import run_scenario
 from fmu_setm.sweep.task import METRICS, headline_row
 
+from cli_text import one_message
+
 ROOT = Path(fmu_setm.__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 # a headline as compare.json held it before these numbers
@@ -370,10 +372,8 @@ def _cli(*args, timeout=300):
 
 
 def _one_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
+    """The one message on stderr, its wrapping at 100 columns undone."""
+    return one_message(err)
 
 
 def test_compare_pareto_writes_the_curve_and_its_table(tmp_path):

@@ -10,6 +10,8 @@ import pytest
 from fmu_setm.can_bus.busload import Frame, busload
 from fmu_setm.cli import main as cli_main
 
+from cli_text import one_message
+
 BITRATE_BPS = 500_000
 
 # Frame lengths from tests/test_can_timing.py (derived there by hand):
@@ -129,10 +131,7 @@ def test_cli_json(log):
 
 def _one_line_error(proc):
     assert proc.returncode == 2
-    assert "Traceback" not in proc.stderr
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    return lines[0]
+    return one_message(proc.stderr)   # its wrapping at 100 columns undone
 
 
 def test_cli_missing_file(tmp_path):
@@ -149,7 +148,7 @@ def test_cli_errors_in_process(tmp_path, log, capsys):
     bad = tmp_path / "bad.log"
     bad.write_text("this is not a candump line\n")
     assert cli_main(["busload", str(bad), "--bitrate", "500000"]) == 2
-    assert "not a readable CAN log" in capsys.readouterr().err
+    assert "not a readable CAN log" in one_message(capsys.readouterr().err)
     assert cli_main(["busload", str(tmp_path / "bus.xyz"), "--bitrate", "500000"]) == 2
     assert cli_main(["busload", str(log), "--bitrate", "-5"]) == 2
     assert cli_main(["busload", str(log), "--bitrate", "fast"]) == 2

@@ -16,6 +16,8 @@ import fmu_setm
 from fmu_setm import api, cli
 from fmu_setm.errors import ExportError, InputError, SimulationError
 
+from cli_text import messages, one_message
+
 PACKAGE = Path(fmu_setm.__file__).parent
 
 
@@ -25,10 +27,8 @@ def run_cli(*args, env=None, timeout=300, **kw):
 
 
 def one_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
+    """The one message on stderr, its wrapping at 100 columns undone."""
+    return one_message(err)
 
 
 @pytest.fixture(scope="module")
@@ -110,7 +110,8 @@ def test_the_family_in_process(monkeypatch, capsys, tmp_path, error, code, line)
 def test_export_error_exits_1(monkeypatch, capsys, tmp_path):
     def fail(*args, **kwargs):
         raise ExportError("FmuSetmEcu.fmu", "the built FMU does not validate: no binaries")
-    monkeypatch.setattr(cli.export, "export", fail)
+    import fmu_setm.fmi.export
+    monkeypatch.setattr(fmu_setm.fmi.export, "export", fail)   # what `fmu-setm export` calls
     assert cli.main(["export", "paper", "--out", str(tmp_path)]) == 1
     assert one_line(capsys.readouterr().err) == \
         "fmu-setm: error: FmuSetmEcu.fmu: the built FMU does not validate: no binaries"
@@ -193,13 +194,13 @@ def test_input_error_through_a_process(tmp_path):
 _PATCHED = textwrap.dedent("""
     import sys
     import fmu_setm.api
-    import fmu_setm.cli.export
+    import fmu_setm.fmi.export
     from fmu_setm.errors import ExportError, SimulationError
 
     def fail(*args, **kwargs):
         raise {error}
 
-    fmu_setm.api.run = fmu_setm.cli.export.export = fail
+    fmu_setm.api.run = fmu_setm.fmi.export.export = fail
     sys.argv = ["fmu-setm", *sys.argv[1:]]
     from fmu_setm.cli import entry
     entry()
@@ -296,12 +297,12 @@ def test_a_bus_that_cannot_open_costs_the_previous_result_nothing_and_makes_no_f
     for out in (prev, tmp_path / "new"):
         proc = run_cli("run", "--out", out, "--no-figures", env=env)
         assert proc.returncode == 2, proc.stderr
-        [line] = proc.stderr.strip().splitlines()
+        [line] = messages(proc.stderr)
         assert line.startswith("fmu-setm: error: CAN_INTERFACE: cannot open socketcan:vcan0") and "--bus" not in line
         assert "unset CAN_INTERFACE" in line
     assert (prev / "summary.json").read_text() == '{"a": "complete earlier result"}\n'
     assert sorted(p.name for p in prev.iterdir()) == ["summary.json"]
     assert not (tmp_path / "new").exists()
     proc = run_cli("rig", "--bus", "socketcan:vcan0", "--out", tmp_path / "rig")
-    assert proc.returncode == 2 and "--bus: cannot open socketcan:vcan0" in proc.stderr, proc.stderr
+    assert proc.returncode == 2 and "--bus: cannot open socketcan:vcan0" in one_message(proc.stderr), proc.stderr
     assert not (tmp_path / "rig").exists()

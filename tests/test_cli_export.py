@@ -1,5 +1,6 @@
 """export and cosim through the CLI: a short scenario end to end, and bad input."""
 
+import re
 import subprocess
 import sys
 import zipfile
@@ -9,6 +10,8 @@ import pytest
 
 from fmu_setm.scenario import builtin_path
 from fmu_setm.fmi.ssp import read_ssp
+
+from cli_text import assert_fits, messages, one_message
 
 
 def cli(*args, cwd=None, timeout=300):
@@ -39,8 +42,10 @@ def test_export_writes_the_system_and_says_what(short_export):
     from fmu_setm.scenario import load_scenario
     n_conn = len(system_structure(load_scenario(str(d / "short.toml"))).connections)
     assert n_conn > 84        # beside the frames: the plants' outputs for the safe state and the radars
-    assert f"short.ssp  (SSP: 9 components, {n_conn} connections)" in proc.stdout
+    # the path and its note on one line, or the note below a long path
+    assert re.search(rf"short\.ssp(  |\n  )\(SSP: 9 components, {n_conn} connections\)", proc.stdout), proc.stdout
     assert proc.stdout.count("(fmpy validate: no problems)") == 3
+    assert_fits(proc.stdout, proc.stderr)
     # nothing half-written is left beside the results
     assert not [p for p in out.iterdir() if p.name.endswith(".partial") or p.name.startswith("fmu_setm_export_")]
     system = read_ssp(out / "short.ssp")
@@ -58,6 +63,7 @@ def test_cosim_runs_the_export_and_logs_the_bus(short_export):
     assert "500 steps to t = 0.5 s (gauss-seidel)" in proc.stdout
     frames = sum(1 for _ in can.LogReader(str(log)))
     assert f"frames on the bus: {frames};" in proc.stdout
+    assert_fits(proc.stdout, proc.stderr)
     assert frames > 20      # the default rule: 42 frames in 0.5 s
     proc = cli("cosim", d / "out" / "short.ssp", "--stop-time", "0.1", "--order", "jacobi", cwd=d)
     assert proc.returncode == 0, proc.stderr
@@ -79,9 +85,7 @@ def test_bad_input_is_one_line_and_exit_2(short_export, args, text):
     (d / "afile").write_text("not a zip")
     proc = cli(*(a.format(d=d) for a in args))
     assert proc.returncode == 2, (proc.stdout, proc.stderr)
-    assert text in proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+    assert text in one_message(proc.stderr)
 
 
 @pytest.mark.parametrize("damage", ["corrupt", "missing"])
@@ -102,7 +106,7 @@ def test_cosim_of_an_ssp_with_a_damaged_fmu_exits_2_naming_it(exported, tmp_path
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(bad), "--stop-time", "0.01"],
                           capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    lines = messages(proc.stderr)
     assert len(lines) == 1 and f"{bad}: {victim}" in lines[0], lines
     assert ("not a readable FMU" if damage == "corrupt" else "missing") in lines[0]
 

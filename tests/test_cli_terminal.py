@@ -21,6 +21,8 @@ from fmu_setm.results.compare import comparison, headline
 from fmu_setm.results.plots import FIGURES
 from fmu_setm.scenario import builtin_path, load_scenario
 
+from cli_text import assert_fits
+
 SCENARIOS = ("paper", "platoon16")
 
 
@@ -218,4 +220,6 @@ def test_fmu_setm_run_prints_its_table_before_it_draws(tmp_path, fmu_dir):
     table = next(i for i, line in enumerate(lines) if line.startswith("vehicle"))
     drawing = next(i for i, line in enumerate(lines) if line.startswith("writing the figures"))
     wrote = next(i for i, line in enumerate(lines) if line.startswith("wrote "))
-    assert table < drawing < wrote and "figures" in lines[wrote]
+    # the folder's line wraps where the path is long
+    assert table < drawing < wrote and "figures" in " ".join(lines[wrote:wrote + 2])
+    assert_fits(out.stdout, out.stderr)

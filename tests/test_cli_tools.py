@@ -11,6 +11,8 @@ from fmpy.validation import validate_fmu
 from fmu_setm import api
 from fmu_setm.scenario import builtin_path
 
+from cli_text import assert_fits
+
 
 @pytest.fixture
 def short_toml(tmp_path):
@@ -29,6 +31,7 @@ def cli(*args, timeout=300):
 def test_build_fmus_writes_a_valid_plant_fmu(tmp_path):
     proc = cli("build-fmus", "--out", tmp_path / "fmus")
     assert proc.returncode == 0, proc.stderr
+    assert_fits(proc.stdout, proc.stderr)
     fmu = tmp_path / "fmus" / "FmuSetmVehiclePlant.fmu"
     assert validate_fmu(str(fmu)) == []
     md = read_model_description(str(fmu))
@@ -86,8 +89,10 @@ def test_bench_reports_wall_time_floor_and_ratio(short_toml):
     assert r["lean_step_us"] > 0
     assert r["floor_plus_lean_real_time_factor"] == pytest.approx(
         1000.0 / ((r["floor_us_per_vehicle_step"] + r["lean_step_us"]) * 4))
-    text = cli("bench", short_toml, "--profile-s", "0")
+    text = cli("bench", short_toml, "--profile-s", "0.1")
     assert "the leanest non-firing ECU step" in text.stdout and "15 x real time allows 16.7 us" in text.stdout
+    assert "top functions:" in text.stdout
+    assert_fits(text.stdout, text.stderr)
 
 
 @pytest.mark.parametrize("vehicle", [0, 1, 3])
@@ -156,4 +161,7 @@ def test_bench_times_the_exported_system_under_each_master(short_toml):
         assert r["exported_ratio_to_full"][master] == pytest.approx(wall / r["wall_s"])
     text = cli("bench", short_toml, "--profile-s", "0", "--exported")
     assert text.returncode == 0, text.stderr
-    assert text.stdout.count("exported system,") == 3
+    assert "exported system (wall s, x real time, x the in-process run's wall time):" in text.stdout
+    rows = [line for line in text.stdout.splitlines() if line.strip().split(":")[0] in r["exported_wall_s"]]
+    assert len(rows) == 3 and all(line.startswith("    ") and "s wall" in line for line in rows), rows
+    assert_fits(text.stdout, text.stderr)

@@ -9,6 +9,8 @@ import pytest
 from fmu_setm.scenario import builtin_path, load_scenario, parse_scenario
 from fmu_setm.errors import SetmError
 
+from cli_text import one_message
+
 # paper: the paper's scenario with every [trigger] key of the dynamic rule written out
 # and the learning signal named
 PAPER = builtin_path("paper").read_text()
@@ -84,10 +86,8 @@ def test_cli_exits_2_with_one_line(case, tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(f), "--out", str(tmp_path / "out")],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1, proc.stderr
-    assert "Traceback" not in proc.stderr
-    assert key in lines[0] and rule in lines[0]
+    line = one_message(proc.stderr)   # its wrapping at 100 columns undone
+    assert key in line and rule in line
     assert not (tmp_path / "out" / "summary.json").exists()
 
 
@@ -95,8 +95,7 @@ def test_missing_file_exits_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(tmp_path / "nope.toml")],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2
-    assert re.search(r"nope\.toml: no such scenario file", proc.stderr)
-    assert "Traceback" not in proc.stderr
+    assert re.search(r"nope\.toml: no such scenario file", one_message(proc.stderr))
 
 
 def test_bad_bus_spec_exits_2(tmp_path):

@@ -24,6 +24,8 @@ from fmu_setm.fmi.export import export  # noqa: E402
 from fmu_setm.fmi.fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN  # noqa: E402
 from fmu_setm.scenario import load_scenario  # noqa: E402
 
+from cli_text import one_message  # noqa: E402
+
 N_VEHICLES = 4
 FMI3 = [f"fmi3/ECU_{k}.fmu" for k in range(1, N_VEHICLES + 1)] + ["fmi3/CAN.fmu", "fmi3/FmuSetmVehiclePlant.fmu"]
 
@@ -230,9 +232,8 @@ def test_cli_bad_fmi_is_one_line_exit_2_and_writes_nothing(tmp_path, value):
     out = tmp_path / "out"
     proc = cli("export", "paper", "--out", out, "--fmi", value)
     assert proc.returncode == 2, (proc.stdout, proc.stderr)
-    assert "Traceback" not in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1, proc.stderr
-    assert "--fmi" in proc.stderr and "2, 3" in proc.stderr
+    line = one_message(proc.stderr)
+    assert "--fmi" in line and "2, 3" in line
     assert not out.exists()
 
 

@@ -30,6 +30,8 @@ from fmu_setm.fmi.master import simulate_system  # noqa: E402
 from fmu_setm.fmi.master3 import simulate_fmi3_system  # noqa: E402
 from fmu_setm.scenario import builtin_path, load_scenario  # noqa: E402
 
+from cli_text import messages  # noqa: E402
+
 STOP_S = 2.0
 N = 4
 PLANTS = [f"AV{i}" for i in range(1, N + 1)]
@@ -231,7 +233,7 @@ def test_cosim_of_an_fmi3_folder_with_a_corrupt_fmu_exits_2_naming_it(runs, tmp_
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", "cosim", str(folder), "--stop-time", "0.01",
                            "--log", str(tmp_path / "x.log")], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
-    lines = proc.stderr.strip().splitlines()
+    lines = messages(proc.stderr)
     assert len(lines) == 1 and f"{folder / 'CAN.fmu'}: not a readable FMU" in lines[0], lines
 
 

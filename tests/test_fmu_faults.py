@@ -31,6 +31,8 @@ from fmu_setm.fmi.master import simulate_system
 from fmu_setm.fmi.system import BUS_COMPONENT
 from fmu_setm.scenario import load_scenario, scenario_text
 
+from cli_text import one_message
+
 
 class _Vars:
     pass
@@ -512,6 +514,6 @@ def test_export_refuses_a_missing_key_file_in_one_line(tmp_path):
                                                           ("derived_keys = true\n", "")])
     proc = _cli("export", "fault-replay-secoc.toml", "--out", "out", cwd=tmp_path)
     assert proc.returncode == 2
-    assert "security.key_file" in proc.stderr and "nokeys.json" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1 and "Traceback" not in proc.stderr
+    line = one_message(proc.stderr)
+    assert "security.key_file" in line and "nokeys.json" in line
     assert not (tmp_path / "out" / ECU_FMU).exists()

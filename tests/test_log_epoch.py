@@ -23,6 +23,7 @@ from fmu_setm.nodes.monitor import Monitor
 from fmu_setm.scenario import builtin_path, load_scenario
 
 from conftest import tool
+from cli_text import messages
 
 # long enough to cross 1 s of simulation time, where log2asc used to go wrong
 DURATION_S = 2.0
@@ -228,7 +229,7 @@ def test_an_epoch_is_refused_on_a_real_bus(tmp_path):
 def test_cli_bad_epoch_exits_2_with_one_line(tmp_path, value, rule):
     proc = run_cli("run", "paper-published", "--out", tmp_path / "o", "--log-epoch", value, timeout=120)
     assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
+    lines = messages(proc.stderr)
     assert len(lines) == 1 and "--log-epoch" in lines[0] and rule in lines[0], proc.stderr
     assert not (tmp_path / "o").exists()
 

@@ -15,6 +15,8 @@ from fmu_setm.errors import InputError
 from fmu_setm.scenario import builtin_path, load_scenario, neighbour_slots, neighbours_of, parse_scenario
 from fmu_setm.scenario.model import MAX_VEHICLES, lanes_of, topology_edges
 
+from cli_text import messages
+
 PLATOON64 = builtin_path("platoon64").read_text()
 # everything of platoon64 but its [formation] and [layout]: the tests give their own
 HEAD = PLATOON64[:PLATOON64.index("[formation]")] + PLATOON64[PLATOON64.index("[constraints]"):PLATOON64.index("[layout]")]
@@ -124,7 +126,7 @@ def test_bad_layout_on_the_command_line_is_one_line_exit_2(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", "scenario", "check", str(f)],
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
+    lines = messages(proc.stderr)
     assert len(lines) == 1, proc.stderr
     assert lines[0].endswith("layout.per_lane: lanes x per_lane = 66 vehicles; at most 64 (the DBC defines frames for 64)")
 

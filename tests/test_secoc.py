@@ -29,6 +29,8 @@ from fmu_setm.can_bus.protection import frame_bits_per_kind, make_protection
 from fmu_setm.can_bus.secoc import AUTH_FAILURE, REPLAY, SecuredFrames, cmac_aes128, secure_frame, secured_message
 from fmu_setm.can_bus.timing import fd_frame_bits, frame_bits
 
+from cli_text import messages
+
 CODEC = FrameCodec()
 NODES = sending_nodes(4)
 KEYS = derive_keys(7, NODES)
@@ -657,7 +659,7 @@ def test_no_run_on_a_real_bus_takes_keys_derived_from_the_seed(tmp_path, call):
             "ecu": ["ecu", "fault-forge-cmd-secoc", "--vehicle", "1", "--bus", "socketcan:vcan0"]}[call]
     proc = subprocess.run([sys.executable, "-m", "fmu_setm", *argv], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 2, proc.stderr
-    lines = [ln for ln in proc.stderr.strip().splitlines() if not ln.startswith("fmu-setm: note:")]
+    lines = [ln for ln in messages(proc.stderr) if not ln.startswith("fmu-setm: note:")]
     assert len(lines) == 1 and "security.derived_keys" in lines[0] and "refused on a real bus (socketcan)" in lines[0], \
         proc.stderr
 

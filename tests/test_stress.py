@@ -16,6 +16,8 @@ from fmu_setm.scenario import builtin_path, build_law, load_scenario, parse_scen
 from fmu_setm.scenario.feasibility import edge_demand
 from fmu_setm.scenario.load import STRESS
 
+from cli_text import assert_fits, joined, one_message
+
 CUTIN = builtin_path("stress-cutin").read_text()
 PAPER = builtin_path("paper").read_text()
 
@@ -38,7 +40,8 @@ def edited(text: str, *pairs) -> str:
 def test_scenario_list_shows_the_stress_scenarios_with_their_description():
     proc = fmu_setm_cli("scenario", "list", timeout=120)
     assert proc.returncode == 0, proc.stderr
-    lines = proc.stdout.splitlines()
+    assert_fits(proc.stdout)
+    lines = joined(proc.stdout)   # an entry longer than 100 columns wraps
     head = lines.index(next(line for line in lines if line.startswith("stress scenarios (")))
     assert lines[0].startswith("paper: ")
     assert not any(line.startswith("stress-") for line in lines[:head])
@@ -152,7 +155,7 @@ def test_scenario_check_exits_2_with_one_line_of_numbers(case, tmp_path):
     f.write_text(edited(base, *edits))
     proc = fmu_setm_cli("scenario", "check", f, timeout=120)
     assert proc.returncode == 2
-    assert proc.stderr.strip().splitlines() == [f"fmu-setm: error: {key}: {rule}"]
+    assert one_message(proc.stderr) == f"fmu-setm: error: {key}: {rule}"   # its wrapping undone
 
 
 def test_the_cut_in_is_feasible_and_binds():
@@ -178,6 +181,7 @@ def test_stress_cli_on_one_short_scenario_prints_its_table_and_writes_stress_jso
     assert proc.returncode == (1 if row["violations"] else 0), proc.stderr
     lines = proc.stdout.splitlines()
     assert lines[0].split()[:3] == ["scenario", "viol", "vx"]
+    assert_fits(proc.stdout, proc.stderr)
     assert any(line.split()[:1] == ["stress-cutin"] for line in lines)
     assert max(len(line) for line in lines if not line.startswith("wrote ")) <= 100   # but the path
     summary = json.loads((out / row["summary"]).read_text())
@@ -239,7 +243,7 @@ def test_stress_table_fits_100_columns_at_its_widest():
 
 def test_stress_rejects_unknown_names_and_bad_durations(tmp_path):
     proc = fmu_setm_cli("stress", "--only", "nope", "--out", tmp_path, timeout=120)
-    assert proc.returncode == 2 and "invalid choice: 'nope'" in proc.stderr
+    assert proc.returncode == 2 and "invalid choice: 'nope'" in one_message(proc.stderr)
     proc = fmu_setm_cli("stress", "--duration", "0", "--out", tmp_path, timeout=120)
     assert proc.returncode == 2 and "--duration" in proc.stderr
     with pytest.raises(InputError, match="unknown stress scenario"):

@@ -24,6 +24,8 @@ from fmu_setm.errors import InputError
 from fmu_setm.sweep.grid import build_grid, combos, parse_seeds, parse_set, parse_values, scenario_from_data
 from fmu_setm.sweep.task import METRICS, run_point
 
+from cli_text import assert_fits, messages, one_message
+
 ROOT = Path(fmu_setm.__file__).resolve().parents[1]
 DURATION_S = 1.0
 ENV = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
@@ -35,10 +37,8 @@ def run_cli(*args, timeout=300, **kw):
 
 
 def one_line(err: str) -> str:
-    lines = err.strip().splitlines()
-    assert len(lines) == 1, err
-    assert "Traceback" not in err
-    return lines[0]
+    """The one message on stderr, its wrapping at 100 columns undone."""
+    return one_message(err)
 
 
 # ---- the grid (no Dask needed) -------------------------------------------------------------------
@@ -265,7 +265,7 @@ def test_the_default_local_cluster_gives_the_same_rows(external_sweep, tmp_path)
     proc = run_cli("sweep", "paper", "--set", GRID[0], "--seeds", SEEDS, "--duration", DURATION_S,
                    "--workers", 2, "--out", out)
     assert proc.returncode == 0, proc.stderr
-    assert "6 ok, 0 failed" in proc.stdout and "a local cluster of 2 worker processes" in proc.stderr
+    assert "6 ok, 0 failed" in proc.stdout and "a local cluster of 2 worker processes" in "\n".join(messages(proc.stderr))
     parquet, _, _ = _table(out)
     theirs = {r["point_id"]: r for r in res.rows}
     assert [r["point_id"] for r in parquet] == [p.point_id for p in grid.points]
@@ -403,6 +403,7 @@ def test_report_table_and_line_plots(external_sweep):
     grid, out, res, _ = external_sweep
     proc = run_cli("sweep", "report", out, timeout=120)
     assert proc.returncode == 0, proc.stderr
+    assert_fits(proc.stdout, proc.stderr)
     r = rep.report(out)
     rows = [x for x in _table(out)[0] if x["status"] == "ok"]   # the earlier tests' rows too
     values = sorted({x["controller.k2_per_s"] for x in rows})

@@ -26,6 +26,8 @@ from fmu_setm.fmi.build import PLANT_FMU_NAME
 from fmu_setm.scenario import load_scenario
 from fmu_setm.testing import socketcan_available
 
+from cli_text import messages
+
 HIL = Path(__file__).parent / "data" / "hil.toml"
 README = Path(__file__).resolve().parents[1] / "README.md"
 pytestmark = [pytest.mark.vcan,
@@ -80,7 +82,7 @@ def test_run_on_vcan0_is_what_candump_captures(tmp_path, fmu_dir):
     cap.send_signal(signal.SIGINT)
     cap.wait(10)
     assert proc.returncode == 0, stderr
-    assert "as fast as it can" in stderr
+    assert "as fast as it can" in "\n".join(messages(stderr))
     s = json.loads((out / "summary.json").read_text())
     assert s["bus"]["interface"] == "socketcan" and s["bus"]["time_base"] == "kernel"
     logs = list(tmp_path.glob("candump-*.log"))

@@ -1,13 +1,18 @@
 """fmu-setm command line: one module per subcommand; each only parses and prints.
 
-Every error ends as one line on stderr, `fmu-setm: error: KEY: RULE`, and the exit
-status of its class (fmu_setm.errors: 2 for bad input, 1 for a failed run or export, 1
-for anything unexpected). SIGINT (Ctrl-C) and SIGTERM end every command with one line
+Every error ends as one message on stderr, `fmu-setm: error: KEY: RULE` (wrapped at 100
+columns, the lines after the first indented), and the exit status of its class
+(fmu_setm.errors: 2 for bad input, 1 for a failed run or export, 1 for anything
+unexpected). SIGINT (Ctrl-C) and SIGTERM end every command with one line
 and exit 130 / 143 (fmu_setm.signals: acted on between steps, never inside an FMU call;
 a run stopped in the stepper also prints, on stdout, the last step it completed).
 `--debug` prints the whole chain instead. The library names its own parameters
 (`bitrate_bps`, `out_dir`); the line names the flag of the subcommand typed (`--bitrate`,
 `--out`) when there is one.
+
+The subcommand modules import only what their parsers need (argparse, this package's
+errors and tables): numpy, python-can, cantools and fmpy load when a command runs, so
+`--help` and `--version` answer at once.
 """
 
 from __future__ import annotations
@@ -35,17 +40,20 @@ if _as_program():
 
 import argparse  # noqa: E402  (after the handler, on purpose)
 import contextlib  # noqa: E402
+import shutil  # noqa: E402
 import signal  # noqa: E402
+import textwrap  # noqa: E402
 import traceback  # noqa: E402
 
 from fmu_setm import __version__  # noqa: E402
 from fmu_setm.errors import SetmError  # noqa: E402
+from fmu_setm.cli.table import wrap  # noqa: E402
 from fmu_setm.cli import bench, build_fmus, busload, compare, cosim, ecu, export, rig, run, scenario, stress  # noqa: E402
-from fmu_setm.cli import keys  # noqa: E402
+from fmu_setm.cli import dbc, keys  # noqa: E402
 from fmu_setm.cli import sweep  # noqa: E402
 
 SUBCOMMANDS = (run, compare, bench, scenario, build_fmus, export, cosim, busload, rig, ecu, stress, keys)
-SUBCOMMANDS += (sweep,)
+SUBCOMMANDS += (sweep, dbc)
 
 # the library's key -> the flag that sets it; used only when the subcommand typed has
 # that flag (a scenario key such as `bus.bitrate_bps` stays as it is)
@@ -80,24 +88,68 @@ TERMINATED = "fmu-setm: terminated (SIGTERM); results of this run are incomplete
 DEFERRED = {"cosim", "export", "build-fmus", "bench"}
 
 
+HELP_WIDTH = 100
+
+
+class _Formatter(argparse.RawDescriptionHelpFormatter):
+    """argparse's help within 100 columns (the terminal's width when it is narrower);
+    the epilog's examples as written."""
+
+    def __init__(self, prog, indent_increment=2, max_help_position=24, width=None):
+        if width is None:
+            width = min(shutil.get_terminal_size().columns, HELP_WIDTH) - 2
+        super().__init__(prog, indent_increment, max_help_position, width)
+
+
 class _Parser(argparse.ArgumentParser):
+    """Usage errors as one message; the epilog (the examples) as written; `words`: a first
+    argument that is a command of its own (`sweep report DIR` beside `sweep SCENARIO`)."""
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _Formatter)
+        text = kwargs.get("description")
+        if text and "\n" not in text:
+            # the epilog is kept as written (the examples' lines), so a one-line
+            # description is filled here
+            kwargs["description"] = textwrap.fill(text, HELP_WIDTH - 2)
+        super().__init__(*args, **kwargs)
+        self.words: dict[str, argparse.ArgumentParser] = {}
+
+    def add_word(self, word: str, **kwargs) -> argparse.ArgumentParser:
+        kwargs.setdefault("prog", f"{self.prog} {word}")
+        self.words[word] = parser = _Parser(**kwargs)
+        return parser
+
+    def parse_known_args(self, args=None, namespace=None):
+        if args and args[0] in self.words:
+            return self.words[args[0]].parse_known_args(args[1:], namespace)
+        return super().parse_known_args(args, namespace)
+
     def error(self, message):
-        # usage errors: one line and exit 2, like every other bad input
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        # usage errors: one message and exit 2, like every other bad input
+        self.exit(2, message_text(f"{self.prog}: error: {message}") + "\n")
+
+
+def message_text(line: str) -> str:
+    """One message as lines of at most 100 columns, the lines after the first indented
+    (a word longer than that, a long path, stays whole)."""
+    return wrap(line)
 
 
 def _subparsers(parser: argparse.ArgumentParser) -> dict:
+    """The commands under parser: its subparsers and its words."""
+    words = dict(getattr(parser, "words", {}))
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
-            return action.choices
-    return {}
+            return {**action.choices, **words}
+    return words
 
 
 def _add_debug(parser: argparse.ArgumentParser, top: bool) -> None:
     # accepted before and after the subcommand; a subcommand's parser leaves the value
     # alone unless the flag is given there (SUPPRESS), so `fmu-setm --debug run` holds
     parser.add_argument("--debug", action="store_true", default=False if top else argparse.SUPPRESS,
-                        help="on an error, print the full chain (traceback) instead of one line")
+                        help="on an error, print the full chain (traceback) instead of one message")
     for child in _subparsers(parser).values():
         _add_debug(child, top=False)
 
@@ -217,7 +269,7 @@ def _main(argv) -> int:
         if debug:
             traceback.print_exc()
         else:
-            print(error_line(exc, _flags(parser, args)), file=sys.stderr)
+            print(message_text(error_line(exc, _flags(parser, args))), file=sys.stderr)
         return exc.exit_code if isinstance(exc, SetmError) else 1
 
 

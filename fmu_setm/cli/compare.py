@@ -7,24 +7,44 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fmu_setm import api
 from fmu_setm.cli.argtypes import duration_s, workers
-from fmu_setm.cli.progress import ProgressBar
 from fmu_setm.cli.table import fmt, render, wrap
 from fmu_setm.errors import InputError
-from fmu_setm.results.baseline import CANDIDATE_PERIODS_S
-from fmu_setm.sweep.pareto import RULE_THRESHOLDS
+
+# The library's values that the help names, written out: the modules that hold them load
+# numpy and python-can, and `--help` loads neither (tests/test_cli_help.py holds them
+# equal to api.COMPARE_MODES, results.baseline.CANDIDATE_PERIODS_S, sweep.pareto.RULE_THRESHOLDS).
+RULES = ("periodic", "periodic-baseline", "fixed-delta1", "fixed-delta2", "switched", "mixed", "dynamic")
+CANDIDATE_PERIODS_S = (0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5)
+RULE_THRESHOLDS = {
+    "dynamic": ("trigger.accel_tol_mps2", (0.05, 0.1, 0.15, 0.2, 0.3)),
+    "switched": ("trigger.delta2", (0.1, 0.3, 0.5, 0.7, 0.9)),
+    "mixed": ("trigger.mu", (0.005, 0.01, 0.02, 0.03, 0.05)),
+    "fixed": ("trigger.fixed_delta", (0.01, 0.05, 0.1, 0.3, 0.5)),
+    "periodic": ("trigger.period_s", (0.05, 0.1, 0.2, 0.3, 0.5)),
+}
+
+# wall times measured on 2 cores
+EPILOG = """\
+examples:
+  fmu-setm compare                           # the seven rules on the paper's 50 s: about 4 min
+  fmu-setm compare --modes switched,periodic --out results/two
+  fmu-setm compare --find-baseline           # nine periodic rates: about 8 min
+  fmu-setm compare fault-spoof-state --security   # a fault campaign under none, e2e and secoc
+  fmu-setm compare --pareto --duration 20 --seeds 1-3   # on Dask: 25 thresholds x 3 seeds
+"""
 
 
 def add_parser(sub):
     p = sub.add_parser("compare", help="periodic (1 kHz and the baseline period), fixed-threshold, switched, "
                                        "mixed and dynamic rules side by side; --pareto: frames against error "
-                                       "over each rule's thresholds")
-    p.add_argument("scenario", nargs="?", default="paper")
+                                       "over each rule's thresholds", epilog=EPILOG)
+    p.add_argument("scenario", nargs="?", default="paper",
+                   help="built-in name (fmu-setm scenario list) or TOML file (default: paper)")
     p.add_argument("--out", type=Path, help="output folder (default: results/<scenario>/compare, "
                                             "with --find-baseline results/<scenario>/baseline)")
     p.add_argument("--bitrate", type=int, metavar="BPS", help="bitrate of the simulated bus (default: the scenario's)")
-    p.add_argument("--modes", help=f"comma-separated subset of {','.join(api.COMPARE_MODES)}")
+    p.add_argument("--modes", help=f"comma-separated subset of {','.join(RULES)}")
     p.add_argument("--security", action="store_true",
                    help="instead: the scenario's fault campaign ([[faults]]) under security modes none, e2e and "
                         "secoc side by side (with --modes: a subset of them)")
@@ -67,6 +87,8 @@ def main(args) -> int:
         except InputError as exc:
             flag = _PARETO_KEYS.get(exc.key)
             raise (InputError(flag, exc.rule) if flag else exc) from None
+    from fmu_setm import api
+    from fmu_setm.cli.progress import ProgressBar
     for attr, flag in PARETO_FLAGS:
         if getattr(args, attr, None) not in (None, []):
             raise InputError(flag, "belongs to --pareto")
@@ -92,6 +114,7 @@ def main(args) -> int:
 def pareto_main(args) -> int:
     """compare --pareto: the grid validated (exit 2, one line, before anything runs),
     run on Dask like `fmu-setm sweep`, pareto.csv and pareto.png written."""
+    from fmu_setm import api
     from fmu_setm.cli.sweep import on_dask
     from fmu_setm.sweep import pareto as par
     if args.security or args.find_baseline:

@@ -3,33 +3,49 @@
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 from pathlib import Path
 
 from fmu_setm import signals
-from fmu_setm.fmi.master import MAX_STEPS, ORDERS, simulate_system
 from fmu_setm.errors import InputError
-from fmu_setm.cli.progress import ProgressBar
-from fmu_setm.fmi.ssp import read_ssp
+from fmu_setm.cli.table import headed, wrap
 
 # what the summary prints; everything else is not kept while running
 _PRINTED = ("updates", "frames_delivered", "busy_s")
 
+EPILOG = """\
+examples:
+  fmu-setm export paper --out export && fmu-setm cosim export/paper.ssp
+  fmu-setm cosim export/paper.ssp --stop-time 5 --order jacobi   # as fmpy's SSP master steps
+  fmu-setm export paper --out export --fmi 3 && fmu-setm cosim export/fmi3
+"""
+
 
 def add_parser(sub):
     p = sub.add_parser("cosim", help="run an exported system (.ssp, or the fmi3 folder of --fmi 3) "
-                                     "with this package's FMI master")
+                                     "with this package's FMI master", epilog=EPILOG)
     p.add_argument("ssp", type=Path, help="the .ssp that `fmu-setm export` wrote, or its fmi3 folder "
                                           "(export --fmi 3: FMI 3.0 ECUs on the FMI-LS-BUS bus FMU)")
     p.add_argument("--stop-time", type=float, metavar="S", help="stop time in s (default: the SSD's)")
-    p.add_argument("--order", choices=ORDERS, default=None,
+    p.add_argument("--order", type=order, default=None, metavar="{gauss-seidel,jacobi}",
                    help="gauss-seidel (default): the in-process master's step; jacobi: as fmpy's SSP master "
                         "and libcosim (.ssp only)")
     p.add_argument("--log", type=Path, metavar="FILE",
                    help="the bus FMU's candump log (default: bus.log beside the system: DIR/bus.log for "
                         "DIR/x.ssp, DIR/fmi3/bus.log for DIR/fmi3)")
     p.set_defaults(func=main)
+
+
+def order(text: str) -> str:
+    """One of fmi.master.ORDERS (checked when given: the master's module loads numpy and
+    fmpy, and `--help` loads neither)."""
+    from fmu_setm.fmi.master import ORDERS
+    if text not in ORDERS:
+        raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from "
+                                         f"{', '.join(map(repr, ORDERS))})")
+    return text
 
 
 def check_log(log: Path) -> None:
@@ -47,6 +63,7 @@ def check_log(log: Path) -> None:
 
 
 def _read(ssp: Path):
+    from fmu_setm.fmi.ssp import read_ssp
     try:
         return read_ssp(ssp)
     except InputError:
@@ -59,6 +76,8 @@ def _read(ssp: Path):
 def main(args) -> int:
     if args.ssp.is_dir():
         return _fmi3_main(args)
+    from fmu_setm.cli.progress import ProgressBar
+    from fmu_setm.fmi.master import MAX_STEPS, ORDERS, simulate_system
     args.order = args.order or ORDERS[0]
     if not args.ssp.is_file():
         raise InputError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
@@ -84,8 +103,8 @@ def main(args) -> int:
     frames = int(res["CAN.frames_delivered"][-1]) if "CAN.frames_delivered" in res.outputs else 0
     busy = float(res["CAN.busy_s"][-1]) if "CAN.busy_s" in res.outputs else 0.0
     steps = int(round((t_end - res.system.start_s) / res.system.step_s))
-    print(f"{args.ssp}: {steps} steps to t = {t_end:g} s ({args.order})")
-    print("control updates per ECU: " + ", ".join(str(u) for u in updates))
+    print(headed(f"{args.ssp}:", f"{steps} steps to t = {t_end:g} s ({args.order})"))
+    print(wrap("control updates per ECU: " + ", ".join(str(u) for u in updates)))
     print(f"frames on the bus: {frames}; bus load {100 * busy / t_end:.2f} % mean")
     return 0
 
@@ -93,6 +112,7 @@ def main(args) -> int:
 def _fmi3_main(args) -> int:
     """The FMI 3.0 system: the ECUs' frames through the LS-BUS bus FMU, bus.log as the FMI
     2.0 bus FMU writes it."""
+    from fmu_setm.cli.progress import ProgressBar
     from fmu_setm.fmi.master3 import simulate_fmi3_system
     if not (args.ssp / "CAN.fmu").is_file() and not (args.ssp / "ECU_1.fmu").is_file():
         raise InputError(str(args.ssp), "a folder, but not the fmi3 folder of `fmu-setm export --fmi 3` "
@@ -109,9 +129,9 @@ def _fmi3_main(args) -> int:
     t = res["t_s"]
     steps = len(t) - 1
     ecus = sorted({k.split(".")[0] for k in res if k.startswith("ECU_")}, key=lambda n: int(n.split("_")[1]))
-    print(f"{args.ssp}: {steps} steps to t = {t[-1]:g} s (FMI 3.0, FMI-LS-BUS CAN)")
-    print("frames sent per ECU: " + ", ".join(str(int(res[f"{e}.frames_sent"][-1])) for e in ecus))
+    print(headed(f"{args.ssp}:", f"{steps} steps to t = {t[-1]:g} s (FMI 3.0, FMI-LS-BUS CAN)"))
+    print(wrap("frames sent per ECU: " + ", ".join(str(int(res[f"{e}.frames_sent"][-1])) for e in ecus)))
     safe = [k.split(".")[1].split("_")[0] for k in res if k.startswith("gateway.") and res[k][-1]]
-    print(f"frames on the bus: {len(res['frames'])}, logged in {log}"
-          + (f"; actuators in their safe state: {', '.join(safe)}" if safe else ""))
+    print(wrap(f"frames on the bus: {len(res['frames'])}, logged in {log}"
+               + (f"; actuators in their safe state: {', '.join(safe)}" if safe else "")))
     return 0

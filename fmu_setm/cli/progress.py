@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import shutil
 import sys
+from typing import TYPE_CHECKING
 
-from tqdm import tqdm
+if TYPE_CHECKING:
+    from tqdm import tqdm
 
 WIDTH = 100   # the bar fits this many columns, like the tables
 
@@ -39,6 +41,7 @@ class ProgressBar:
         total = max(int(total), 0)
         done = min(max(int(done), 0), total)
         if self._bar is None:
+            from tqdm import tqdm
             # the size given, not tqdm's own look-up: a terminal that reports 0 rows (a
             # bare pty) would hide the bar
             size = shutil.get_terminal_size((WIDTH, 24))

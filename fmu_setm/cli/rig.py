@@ -5,14 +5,25 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from fmu_setm import api
 from fmu_setm.errors import InputError
 from fmu_setm.cli.run import report
 
+EPILOG = """\
+example (a split run: one ECU process per vehicle, then the rig, on the same buses):
+  for n in 1 2 3 4; do
+    fmu-setm ecu --vehicle $n --bus socketcan:vcan0 --sensor-bus socketcan:vcan1 &
+  done
+  fmu-setm rig --bus socketcan:vcan0 --sensor-bus socketcan:vcan1
+paced to the wall clock (--realtime 1, the default): the paper's 50 s take about 50 s, plus the
+ECUs' start-up
+"""
+
 
 def add_parser(sub):
-    p = sub.add_parser("rig", help="HIL-style rig: plant FMUs, actuator gateway, sensors and clock on the bus")
-    p.add_argument("scenario", nargs="?", default="paper")
+    p = sub.add_parser("rig", help="HIL-style rig: plant FMUs, actuator gateway, sensors and clock on the bus",
+                       epilog=EPILOG)
+    p.add_argument("scenario", nargs="?", default="paper",
+                   help="built-in name or TOML file, the same as every ECU's (default: paper)")
     p.add_argument("--bus", required=True, help="formation bus INTERFACE:CHANNEL, e.g. socketcan:vcan0")
     p.add_argument("--sensor-bus", help="rig's own bus for sensors and clock, e.g. socketcan:vcan1 (default: --bus)")
     p.add_argument("--realtime", type=float, default=1.0, metavar="SPEED", help="wall-clock pacing (default 1)")
@@ -59,6 +70,7 @@ def main(args) -> int:
         _seconds("--command-timeout", args.command_timeout)
     _seconds("--start-timeout", args.start_timeout, zero=True)
     _seconds("--report-wait", args.report_wait, zero=True)
+    from fmu_setm import api
     s = api.rig(args.scenario, args.out, bus=args.bus, sensor_bus=args.sensor_bus, speed=args.realtime,
                 command_timeout_s=args.command_timeout, start_timeout_s=args.start_timeout,
                 drop=[parse_drop(d) for d in args.drop], ecu_reports=args.ecu_reports,

@@ -6,21 +6,27 @@ import argparse
 import sys
 from pathlib import Path
 
-from fmu_setm import api
 from fmu_setm.errors import InputError
-from fmu_setm.nodes.security import refuse_derived_keys_on
-from fmu_setm.sim.buses import parse_bus
-from fmu_setm.cli.progress import ProgressBar
 from fmu_setm.cli.table import alarm_lines, fmt, render, wrap
-from fmu_setm.results.summary import PERIODIC_RATE_HZ
+
+EPILOG = """\
+examples:
+  fmu-setm run                               # the paper's 50 s: about 20 s, then the figures
+  fmu-setm run platoon16 --no-figures        # a built-in scenario, the tables only
+  fmu-setm run my.toml --out results/mine    # your own (fmu-setm scenario show paper > my.toml)
+  fmu-setm run --bus socketcan:vcan0 --realtime   # on a SocketCAN interface, paced to the clock
+"""
 
 
 def add_parser(sub):
-    p = sub.add_parser("run", help="run a scenario (default: the paper's) and print its table")
-    p.add_argument("scenario", nargs="?", default="paper", help="built-in name or TOML file (default: paper)")
+    p = sub.add_parser("run", help="run a scenario (default: the paper's) and print its table", epilog=EPILOG)
+    p.add_argument("scenario", nargs="?", default="paper",
+                   help="built-in name (fmu-setm scenario list) or TOML file (default: paper)")
     p.add_argument("--out", type=Path, help="output folder (default: results/<scenario>)")
     p.add_argument("--bus", help="INTERFACE:CHANNEL, e.g. socketcan:vcan0 (default: python-can's "
-                                 "configuration, else an in-process virtual bus)")
+                                 "configuration, else simbus: this package's in-process simulated CAN "
+                                 "bus, with arbitration and each frame's exact time on the wire; "
+                                 "python-can's virtual:NAME is another bus, without timing)")
     p.add_argument("--bitrate", type=int, metavar="BPS", help="bitrate of the simulated bus (default: the scenario's, 500000)")
     p.add_argument("--trace-every", type=float, metavar="S", help="trace.csv sample period in s (default 0.01)")
     p.add_argument("--trace-every-step", action="store_true", help="write every simulation step to trace.csv")
@@ -36,6 +42,10 @@ def add_parser(sub):
 
 
 def main(args) -> int:
+    from fmu_setm import api
+    from fmu_setm.cli.progress import ProgressBar
+    from fmu_setm.nodes.security import refuse_derived_keys_on
+    from fmu_setm.sim.buses import parse_bus
     sc = api.scenario_with(args.scenario, args.bitrate)
     every = sc.step_s if args.trace_every_step else args.trace_every
     out = args.out or api.default_out_dir(sc)
@@ -47,23 +57,23 @@ def main(args) -> int:
     if bus_spec is not None and bus_spec[0] not in ("simbus", "virtual"):
         probe_bus(sc, bus_spec)   # an interface that will not open: its line alone, not after the note
     if args.realtime is None and args.bus and not args.bus.startswith(("simbus:", "virtual:")):
-        print(f"fmu-setm: note: running as fast as it can on {args.bus}; frames are stamped with the "
-              "kernel's clock, so their spacing is not the simulated timing (--realtime paces the run)",
+        print(wrap(f"fmu-setm: note: running as fast as it can on {args.bus}; frames are stamped with the "
+                   "kernel's clock, so their spacing is not the simulated timing (--realtime paces the run)"),
               file=sys.stderr)
     def table(summary):
         # the table as soon as the numbers are known, while the figures are drawn
         print(report(summary), flush=True)
         if not args.no_figures:
             workers = summary["figures_in_background"]
-            print(f"\nwriting the figures into {out}/ "
-                  + (f"(in the background, {workers} processes, since the run ended) ..." if workers else "..."),
-                  flush=True)
+            print("\n" + wrap(f"writing the figures into {out}/ "
+                               + (f"(in the background, {workers} processes, since the run ended) ..."
+                                  if workers else "...")), flush=True)
 
     s = api.run(sc, out, bus=args.bus, trace_every_s=every, figures=not args.no_figures,
                 progress=ProgressBar(f"run {sc.name}"), realtime=args.realtime, log_epoch_s=args.log_epoch,
                 figures_progress=ProgressBar(f"figures {sc.name}", unit="fig"), on_summary=table)
-    print(f"\nwrote {out}/: summary.json, {s['bus']['log']}, trace.csv"
-          + (f", {len(s['figures'])} figures" if s["figures"] else ""))
+    print("\n" + wrap(f"wrote {out}/: summary.json, {s['bus']['log']}, trace.csv"
+                       + (f", {len(s['figures'])} figures" if s["figures"] else "")))
     return 0
 
 
@@ -77,6 +87,7 @@ def probe_bus(sc, bus_spec) -> None:
 
 def _log_epoch(text: str) -> float:
     # checked here, so a bad value is argparse's one line naming --log-epoch
+    from fmu_setm import api
     try:
         return api._log_epoch_s(text)
     except InputError as exc:
@@ -86,6 +97,7 @@ def _log_epoch(text: str) -> float:
 def report(s: dict) -> str:
     """The run's tables and notes, every line within WIDTH columns (summary.json has
     every number): communication per vehicle, then motion per vehicle."""
+    from fmu_setm.results.summary import PERIODIC_RATE_HZ
     base_s = s["baseline_period_s"]
     second = abs(base_s * PERIODIC_RATE_HZ - 1.0) > 1e-9   # a baseline other than 1 kHz
     comm_headers = ["vehicle", "updates", "frames", "reduction vs 1 kHz %"] \

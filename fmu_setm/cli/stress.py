@@ -3,14 +3,22 @@ to each bound, settling, final error, updates, weight norm. Exit 1 if any violat
 
 from __future__ import annotations
 
+import argparse
 import math
 import textwrap
 from pathlib import Path
 
-from fmu_setm import stress
 from fmu_setm.cli.argtypes import duration_s
-from fmu_setm.cli.progress import ProgressBar
-from fmu_setm.cli.table import fmt, render
+from fmu_setm.cli.table import fmt, render, wrap
+
+DEFAULT_OUT = Path("results") / "stress"   # fmu_setm.stress.DEFAULT_OUT (tests/test_cli_help.py)
+EPILOG = """\
+examples:
+  fmu-setm stress                            # all of them, one row each
+  fmu-setm stress --only stress-vx stress-cutin --duration 10
+names: the stress scenarios of fmu-setm scenario list, the paper under each rule of fmu-setm
+compare (periodic, switched, ...), platoon32 and platoon64
+"""
 
 WIDTH = 100   # the table, the legend and the notes fit this many columns
 HEADERS = ["scenario", "viol", "vx lo", "vx hi", "vy lo", "vy hi", "sp lo", "sp hi",
@@ -22,21 +30,35 @@ LEGEND = ("viol: samples with a bound broken; vx/vy lo/hi: smallest speed margin
 
 
 def add_parser(sub):
-    p = sub.add_parser("stress", help="run the stress scenarios (one bound made to bind in each), one row each")
-    p.add_argument("--only", nargs="+", action="extend", metavar="NAME", choices=stress.names(),
-                   help=f"run only these: {', '.join(stress.names())}")
-    p.add_argument("--out", type=Path, help=f"output folder (default: {stress.DEFAULT_OUT})")
+    p = sub.add_parser("stress", help="run the stress scenarios (one bound made to bind in each), one row each",
+                       epilog=EPILOG)
+    p.add_argument("--only", nargs="+", action="extend", metavar="NAME", type=stress_name,
+                   help="run only these (the names below)")
+    p.add_argument("--out", type=Path, help=f"output folder (default: {DEFAULT_OUT})")
     p.add_argument("--duration", type=duration_s, metavar="S", help="run every scenario for S seconds "
                    "(default: each its own)")
     p.set_defaults(func=main)
 
 
+def stress_name(text: str) -> str:
+    """One of fmu_setm.stress.names() (checked when given: that module loads the whole
+    simulation, and `--help` loads none of it)."""
+    from fmu_setm import stress
+    names = stress.names()
+    if text not in names:
+        raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from {', '.join(map(repr, names))})")
+    return text
+
+
 def main(args) -> int:
+    from fmu_setm import stress
+    from fmu_setm.cli.progress import ProgressBar
     res = stress.stress(args.only, args.out, duration_s=args.duration,
                         progress_factory=lambda name: ProgressBar(f"stress {name}"))
     print(report(res))
     out = args.out or stress.DEFAULT_OUT
-    print(f"\nwrote {out}/: {stress.STRESS_JSON}, a folder per scenario (summary.json, bus.log, trace.csv)")
+    print("\n" + wrap(f"wrote {out}/: {stress.STRESS_JSON}, a folder per scenario (summary.json, "
+                      "bus.log, trace.csv)", WIDTH))
     return 1 if res["violating"] else 0
 
 

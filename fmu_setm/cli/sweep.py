@@ -1,6 +1,7 @@
 """fmu-setm sweep SCENARIO --set KEY=... [--seeds ...]: a grid of full co-simulations on
-Dask, one row per run in runs.parquet / runs.csv; `fmu-setm sweep report DIR`: per grid
-point over its seeds, worst / median / best, a table and PNG figures.
+Dask, one row per run in runs.parquet / runs.csv; `fmu-setm sweep report DIR` (a command
+of its own, beside SCENARIO): per grid point over its seeds, worst / median / best, a
+table and PNG figures.
 
 Every point is validated before anything starts (one bad point: exit 2, one line). Exit
 status 0 when every run of the grid succeeded, 1 when some are rows with an error (the
@@ -9,8 +10,6 @@ command to resume)."""
 
 from __future__ import annotations
 
-import argparse
-import math
 import os
 import shutil
 import signal
@@ -29,14 +28,30 @@ FLAGS = {"seeds": "--seeds", "zip": "--zip", "workers": "--workers", "scheduler"
 SHOWN_FAILURES = 5
 
 
+# wall times measured on 2 cores
+EPILOG = """\
+examples:
+  fmu-setm sweep paper --set controller.k2_per_s=2,4,6 --set trigger.delta2=0.1:0.9:0.2 \\
+      --seeds 1-20 --duration 30 --out sweeps/k2-delta2   # 300 runs: 45 to 60 min
+  fmu-setm sweep paper --set trigger.delta2=0.1,0.5 --duration 5 --dry-run   # list, run nothing
+  fmu-setm sweep paper --set controller.k2_per_s=2,4,6 --scheduler tcp://scheduler.example:8786
+  fmu-setm sweep report sweeps/k2-delta2     # the table and figures (fmu-setm sweep report -h)
+"""
+REPORT_EPILOG = """\
+example:
+  fmu-setm sweep report sweeps/k2-delta2     # seconds: it reads runs.parquet, runs nothing
+"""
+
+
 def add_parser(sub):
     p = sub.add_parser("sweep", help="run a grid of scenarios on Dask (seeds, gains, thresholds, ...); "
                                      "`sweep report DIR` tabulates and plots one",
                        description="Run a grid of scenario variants on Dask, one row per run in "
                                    "DIR/runs.parquet and runs.csv. `fmu-setm sweep report DIR`: worst, "
-                                   "median and best over the seeds of each grid point, a table and PNGs.")
-    p.add_argument("scenario", help="built-in name or TOML file; or `report` to report on the folder DIR")
-    p.add_argument("folder", nargs="?", type=Path, help="with `report`: the sweep's folder (its --out)")
+                                   "median and best over the seeds of each grid point, a table and PNGs.",
+                       epilog=EPILOG, usage="%(prog)s SCENARIO --set KEY=VALUES ... [options]\n"
+                                            "       %(prog)s report DIR")
+    p.add_argument("scenario", help="built-in name (fmu-setm scenario list) or TOML file; no default")
     p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUES",
                    help="a swept scenario key: KEY=V1,V2,... or KEY=START:STOP:STEP (STOP included); "
                         "dotted path as in the TOML, e.g. controller.k2_per_s, vehicles[2].mass_kg "
@@ -60,6 +75,14 @@ def add_parser(sub):
     p.add_argument("--retry-failed", action="store_true", help="run the failed points of the folder again")
     p.add_argument("--dry-run", action="store_true", help="validate and list the points; run nothing")
     p.set_defaults(func=main)
+    # `sweep report DIR` is a command of its own (its own --help), beside `sweep SCENARIO`
+    r = p.add_word("report", description="Per grid point of a sweep over its seeds: worst, median and "
+                                         "best of the busiest vehicle's control updates, the settling "
+                                         "time, violating samples, the final formation error and the "
+                                         "frame latency; a table and PNG figures in DIR.",
+                   epilog=REPORT_EPILOG)
+    r.add_argument("folder", type=Path, metavar="DIR", help="the sweep's folder (its --out; no default)")
+    r.set_defaults(func=main_report, action="report")
 
 
 def _flagged(exc: InputError) -> InputError:
@@ -69,9 +92,14 @@ def _flagged(exc: InputError) -> InputError:
 
 def main(args) -> int:
     try:
-        if args.scenario == "report":
-            return _report(args)
         return _sweep(args)
+    except InputError as exc:
+        raise _flagged(exc) from None
+
+
+def main_report(args) -> int:
+    try:
+        return _report(args)
     except InputError as exc:
         raise _flagged(exc) from None
 
@@ -87,15 +115,12 @@ def _zip_groups(zips) -> list[list[str]] | None:
 
 def _sweep(args) -> int:
     from fmu_setm.sweep.grid import build_grid
-    if args.folder is not None:
-        raise InputError("sweep", f"unexpected argument {str(args.folder)!r}; `fmu-setm sweep SCENARIO --set ...` "
-                                  "or `fmu-setm sweep report DIR`")
     grid = build_grid(args.scenario, args.sets, seeds=args.seeds, zip_groups=_zip_groups(args.zips),
                       duration_s=args.duration)
     out = args.out or Path("sweeps") / grid.name
     if args.dry_run:
         for p in grid.points:
-            print(f"{p.point_id}  {p.label()}")
+            print(wrap(f"{p.point_id}  {p.label()}"))
         print(f"\n{len(grid.points)} points; nothing run (--dry-run)")
         return 0
     from fmu_setm.sweep import runner
@@ -131,9 +156,9 @@ def on_dask(args, what: str, out: Path, run, kept: str):
     def on_start(res):
         where = args.scheduler or f"a local cluster of {res.workers} worker processes"
         todo = res.total - res.skipped
-        # one line each on stderr, like every note and error of the CLI (a log greps them whole)
-        print(f"fmu-setm: {what}: {todo} runs to do ({res.skipped} of {res.total} done before) "
-              f"on {where}" + (f"; dashboard {res.dashboard}" if res.dashboard else ""), file=sys.stderr)
+        # one message each on stderr, like every note and error of the CLI
+        print(wrap(f"fmu-setm: {what}: {todo} runs to do ({res.skipped} of {res.total} done before) "
+                   f"on {where}" + (f"; dashboard {res.dashboard}" if res.dashboard else "")), file=sys.stderr)
 
     try:
         res = run(progress=bar, on_start=on_start, quiet=quiet)
@@ -142,9 +167,9 @@ def on_dask(args, what: str, out: Path, run, kept: str):
         signum = signals.pending() or signal.SIGINT
         r = stop.result
         what = "interrupted" if signum == signal.SIGINT else "terminated"
-        print(f"fmu-setm: {what}; {len(r.rows)} rows kept in {out}/runs.parquet and runs.csv "
-              f"({r.ok + r.failed} finished now, {r.lost} in flight or waiting cancelled); rerun the "
-              f"same command to resume{kept}", file=sys.stderr)
+        print(wrap(f"fmu-setm: {what}; {len(r.rows)} rows kept in {out}/runs.parquet and runs.csv "
+                   f"({r.ok + r.failed} finished now, {r.lost} in flight or waiting cancelled); rerun the "
+                   f"same command to resume{kept}"), file=sys.stderr)
         # said here, with what was kept: the CLI's own interrupted line would be a second one
         signals.reset()
         return signals.exit_code(signum)
@@ -173,10 +198,6 @@ def summary_text(grid, res, out: Path) -> str:
 
 def _report(args) -> int:
     from fmu_setm.sweep import report as rep
-    if args.folder is None:
-        raise InputError("sweep report", "give the sweep's folder: fmu-setm sweep report DIR")
-    if args.sets or args.seeds or args.zips:
-        raise InputError("sweep report", "takes only the folder; --set, --seeds and --zip belong to the sweep")
     r = rep.report(args.folder)
     headers, rows = rep.table_rows(r["keys"], r["points"])
     print(wrap(f"sweep {r['scenario']}: {r['rows']} runs, {len(r['points'])} grid points over "

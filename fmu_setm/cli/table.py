@@ -28,9 +28,29 @@ def render(headers: list[str], rows: list[list]) -> str:
     return "\n".join([line(headers), sep] + [line(r) for r in cells])
 
 
-def wrap(text: str, width: int = WIDTH) -> str:
-    """A note as lines of at most width columns, the lines after the first indented."""
-    return textwrap.fill(text, width, subsequent_indent="  ", break_on_hyphens=False, break_long_words=False)
+def wrap(text: str, width: int = WIDTH, indent: str = "") -> str:
+    """A note as lines of at most width columns (a word longer than that stays whole), the
+    first indented by `indent`, those after it by two more spaces."""
+    return textwrap.fill(text, width, initial_indent=indent, subsequent_indent=indent + "  ",
+                         break_on_hyphens=False, break_long_words=False)
+
+
+def headed(head: str, text: str, sep: str = " ", width: int = WIDTH) -> str:
+    """A head (a path, whole so it can be copied) and its text: one line when it fits width
+    columns, else the head alone and the text wrapped below it, indented."""
+    line = f"{head}{sep}{text}"
+    return line if len(line) <= width else f"{head}\n" + wrap(text, width, indent="  ")
+
+
+def path_note(path, note: str, width: int = WIDTH) -> str:
+    """A path and its note in parentheses, as headed()."""
+    return headed(str(path), f"({note})", "  ", width)
+
+
+def clip(text: str, width: int = WIDTH) -> str:
+    """One line cut to width columns from the left, "..." for what is cut (a function's
+    file path, whose end says the most)."""
+    return text if len(text) <= width else "..." + text[len(text) - width + 3:]
 
 
 def widest(text: str) -> int:

@@ -139,19 +139,6 @@ def format_bench(r: dict) -> str:
 
 # ---- for cli/bench.py: `fmu-setm bench [SCENARIO] --sweep` -------------------------------------------
 
-def add_arguments(parser) -> None:
-    """The --sweep flags of `fmu-setm bench` (argparse)."""
-    parser.add_argument("--sweep", action="store_true",
-                        help="sweep throughput: runs per minute with 1 worker and with every core, the "
-                             "per-task overhead against an in-process run (needs the [sweep] extra)")
-    parser.add_argument("--sweep-runs", type=int, default=DEFAULT_RUNS_PER_WORKER, metavar="N",
-                        help=f"with --sweep: runs per worker (default {DEFAULT_RUNS_PER_WORKER})")
-    parser.add_argument("--sweep-duration", type=float, metavar="S",
-                        help="with --sweep: simulate S seconds per run (default: the scenario's)")
-    parser.add_argument("--workers", type=int, metavar="N",
-                        help="with --sweep: the larger cluster's workers (default: one per core)")
-
-
 def main(args) -> int:
     """`fmu-setm bench --sweep`: the table (or --json)."""
     import json
