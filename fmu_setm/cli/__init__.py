@@ -111,7 +111,8 @@ class _Parser(argparse.ArgumentParser):
         if text and "\n" not in text:
             # the epilog is kept as written (the examples' lines), so a one-line
             # description is filled here
-            kwargs["description"] = textwrap.fill(text, HELP_WIDTH - 2)
+            kwargs["description"] = textwrap.fill(text, HELP_WIDTH - 2, break_on_hyphens=False,
+                                                  break_long_words=False)
         super().__init__(*args, **kwargs)
         self.words: dict[str, argparse.ArgumentParser] = {}
 
