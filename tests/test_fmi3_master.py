@@ -207,7 +207,7 @@ def test_cosim_runs_the_fmi3_folder_and_writes_the_fmi2_bus_log(runs, tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "300 steps to t = 0.3 s (FMI 3.0, FMI-LS-BUS CAN)" in proc.stdout
     lines = log.read_text().splitlines()
-    assert f"frames on the bus: {len(lines)}, logged in {log}" in proc.stdout
+    assert f"frames on the bus: {len(lines)}, logged in {log}" in " ".join(proc.stdout.split())   # it wraps
     # the first 0.3 s of the FMI 2.0 system's bus.log, line for line
     lines2 = [ln for ln in runs["log2"].read_text().splitlines()
               if float(ln[1:ln.index(")")]) - DEFAULT_LOG_EPOCH_S <= 0.3 + 1e-9]

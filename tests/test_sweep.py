@@ -190,7 +190,7 @@ def test_rows_are_the_numbers_of_in_process_runs(external_sweep, dask_cluster):
     _, client = dask_cluster
     assert res.proc.returncode == 0, res.proc.stderr
     assert "run now: 6 ok, 0 failed; done before: 0" in res.proc.stdout
-    assert f"on {dask_cluster[0].scheduler_address}" in res.proc.stderr
+    assert f"on {dask_cluster[0].scheduler_address}" in "\n".join(messages(res.proc.stderr))
     rows = {r["point_id"]: r for r in res.rows}
     assert set(rows) == {p.point_id for p in grid.points}
     from fmu_setm.sweep.runner import task_of
@@ -335,8 +335,9 @@ def test_ctrl_c_leaves_a_consistent_table_and_the_rerun_completes_it(tmp_path):
     returncode, err = _ctrl_c_when(argv, env, lambda p: journal.is_file()
                                    and len(journal.read_text().splitlines()) >= 2)
     assert returncode == 130, err
-    lines = err.strip().splitlines()
-    assert "Traceback" not in err and len(lines) == 2, err    # the start note, then one line
+    lines = messages(err)   # each message with its wrapping at 100 columns undone
+    assert "Traceback" not in err and len(lines) == 2, err    # the start note, then one message
+    assert_fits(err)
     assert lines[0].startswith("fmu-setm: sweep paper: 20 runs to do"), err
     assert lines[1].startswith("fmu-setm: interrupted;") and "rerun the same command" in lines[1], err
     parquet, csv, journal_rows = _table(out)
@@ -546,6 +547,6 @@ def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_
                                        poll_s=0.005)
         assert returncode == 130, err
         assert "Traceback" not in err and "resource_tracker" not in err and "KeyboardInterrupt" not in err, err
-        lines = err.strip().splitlines()
+        lines = messages(err)
         assert lines[-1].startswith("fmu-setm: interrupted;") and len(lines) <= 2, err
         assert list(tmpdir.iterdir()) == [] and not (out / ".dask-scratch").exists()
