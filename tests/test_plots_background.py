@@ -15,6 +15,8 @@ from fmu_setm.results import plots  # noqa: E402
 from fmu_setm.results.figure_job import FIGURE_NAMES, start_figures  # noqa: E402
 from fmu_setm.results.plots import FIGURES, write_figures  # noqa: E402
 
+from cli_text import joined  # noqa: E402
+
 pytestmark = pytest.mark.skipif("fork" not in __import__("multiprocessing").get_all_start_methods(),
                                 reason="background figures need fork")
 
@@ -83,11 +85,12 @@ def test_run_prints_the_table_then_says_the_figures_are_drawn_in_the_background(
     assert cli.main(["run", str(scenario), "--out", str(out)]) == 0
     text = capsys.readouterr().out
     table_at = text.index("formation:")
-    line = next(x for x in text.splitlines() if x.startswith("writing the figures into"))
+    # the line wraps at 100 columns where the folder's path is long
+    line = next(x for x in joined(text) if x.startswith("writing the figures into"))
     workers = min(len(os.sched_getaffinity(0)), 7)
     if workers >= 2:
         assert f"in the background, {workers} processes" in line
-    assert text.index(line) > table_at
+    assert text.index("writing the figures into") > table_at
     assert sorted(p.name for p in out.glob("*.png")) == sorted(FIGURES)
     summary = (out / "summary.json").read_text()
     assert "figures_in_background" not in summary and "fig6_constraint_margins.png" in summary

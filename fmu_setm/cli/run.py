@@ -65,10 +65,9 @@ def main(args) -> int:
         print(report(summary), flush=True)
         if not args.no_figures:
             workers = summary["figures_in_background"]
-            # the folder last: where its path is long it wraps, not what is drawing
-            print("\n" + wrap("writing the figures "
-                               + (f"(in the background, {workers} processes, since the run ended) "
-                                  if workers else "") + f"into {out}/ ..."), flush=True)
+            print("\n" + wrap(f"writing the figures into {out}/ "
+                               + (f"(in the background, {workers} processes, since the run ended) ..."
+                                  if workers else "...")), flush=True)
 
     s = api.run(sc, out, bus=args.bus, trace_every_s=every, figures=not args.no_figures,
                 progress=ProgressBar(f"run {sc.name}"), realtime=args.realtime, log_epoch_s=args.log_epoch,
