@@ -550,3 +550,17 @@ def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_
         lines = messages(err)
         assert lines[-1].startswith("fmu-setm: interrupted;") and len(lines) <= 2, err
         assert list(tmpdir.iterdir()) == [] and not (out / ".dask-scratch").exists()
+
+
+def test_read_runs_is_the_table_as_pandas(external_sweep):
+    """fmu_setm.read_runs: runs.parquet as a DataFrame, row for row the sweep's rows."""
+    pd = pytest.importorskip("pandas")
+    grid, out, res, _ = external_sweep
+    df = fmu_setm.read_runs(out)
+    assert isinstance(df, pd.DataFrame)
+    rows = {r["point_id"]: r for r in res.rows}
+    assert df["point_id"].tolist() == [p.point_id for p in grid.points]
+    assert df["updates"].tolist() == [rows[p.point_id]["updates"] for p in grid.points]
+    assert df["controller.k2_per_s"].tolist() == [p.values["controller.k2_per_s"] for p in grid.points]
+    assert [list(v) for v in df["updates_per_vehicle"]] == [rows[p.point_id]["updates_per_vehicle"]
+                                                            for p in grid.points]
