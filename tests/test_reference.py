@@ -28,6 +28,8 @@ from fmu_setm.scenario import model
 from fmu_setm.scenario.load import BUILTIN, FAULTS, STRESS, builtin_path, scenario_of
 from fmu_setm.scenario.reference import scenario_schema, tables, undocumented
 
+from cli_text import one_message
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCS = ROOT / "docs"
 WIDTH = 100
@@ -392,7 +394,7 @@ def _secoc_file(folder: Path, key_file: str) -> Path:
 def test_check_refuses_a_missing_key_file_as_run_does(tmp_path, capsys):
     toml = _secoc_file(tmp_path, "missing.json")
     assert cli.main(["scenario", "check", str(toml)]) == 2
-    err = capsys.readouterr().err
+    err = one_message(capsys.readouterr().err)   # its wrapping at 100 columns undone
     assert "security.key_file" in err and "missing.json not found" in err
     assert err.count("keys generate") == 1       # the advice once
     with pytest.raises(InputError) as exc:
@@ -427,7 +429,7 @@ def test_check_resolves_the_fault_plan_and_the_bus_as_run_does(tmp_path, capsys)
     real.write_text(text.replace('interface = ""', 'interface = "socketcan"').replace(
         'channel = ""', 'channel = "nosuchcan0"'))
     assert cli.main(["scenario", "check", str(real)]) == 2
-    err = capsys.readouterr().err
+    err = one_message(capsys.readouterr().err)   # its wrapping at 100 columns undone
     assert "bus.interface: cannot open socketcan:nosuchcan0" in err
     with pytest.raises(InputError) as exc:
         api.run(real, tmp_path / "real-out", figures=False)
