@@ -527,6 +527,9 @@ def test_bench_sweep_measures_both_cluster_sizes():
     text = format_bench(r)
     assert "efficiency at 2 workers" in text and max(map(len, text.splitlines())) <= 100
     assert "noise" in text        # an efficiency above 1.00 is a timing's spread, and it says so
+    long = format_bench(dict(r, scenario="/a/folder/of/studies/" + "platoon-under-attack-" * 4 + "x.toml"))
+    assert_fits(long)
+    assert "/a/folder/of/studies/" + "platoon-under-attack-" * 4 + "x.toml" in long.splitlines()
 
 
 def test_ctrl_c_while_the_cluster_starts_leaves_no_traceback_no_leak_warning_no_trace(tmp_path):

@@ -115,8 +115,11 @@ def bench_sweep(scenario="paper", *, duration_s: float | None = None,
 def format_bench(r: dict) -> str:
     """The benchmark as lines for the terminal (within 100 columns)."""
     one, many = r["one_worker"], r["all_workers"]
-    lines = [f"sweep benchmark, scenario {r['scenario']}: {r['simulated_s']:g} s simulated per run, "
-             f"{r['cores']} cores",
+    head = f"sweep benchmark, scenario {r['scenario']}: {r['simulated_s']:g} s simulated per run, {r['cores']} cores"
+    if len(head) > 100:   # a long scenario name (a file's path): alone on its line, whole
+        head = (f"sweep benchmark, scenario\n{r['scenario']}\n"
+                f"  {r['simulated_s']:g} s simulated per run, {r['cores']} cores")
+    lines = [head,
              f"  in-process run:        {r['in_process_wall_s']:7.2f} s wall   "
              f"{r['in_process_runs_per_min']:7.1f} runs/min",
              f"  1 worker:              {one['wall_s'] / one['runs']:7.2f} s per run "
