@@ -1,41 +1,34 @@
-"""The README's few lines for fmpy's SSP master and for libcosim run as written (on a
-fresh export, for 0.5 s instead of 10 s)."""
+"""The README's few lines for fmpy's SSP master and for libcosim run as written, on the
+export `fmu-setm export paper --out export` makes, for 5 s instead of 10 s (the run
+tests/docs_runs.py shares with the docs' numbers: "What agrees with what")."""
 
 import re
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parents[1] / "README.md"
+from docs_runs import GROUP, exported_masters
+
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group(GROUP)]
 
 
-def snippet(after: str) -> str:
-    """The first indented code block after the paragraph that starts with `after`."""
-    text = README.read_text(encoding="utf-8")
-    start = text.index(after)
-    block = re.search(r"\n\n((?:    .*\n|\n)+)", text[start:])
-    return "\n".join(line[4:] for line in block.group(1).splitlines())
+@pytest.fixture(scope="module")
+def masters(tmp_path_factory):
+    return exported_masters(tmp_path_factory)
 
 
-@pytest.mark.parametrize("after, shorten", [
-    ("fmpy's SSP master (", ("stop_time=10.0", "stop_time=0.5")),
-    ("OSP libcosim (", ("ex.step(10_000)", "ex.step(500)")),
-])
-def test_readme_snippet_runs(exported, tmp_path, after, shorten):
-    code = snippet(after)
-    assert shorten[0] in code
-    code = (code.replace(shorten[0], shorten[1]).replace('"export/', f'"{exported.out_dir}/')
-            .replace('os.chdir("export")', f'os.chdir("{exported.out_dir}")'))
-    (exported.out_dir / "bus.log").unlink(missing_ok=True)
-    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    printed = proc.stdout.strip().splitlines()[-1]
-    # the ECU fired at least at the start (updates > 0)
-    numbers = [float(x) for x in re.findall(r"-?\d+(?:\.\d+)?", printed)]
-    assert numbers and numbers[0] > 0, printed
-    # the log goes where the snippet says, nothing into the working directory
-    assert (exported.out_dir / "bus.log").is_file()
-    assert not (tmp_path / "bus.log").exists()
+def test_the_fmpy_snippet_prints_the_ecus_updates_and_a_position(masters):
+    updates, x_m = masters["stdout"]["fmpy"].split()[-2:]
+    assert int(float(updates)) > 0          # the ECU fired, at the start at least
+    assert float(x_m) > 0                   # AV1 drove forward
+
+
+def test_the_libcosim_snippet_prints_the_ecus_updates(masters):
+    printed = masters["stdout"]["libcosim"].strip().splitlines()[-1]
+    (updates,) = re.fullmatch(r"\[(\d+)\]", printed).groups()
+    assert int(updates) > 0
+
+
+def test_each_snippet_logs_where_it_says_and_nothing_into_the_working_directory(masters):
+    # export/bus.log, as each snippet names it (else the bus writes no log)
+    assert masters["frames"]["fmpy"] and masters["frames"]["libcosim"]
+    assert not (masters["dir"] / "bus.log").exists()
