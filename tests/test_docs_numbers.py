@@ -211,3 +211,13 @@ def test_what_agrees_with_what(masters):
     # `fmu-setm cosim` prints the count it logged
     for order in ("gauss-seidel", "jacobi"):
         assert f"frames on the bus: {len(fr[order])};" in masters["stdout"][order]
+
+
+def test_the_fmi3_systems_log_has_the_published_runs_frames(published):
+    """The FMI 3.0 system's bus.log over paper-published's 50 s is the FMI 2.0 system's
+    line for line (measured once; tests/test_fmi3_master.py holds the equality on short
+    runs), and the FMI 2.0 system's is the in-process run's: the README's count is that
+    run's."""
+    s, _ = published
+    fmi3 = README[README.index("## FMI 3.0 and FMI-LS-BUS"):]
+    assert int(number(fmi3, r"bus\.log files are the same (\d+) lines")) == s["bus"]["frames"]
