@@ -3,7 +3,8 @@ with the text: each table row read out of the page, each number measured again.
 
     python3 docs/measure.py seeds     # "Communication that pays": the default scenario, seeds 1 to 10
     python3 docs/measure.py stress    # the stress scenarios under the default rule
-    python3 docs/measure.py           # both
+    python3 docs/measure.py compare   # Results: `fmu-setm compare paper-published`, every rule
+    python3 docs/measure.py           # all three
 
 Prints each row as the page has it and as measured, and exits 1 if any differs (0 if
 none does). The shorter runs' numbers are checked by the test suite
@@ -89,17 +90,48 @@ def stress_rows(work: Path) -> list[tuple[str, str]]:
     return out
 
 
+COMPARE_ROWS = {"periodic (1 kHz)": "periodic", "fixed delta1": "fixed-delta1", "fixed delta2": "fixed-delta2",
+                "switched (paper)": "switched", "mixed": "mixed"}
+COMPARE_COLUMNS = ("updates", "settling_time_s", "final_error_m", "violations", "offered_load_pct", "drops")
+
+
+def _cell(page: str, value: float) -> str:
+    """value written as the page's cell is: its digits, thousands commas, `never`."""
+    if value == float("inf"):
+        return "never"
+    digits = len(page.split(".")[1]) if "." in page else 0
+    return f"{value:,.{digits}f}" if "," in page else f"{value:.{digits}f}"
+
+
+def compare_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's row, the measured row) per rule of `fmu-setm compare paper-published`'s
+    table, each number to the page's digits."""
+    from fmu_setm import api
+    text = METHOD.read_text(encoding="utf-8")
+    start = text.index("`fmu-setm compare paper-published` (same scenario")
+    rows = re.findall(r"^\| ((?:periodic|fixed|switched|mixed)[^|]*) \| (.*) \|$", text[start:], re.M)[:len(COMPARE_ROWS)]
+    modes = [next(m for label, m in COMPARE_ROWS.items() if name.startswith(label)) for name, _ in rows]
+    result = api.compare("paper-published", work, modes=modes)
+    out = []
+    for (name, cells), mode in zip(rows, modes):
+        got = result["rules"][mode]
+        page_cells = [c.strip() for c in cells.split("|")]
+        measured = [_cell(c, float(got[k])) for c, k in zip(page_cells, COMPARE_COLUMNS)]
+        out.append((f"| {name} | {' | '.join(page_cells)} |", f"| {name} | {' | '.join(measured)} |"))
+    return out
+
+
 def main(argv: list[str]) -> int:
-    which = argv or ["seeds", "stress"]
-    unknown = set(which) - {"seeds", "stress"}
+    which = argv or ["seeds", "stress", "compare"]
+    unknown = set(which) - {"seeds", "stress", "compare"}
     if unknown:
-        print(f"measure.py: error: {', '.join(sorted(unknown))}: use seeds, stress or nothing (both)",
+        print(f"measure.py: error: {', '.join(sorted(unknown))}: use seeds, stress, compare or nothing (all)",
               file=sys.stderr)
         return 2
     drifted = 0
     with tempfile.TemporaryDirectory(prefix="fmu_setm_measure_") as tmp:
         for name in which:
-            rows = {"seeds": seeds_rows, "stress": stress_rows}[name](Path(tmp) / name)
+            rows = {"seeds": seeds_rows, "stress": stress_rows, "compare": compare_rows}[name](Path(tmp) / name)
             for page, measured in rows:
                 same = page == measured
                 drifted += not same
