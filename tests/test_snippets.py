@@ -67,6 +67,8 @@ SNIPPETS = {
     ("README.md", "import fmu_setm"):
         ("reduced", "run and compare on the scenario cut to 1 s (a Scenario, as its comment allows), "
                     "compare under the dynamic rule only, the system for 1 s"),
+    ("README.md", "trace = fmu_setm.read_trace"):
+        ("reduced", "after the library snippet, in its script (test_library_snippet)"),
     ("README.md", "import can\nfrom fmu_setm.can_bus.interfaces.simbus"):
         ("run", "tests/test_can_simbus.py::test_the_readme_simbus_snippet_runs_as_written"),
     ("README.md", "models/              physics only"): ("text", "every path it lists exists"),
@@ -344,7 +346,11 @@ def test_library_snippet(tmp_path):
                    ('fmu_setm.run("paper",', "fmu_setm.run(paper,"),
                    ('fmu_setm.compare("paper")', 'fmu_setm.compare(paper, modes=["dynamic"])'),
                    ("stop_time_s=10.0", "stop_time_s=1.0"))
-    python(code + "\nprint(summary['vehicles'][0]['control_updates'], len(result['AV1.x_m']))\n"
+    tables = block("README.md", "trace = fmu_setm.read_trace")
+    python(code + "\n" + tables + "\nprint(summary['vehicles'][0]['control_updates'], len(result['AV1.x_m']))\n"
+           "assert trace.xs('events', axis=1, level='variable').sum().tolist() == "
+           "[v['control_updates'] for v in summary['vehicles']]\n"
+           "assert len(steps) == len(result['AV1.x_m'])\n"
            "import os; os._exit(0)", tmp_path)
     assert (tmp_path / "results" / "paper" / "summary.json").is_file()
     assert (tmp_path / "export" / "paper.ssp").is_file()

@@ -118,3 +118,21 @@ def test_the_run_table_says_what_the_bus_load_means_on_a_bus_without_a_bit_rate(
     note = "bus load at 500 kbit/s (what these frames would take at it: this bus has no bit rate)"
     assert note in said["virtual"]
     assert "bus load at 500 kbit/s" in said["simbus"] and "this bus has no bit rate" not in said["simbus"]
+
+
+def test_the_paper_on_virtual_and_on_simbus_differs_frame_by_frame_not_in_kind(tmp_path, fmu_dir):
+    """README "The bus": on python-can's virtual bus (commands applied in the step they are
+    sent, no frame time) the paper's scenario settles as on simbus to within 5 ms, and its
+    formation error 5 s in differs by less than 3 cm."""
+    import fmu_setm
+    from fmu_setm.scenario import load_scenario
+    sc = dataclasses.replace(load_scenario("paper"), duration_s=5.0)
+    s = {bus: fmu_setm.run(sc, tmp_path / bus, bus=f"{bus}:{next(_names)}", figures=False, fmu_dir=fmu_dir)
+         for bus in ("simbus", "virtual")}
+    settle = {bus: [v["settling_time_s"] for v in r["vehicles"]] for bus, r in s.items()}
+    assert all(a is not None and b is not None and abs(a - b) <= 0.005
+               for a, b in zip(settle["simbus"], settle["virtual"])), settle
+    err = [r["formation"]["error_at_5s_m"] for r in s.values()]
+    assert abs(err[0] - err[1]) < 0.03, err
+    assert s["simbus"]["bus"]["frames"] != s["virtual"]["bus"]["frames"] or \
+        [v["control_updates"] for v in s["simbus"]["vehicles"]] != [v["control_updates"] for v in s["virtual"]["vehicles"]]
