@@ -1,13 +1,11 @@
-"""The FMI 2.0 slave base of the package's FMUs (pythonfmu): the plant, the ECU and the bus.
+"""The FMI 2.0 slave base of the package's FMUs: the plant, the ECU and the bus.
 
-Nothing here may raise into pythonfmu: pythonfmu 0.7 answers a Python exception with
-fmi2Fatal and releases the instance's Python objects without forgetting them, so the
-next call on the instance, or freeInstance, releases them again and the host interpreter
-crashes later, far from the cause. Misuse is therefore logged with status fmi2Error and
-refused; the FMU's binary is the status shim of fmu_setm/fmi/build.py, which makes a call
-that logged an error answer fmi2Error (pythonfmu alone would answer fmi2OK).
-
-The rules, the same in the three FMUs:
+Two layers. `Fmi2Slave` is what the package's FMI 2.0 binary (fmu_setm/fmi/shim/fmi2_shim.c)
+drives: the variables a slave declares, its log, and the `_fmi2_*` methods the shim calls,
+each answering the call's FMI status (the worst status the slave logged during the call,
+at most fmi2Error). A Python exception the shim answers with fmi2Error and a log line;
+the instance stays usable. `GuardedSlave` on top of it holds the rules, the same in the
+three FMUs:
 
 - The FMI 2.0 co-simulation state machine: instantiated -> setupExperiment ->
   enterInitializationMode -> exitInitializationMode -> doStep ... -> terminate. A call
@@ -37,20 +35,303 @@ The rules, the same in the three FMUs:
   whole Python state (the state machine, the time, the physics or the controller, every
   variable) and restores it exactly; one without declares canGetAndSetFMUstate="false"
   and answers both with fmi2Error (setFMUstate changes nothing).
+- fmi2Reset gives a new slave object, as fmi2Instantiate made it.
 
-Standard library and pythonfmu only: nothing of fmu_setm. The plant FMU carries a copy of
-this file in its resources (under the name fmu_setm.fmi.build gives it), so that it runs
-without this package.
+Standard library only: nothing of fmu_setm. The plant FMU carries a copy of this file in
+its resources (under the name fmu_setm.fmi.build gives it), so that it runs without
+this package.
 """
 
 from __future__ import annotations
 
 import copy
+import enum
 import math
-import sys
 
-from pythonfmu import Boolean, Fmi2Causality, Fmi2Initial, Fmi2Slave, Fmi2Variability, Integer, Real, String
-from pythonfmu.enums import Fmi2Status
+
+class Fmi2Status(enum.IntEnum):
+    ok = 0
+    warning = 1
+    discard = 2
+    error = 3
+    fatal = 4
+
+
+class Fmi2Causality(enum.Enum):
+    parameter = 0
+    calculatedParameter = 1
+    input = 2
+    output = 3
+    local = 4
+
+
+class Fmi2Initial(enum.Enum):
+    exact = 0
+    approx = 1
+    calculated = 2
+
+
+class Fmi2Variability(enum.Enum):
+    constant = 0
+    fixed = 1
+    tunable = 2
+    discrete = 3
+    continuous = 4
+
+
+class ScalarVariable:
+    """One scalar variable of the model description; value_reference is given by
+    Fmi2Slave.register_variable, the value lives in the slave's attribute `name`."""
+
+    TYPE = ""
+
+    def __init__(self, name: str, causality=None, variability=None, initial=None, description=None,
+                 start=None):
+        self.name = name
+        self.causality = causality
+        self.variability = variability
+        self.initial = initial
+        self.description = description
+        self.start = start
+        self.value_reference = None
+
+    def requires_start(self) -> bool:
+        """FMI 2.0: a start value for initial exact or approx, inputs, parameters, constants."""
+        return (self.initial in (Fmi2Initial.exact, Fmi2Initial.approx)
+                or self.causality in (Fmi2Causality.input, Fmi2Causality.parameter)
+                or self.variability == Fmi2Variability.constant)
+
+
+class Real(ScalarVariable):
+    TYPE = "Real"
+
+
+class Integer(ScalarVariable):
+    TYPE = "Integer"
+
+
+class Boolean(ScalarVariable):
+    TYPE = "Boolean"
+
+
+class String(ScalarVariable):
+    TYPE = "String"
+
+
+class DefaultExperiment:
+    """The model description's DefaultExperiment [s]; None leaves an attribute out."""
+
+    def __init__(self, start_time=None, stop_time=None, step_size=None, tolerance=None):
+        self.start_time = start_time
+        self.stop_time = stop_time
+        self.step_size = step_size
+        self.tolerance = tolerance
+
+
+_OK, _DISCARD, _ERROR = int(Fmi2Status.ok), int(Fmi2Status.discard), int(Fmi2Status.error)
+# fmi2StatusKind (fmi2FunctionTypes.h)
+_DO_STEP_STATUS, _PENDING_STATUS, _LAST_SUCCESSFUL_TIME, _TERMINATED = 0, 1, 2, 3
+
+
+class Fmi2Slave:
+    """An FMI 2.0 co-simulation slave as the package's binary drives it.
+
+    Subclasses declare variables with register_variable (the value reference is the
+    order of declaration), set author, description and default_experiment for the model
+    description, and override the hooks: setup_experiment, enter_initialization_mode,
+    exit_initialization_mode, do_step (-> bool: False is at least fmi2Discard),
+    terminate, get_*/set_* (lists of values by value reference), _get_fmu_state and
+    _set_fmu_state (a state object or None when refused), last_successful_time_s. A hook
+    decides its call's status by what it logs (log(text, status)); an exception is
+    fmi2Error.
+    """
+
+    log_categories = {
+        "logStatusWarning": "Log messages with fmi2Warning status.",
+        "logStatusDiscard": "Log messages with fmi2Discard status.",
+        "logStatusError": "Log messages with fmi2Error status.",
+        "logStatusFatal": "Log messages with fmi2Fatal status.",
+        "logAll": "Log all messages.",
+    }
+
+    def __init__(self, instance_name="", resources=None, visible=False, logging_on=False, **_ignored):
+        self.vars = {}
+        self.instance_name = instance_name
+        self.resources = resources
+        self.visible = bool(visible)
+        self._fmi2_kwargs = {"instance_name": instance_name, "resources": resources, "visible": visible,
+                             "logging_on": logging_on}
+        # set by the binary: logger(status, category, message) into the importer's log
+        self.logger = None
+        self._worst = _OK
+        self.author = None
+        self.license = None
+        self.version = None
+        self.copyright = None
+        self.modelName = type(self).__name__
+        self.description = None
+        self.default_experiment = None
+
+    def register_variable(self, var: ScalarVariable, nested: bool = False) -> None:
+        var.value_reference = len(self.vars)
+        self.vars[var.value_reference] = var
+
+    def log(self, msg: str, status=Fmi2Status.ok, category=None) -> None:
+        """A message for the importer's log; its status is the least status of the call."""
+        status = int(status)
+        if status > self._worst:
+            self._worst = status
+        if category is None:
+            category = f"logStatus{Fmi2Status(status).name.capitalize()}"
+            if category not in self.log_categories:
+                category = "logAll"
+        if self.logger is not None:
+            self.logger(status, category, str(msg))
+
+    # --- hooks -------------------------------------------------------------------------
+
+    def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        pass
+
+    def enter_initialization_mode(self):
+        pass
+
+    def exit_initialization_mode(self):
+        pass
+
+    def do_step(self, current_time, step_size) -> bool:
+        return True
+
+    def terminate(self):
+        pass
+
+    def free(self):
+        """The importer frees the instance (or fmi2Reset replaces it)."""
+
+    def last_successful_time_s(self) -> float:
+        return math.nan
+
+    def _get_fmu_state(self):
+        self.log("getFMUstate refused: this FMU cannot restore its state "
+                 "(canGetAndSetFMUstate=\"false\")", Fmi2Status.error)
+        return None
+
+    def _set_fmu_state(self, state):
+        self.log("setFMUstate refused: this FMU cannot restore its state "
+                 "(canGetAndSetFMUstate=\"false\"); nothing changed", Fmi2Status.error)
+
+    # --- what the binary calls: each answers its status --------------------------------
+
+    def _settle(self) -> int:
+        worst, self._worst = self._worst, _OK
+        return worst if worst < _ERROR else _ERROR
+
+    def _fmi2_set_debug_logging(self, logging_on, categories):
+        self._worst = _OK
+        return _OK
+
+    def _fmi2_setup_experiment(self, tolerance, start_time, stop_time):
+        self._worst = _OK
+        self.setup_experiment(start_time, stop_time, tolerance)
+        return self._settle()
+
+    def _fmi2_enter_initialization_mode(self):
+        self._worst = _OK
+        self.enter_initialization_mode()
+        return self._settle()
+
+    def _fmi2_exit_initialization_mode(self):
+        self._worst = _OK
+        self.exit_initialization_mode()
+        return self._settle()
+
+    def _fmi2_terminate(self):
+        self._worst = _OK
+        self.terminate()
+        return self._settle()
+
+    def _fmi2_reset(self):
+        """(status, the slave from now on): a new one, as fmi2Instantiate made it."""
+        self._worst = _OK
+        fresh = type(self)(**self._fmi2_kwargs)
+        return self._settle(), fresh
+
+    def _fmi2_do_step(self, current_time, step_size, no_set_fmu_state_prior):
+        self._worst = _OK
+        taken = self.do_step(current_time, step_size)
+        worst, self._worst = self._worst, _OK
+        if not taken and worst < _DISCARD:
+            worst = _DISCARD
+        return worst if worst < _ERROR else _ERROR
+
+    def _fmi2_get_real(self, vrs):
+        self._worst = _OK
+        values = self.get_real(vrs)
+        return self._settle(), values
+
+    def _fmi2_get_integer(self, vrs):
+        self._worst = _OK
+        values = self.get_integer(vrs)
+        return self._settle(), values
+
+    def _fmi2_get_boolean(self, vrs):
+        self._worst = _OK
+        values = self.get_boolean(vrs)
+        return self._settle(), values
+
+    def _fmi2_get_string(self, vrs):
+        self._worst = _OK
+        values = self.get_string(vrs)
+        return self._settle(), values
+
+    def _fmi2_set_real(self, vrs, values):
+        self._worst = _OK
+        self.set_real(vrs, values)
+        return self._settle()
+
+    def _fmi2_set_integer(self, vrs, values):
+        self._worst = _OK
+        self.set_integer(vrs, values)
+        return self._settle()
+
+    def _fmi2_set_boolean(self, vrs, values):
+        self._worst = _OK
+        self.set_boolean(vrs, values)
+        return self._settle()
+
+    def _fmi2_set_string(self, vrs, values):
+        self._worst = _OK
+        self.set_string(vrs, values)
+        return self._settle()
+
+    def _fmi2_get_fmu_state(self):
+        self._worst = _OK
+        state = self._get_fmu_state()
+        status = self._settle()
+        return (status if state is not None else _ERROR), state
+
+    def _fmi2_set_fmu_state(self, state):
+        self._worst = _OK
+        self._set_fmu_state(state)
+        return self._settle()
+
+    def _fmi2_get_status(self, function, type_name, kind):
+        """(status, value) of fmi2Get<type>Status(kind): the one pair FMI 2.0 defines for
+        each type, of an FMU whose doStep never answers fmi2Pending."""
+        self._worst = _OK
+        if type_name == "real" and kind == _LAST_SUCCESSFUL_TIME:
+            return _OK, float(self.last_successful_time_s())
+        if type_name == "boolean" and kind == _TERMINATED:
+            return _OK, False   # these FMUs never ask the master to end the simulation
+        why = ("doStep never answers fmi2Pending" if kind in (_DO_STEP_STATUS, _PENDING_STATUS) else
+               "FMI 2.0 defines no such status for this function")
+        self.log(f"{function}({kind}) refused: {why}", Fmi2Status.error)
+        return _ERROR, None
+
+    def _fmi2_free_instance(self):
+        self.free()
+        return _OK
+
 
 # How far a step's currentCommunicationPoint may be from where the last step ended [s];
 # masters that count t = k * h and those that add h agree to a few units in the last place
@@ -68,25 +349,13 @@ _CALL = {Real: "Real", Integer: "Integer", Boolean: "Boolean", String: "String"}
 _A = {Real: "a Real", Integer: "an Integer", Boolean: "a Boolean", String: "a String"}
 _INT32 = 1 << 32
 
-# what pythonfmu and the class set up once and a state never carries: kept by
-# reference through getFMUstate / setFMUstate (log_queue is read by pythonfmu's C++
-# side, vars' getters are bound to this instance)
-_SHARED = frozenset({"vars", "log_queue", "instance_name", "resources", "visible", "guid", "author",
-                     "license", "version", "copyright", "modelName", "description", "default_experiment",
-                     "_names", "_parameters", "_inputs", "_real_outputs", "_real_inputs",
-                     "_describing"})
-
-
-def forget_repeated_sys_path_entry(resources) -> None:
-    """pythonfmu puts the resources folder at the front of sys.path on every
-    instantiate; many instances (or instantiate/free cycles) of one FMU would grow
-    sys.path without bound. Keep the first entry of it only."""
-    if not resources:
-        return
-    resources = str(resources)
-    if sys.path.count(resources) > 1:
-        first = sys.path.index(resources)
-        sys.path[:] = sys.path[:first + 1] + [p for p in sys.path[first + 1:] if p != resources]
+# what the binding and the class set up once and a state never carries: kept by
+# reference through getFMUstate / setFMUstate (logger is the binary's, _worst the status
+# of the call under way)
+_SHARED = frozenset({"vars", "logger", "_worst", "_fmi2_kwargs", "instance_name", "resources", "visible",
+                     "author", "license", "version", "copyright", "modelName", "description",
+                     "default_experiment", "_names", "_parameters", "_inputs", "_real_outputs",
+                     "_real_inputs"})
 
 
 def int32(value: int) -> int:
@@ -127,7 +396,6 @@ class GuardedSlave(Fmi2Slave):
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
-        forget_repeated_sys_path_entry(self.resources)
         self._names = {Real: {}, Integer: {}, Boolean: {}, String: {}}
         self._parameters = {Real: {}, Integer: {}, Boolean: {}, String: {}}
         self._inputs = {Real: {}, Integer: {}, Boolean: {}, String: {}}
@@ -140,7 +408,6 @@ class GuardedSlave(Fmi2Slave):
         self._time_s = 0.0
         self._failed = ""
         self._can_step = False   # stepping and not failed
-        self._describing = False
 
     def add(self, kind, name: str, start, causality, text: str, variability=None, initial=None) -> int:
         if variability is None:
@@ -149,12 +416,11 @@ class GuardedSlave(Fmi2Slave):
                            Fmi2Variability.fixed if causality == Fmi2Causality.parameter else
                            Fmi2Variability.discrete)
         if initial is None and causality == Fmi2Causality.output:
-            # fmpy validate wants outputs' initial values declared (pythonfmu issue #131)
+            # fmpy validate wants outputs' initial values declared
             initial = Fmi2Initial.exact
         setattr(self, name, start)
-        kwargs = {"start": start} if kind is String else {}
         var = kind(name, causality=causality, variability=variability, initial=initial,
-                   description=text, **kwargs)
+                   description=text)
         self.register_variable(var, nested=False)
         vr = var.value_reference
         self._names[kind][vr] = name
@@ -174,14 +440,6 @@ class GuardedSlave(Fmi2Slave):
 
     def _parameters_and_inputs(self):
         return {k: {**self._parameters[k], **self._inputs[k]} for k in self._names}
-
-    def to_xml(self, model_options=None):
-        # the builder reads the start values through the getters before any FMI call
-        self._describing = True
-        try:
-            return super().to_xml(model_options or {})
-        finally:
-            self._describing = False
 
     # --- FMI life cycle ----------------------------------------------------------------
 
@@ -324,6 +582,10 @@ class GuardedSlave(Fmi2Slave):
         except Exception as err:
             self.log(f"terminate: {err!r}", Fmi2Status.error)
 
+    def last_successful_time_s(self) -> float:
+        """Where the last step taken ended (the start time before the first)."""
+        return self._time_s
+
     def _initialise(self) -> list[str]:
         return []
 
@@ -375,7 +637,7 @@ class GuardedSlave(Fmi2Slave):
     # --- variable access ---------------------------------------------------------------
 
     def _get(self, kind, vrs):
-        if self._phase == INSTANTIATED and not self._describing:
+        if self._phase == INSTANTIATED:
             self.log(f"get{_CALL[kind]} refused: not allowed in {INSTANTIATED} (FMI 2.0 allows "
                      "it from enterInitializationMode on)", Fmi2Status.error)
             return [_REFUSED[kind]] * len(vrs)

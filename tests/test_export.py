@@ -31,12 +31,13 @@ def test_every_fmu_validates_with_no_problems(exported):
 def test_model_identifiers_and_script_modules_are_unique(exported):
     identifiers = [model(exported, n).coSimulation.modelIdentifier for n in FMUS]
     assert len(set(identifiers)) == 3
-    # pythonfmu imports each FMU's script by module name into the one interpreter: two
-    # FMUs sharing one would load each other's class (pythonfmu issue #228)
+    # every FMU's script runs in the one interpreter, and the plant's imports its
+    # physics and slave base from its resources by name: the scripts' names differ
     modules = []
     for name in FMUS:
         with zipfile.ZipFile(exported.fmus[name]) as z:
-            modules.append(z.read("resources/slavemodule.txt").decode().strip())
+            info = dict(line.split("=", 1) for line in z.read("resources/fmu_setm_model.txt").decode().splitlines())
+            modules.append(info["module"])
             scripts = [n for n in z.namelist() if n.startswith("resources/") and n.endswith(".py")]
             assert f"resources/{modules[-1]}.py" in scripts
     assert len(set(modules)) == 3, modules

@@ -276,10 +276,9 @@ def errors_mentioning(messages, text):
     return [m for status, m in messages if status == fmi2Error and text in m]
 
 
-# Misuse must not raise inside the FMU: pythonfmu 0.7 answers a Python exception with
-# fmi2Fatal and releases the instance's Python objects again on the next call or in
-# freeInstance, which crashes the interpreter later. Each test collects garbage so that
-# such damage would show here rather than at the end of the session.
+# Misuse is refused with fmi2Error and the instance keeps working. Each test collects
+# garbage so that a reference released once too often by the binding would show here
+# rather than at the end of the session.
 
 def test_negative_step_size_is_an_fmi_error_not_a_crash(md, unzip_dir, vr):
     messages = []

@@ -7,8 +7,8 @@ function pointers), so the test sees what any master sees.
 
 What "stays usable" means here (models/fmi_slave.py): a refused call changes nothing; an
 instance that is not terminated goes on to a good step; a terminated one refuses every
-step. Each test collects garbage at the end so that a double release inside pythonfmu's
-C++ wrapper (what a Python exception in a pythonfmu FMU leads to) would crash here."""
+step. Each test collects garbage at the end so that a reference the binding released
+once too often (its answer to a Python exception, say) would crash here."""
 
 import contextlib
 import ctypes
@@ -21,7 +21,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2Discard, fmi2Error, fmi2FMUstate, fmi2Integer, fmi2OK,
                        fmi2Real, fmi2String, fmi2True, fmi2False, fmi2ValueReference, fmi2Warning)
 
-from fmu_setm.fmi.build import has_status_shim
+from fmu_setm.fmi.build import has_own_binding
 from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU
 from fmu_setm.fmi.master import logging_callbacks
 
@@ -45,7 +45,7 @@ def unzipped(exported, tmp_path_factory):
     out = {}
     for name in ALL:
         path = str(exported.fmus[name])
-        assert has_status_shim(path), "the FMU was built without the status shim (no C compiler?)"
+        assert has_own_binding(path), "the FMU is not one of this package's FMI 2.0 builds"
         md = read_model_description(path)
         out[name] = (md, extract(path, unzipdir=str(tmp_path_factory.mktemp(name[:-4]))),
                      {v.name: v.valueReference for v in md.modelVariables})
@@ -259,7 +259,7 @@ def test_with_logging_off_the_status_still_says_error_and_a_refused_call_changes
         assert r.set("Real", out, 123.0) == fmi2Error
         assert r.get(kind, p) == (fmi2OK, before)
         assert r.get("Real", out) == (fmi2OK, [start])
-        # logging off: the FMU says nothing (as pythonfmu does), until the master asks
+        # logging off: the FMU says nothing, until the master asks
         assert r.messages == []
         assert r.dll.fmi2SetDebugLogging(r.c, fmi2True, 0, None) == fmi2OK
         assert r.set(kind, p, value) == fmi2Error
@@ -354,7 +354,7 @@ def test_host_reports_a_refused_initialisation_with_the_fmus_reason(exported):
 def test_a_wrong_guid_is_refused_at_instantiation_with_a_message(unzipped, name):
     """fmi2Instantiate with a GUID that is not the model description's: no instance
     (NULL, which fmpy raises on) and one error line naming both GUIDs; the right GUID
-    still instantiates (pythonfmu took any GUID)."""
+    still instantiates."""
     md, unzipdir, _ = unzipped[name]
     messages = []
     cb = logging_callbacks(lambda status, message: messages.append((status, message)))

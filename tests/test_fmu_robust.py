@@ -27,7 +27,7 @@ from fmu_setm.can_bus import fmi_frames
 from fmu_setm.can_bus.codec import FrameCodec
 from fmu_setm.can_bus.crc import e2e_crc
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
-from fmu_setm.fmi.build import has_status_shim
+from fmu_setm.fmi.build import has_own_binding
 from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU
 from fmu_setm.fmi.master import logging_callbacks
 from fmu_setm.models.fmi_slave import TIME_LIMIT_S
@@ -136,13 +136,13 @@ def test_every_exported_fmu_passes_fmpy_validate_api_and_cli(exported):
         assert "problem" not in done.stdout.lower() or "no problems" in done.stdout.lower(), done.stdout
 
 
-def test_each_fmu_declares_the_state_handling_it_has_and_carries_the_status_shim(exported):
+def test_each_fmu_declares_the_state_handling_it_has_and_carries_the_packages_binding(exported):
     declared = {name: read_model_description(str(exported.fmus[name])).coSimulation for name in ALL}
     assert declared[PLANT_FMU].canGetAndSetFMUstate and declared[ECU_FMU].canGetAndSetFMUstate
     assert not declared[BUS_FMU].canGetAndSetFMUstate
     assert not any(d.canSerializeFMUstate for d in declared.values())
     for name in ALL:
-        assert has_status_shim(exported.fmus[name]), name
+        assert has_own_binding(exported.fmus[name]), name
 
 
 # --- the FMU state ---------------------------------------------------------------------

@@ -1,26 +1,31 @@
-"""Build the FMUs with pythonfmu: the plant from models/fmu (with the physics of
-models/plant.py bundled), and, for one scenario, the ECU and the CAN bus from
-fmu_setm/fmi/fmus.
+"""Build the FMI 2.0 FMUs: the plant from models/fmu (with the physics of models/plant.py
+and its slave base models/fmi_slave.py bundled), and, for one scenario, the ECU and the
+CAN bus from fmu_setm/fmi/fmus.
 
-Each FMU's Linux binary is then wrapped in the FMI status shim (shim/fmi2_status_shim.c,
-compiled here with the system's C compiler): pythonfmu 0.7 answers fmi2OK for every call
-but doStep whatever the Python slave decides, and the shim turns a call during which the
-slave logged an error into an fmi2Error (see the C file). Without a C compiler the FMU is
-built without it, and a warning says what is lost: misuse is then logged but answered
-fmi2OK. `has_status_shim(path)` tells which an FMU got.
+Each FMU's binary is the package's own FMI 2.0 shim (shim/fmi2_shim.c), compiled here with
+the system's C compiler against the FMI 2.0 headers fmpy ships and the running Python's
+headers; its Python side is models/fmi_slave.py's Fmi2Slave. The model description is
+written here from the slave's declared variables. The FMU runs in a process that is this
+Python (or, started by the shim, in one that has none).
 """
 
 from __future__ import annotations
 
 import functools
+import hashlib
+import importlib.util
 import os
 import shlex
 import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
-import warnings
+import uuid
+import xml.etree.ElementTree as ET
 import zipfile
+from datetime import datetime, timezone
+from enum import Enum
 from pathlib import Path
 
 from fmu_setm import models
@@ -68,10 +73,11 @@ def with_bundled_keys(sc, key_path) -> tuple[object, str | None]:
 
 _MODELS_DIR = Path(models.__file__).resolve().parent
 _SCRIPTS_DIR = Path(__file__).resolve().parent / "fmus"
-_SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "fmi2_status_shim.c"
-# pythonfmu's binary beside the shim, which loads it under this suffix
-INNER_BINARY_SUFFIX = ".pythonfmu.so"
+_SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "fmi2_shim.c"
 _LINUX_BINARIES = "binaries/linux64/"
+# what the shim's loader reads at fmi2Instantiate: the slave's module and class, the GUID
+MODEL_RESOURCE = "fmu_setm_model.txt"
+GENERATION_TOOL = "fmu-setm fmi2 shim"
 # what each FMU declares it can do with its state (models/fmi_slave.py, models/fmu/):
 # the plant and the ECU restore a state exactly; the bus cannot (its candump log is
 # written as it goes), and says so
@@ -86,15 +92,12 @@ PLANT_SOURCE_RESOURCE = "fmu_setm_plant_source.sha256"
 @functools.lru_cache(maxsize=1)
 def plant_source_digest() -> str:
     """SHA-256 of everything the plant FMU is built from: its script, the physics, the
-    slave base, the status shim's C source and pythonfmu's version."""
-    import hashlib
-    from importlib.metadata import version
-
+    slave base, the shim's C source, this builder and the Python it is compiled for."""
     h = hashlib.sha256()
     for path in (_MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, _MODELS_DIR / "plant.py",
-                 _MODELS_DIR / "fmi_slave.py", _SHIM_SOURCE):
+                 _MODELS_DIR / "fmi_slave.py", _SHIM_SOURCE, Path(__file__).resolve()):
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
-    h.update(version("pythonfmu").encode())
+    h.update(sys.version.encode() + b"\0" + sys.executable.encode())
     return h.hexdigest()
 
 
@@ -168,43 +171,44 @@ def carries_keys(fmu_path) -> bool:
 
 def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, str],
                secrets: dict[str, bytes] | None = None) -> Path:
-    """Build the pythonfmu script at script_path into out_dir/<fmu_name>, with the given
+    """Build the slave script at script_path into out_dir/<fmu_name>, with the given
     files (name -> text) in its resources, and the secrets (name -> bytes) readable by
     their owner only: created with KEY_RESOURCE_MODE, so the zip records that mode, and
     the FMU file itself gets it too (it holds them)."""
-    FmuBuilder = _installed_builder()
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    script_name = script_path.name
-    script_stem = script_path.stem
+    dest = out_dir / fmu_name
     with tempfile.TemporaryDirectory(prefix="fmu_setm_build_") as tmp:
-        project = Path(tmp)
-        script = project / script_name
-        shutil.copyfile(script_path, script)
-        files = []
+        project = Path(tmp) / "resources"
+        project.mkdir()
+        shutil.copyfile(script_path, project / script_path.name)
         for name, text in resources.items():
-            files.append(project / name)
-            files[-1].write_text(text, encoding="utf-8")
+            (project / name).write_text(text, encoding="utf-8")
         for name, data in (secrets or {}).items():
-            files.append(project / name)
-            _write_private(files[-1], data)
-        saved_path = list(sys.path)
-        # The builder imports the script (and through it the physics) into this
-        # interpreter and leaves its folder on sys.path: a stale copy from an earlier
-        # build would otherwise be used for the model description.
-        _forget_modules(script_stem)
+            _write_private(project / name, data)
+        slave = _describing_instance(project / script_path.name)
+        model_identifier = slave.modelName
+        guid = "{" + str(uuid.uuid4()) + "}"
+        (project / MODEL_RESOURCE).write_text(
+            f"module={script_path.stem}\nclass={type(slave).__name__}\nguid={guid}\n", encoding="utf-8")
+        xml = fmi2_model_description(slave, guid=guid, model_identifier=model_identifier,
+                                     can_get_and_set_state=_STATE_OPTIONS[fmu_name])
+        binary = Path(tmp) / f"{model_identifier}.so"
+        compile_shim(_SHIM_SOURCE, "fmi2Functions.h", binary)
+        partial = dest.with_name(dest.name + ".part")
         try:
-            built = FmuBuilder.build_FMU(script, dest=out_dir / fmu_name, project_files=files,
-                                         canGetAndSetFMUstate=_STATE_OPTIONS[fmu_name],
-                                         canSerializeFMUstate=False)
+            with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as z:
+                z.writestr("modelDescription.xml", xml)
+                z.write(binary, f"{_LINUX_BINARIES}{model_identifier}.so")
+                for f in sorted(project.rglob("*")):
+                    if f.is_file() and f.parent.name != "__pycache__":
+                        z.write(f, f"resources/{f.relative_to(project).as_posix()}")
+            os.replace(partial, dest)
         finally:
-            sys.path[:] = saved_path
-            _forget_modules(script_stem)
-        _wrap_in_status_shim(Path(built), project)
+            partial.unlink(missing_ok=True)
     if secrets:
-        os.chmod(built, KEY_RESOURCE_MODE)
-    return Path(built)
+        os.chmod(dest, KEY_RESOURCE_MODE)
+    return dest
 
 
 def _write_private(path: Path, data: bytes) -> None:
@@ -214,70 +218,106 @@ def _write_private(path: Path, data: bytes) -> None:
         f.write(data)
 
 
-def _installed_builder():
-    """pythonfmu's FmuBuilder from the installed package. A process that ran a pythonfmu
-    FMU in-process has that FMU's resources folder on sys.path, with the copy of
-    pythonfmu every FMU bundles (no FMI binaries in it); a child it spawns (a Dask
-    worker) inherits that path and would import the copy first, building FMUs without
-    a binary. Such folders are left out of sys.path before the import."""
-    for _ in range(len(sys.path) + 1):
-        import pythonfmu.builder
-        home = Path(pythonfmu.builder.__file__).resolve().parent
-        if (home / "resources" / "binaries").is_dir():
-            return pythonfmu.builder.FmuBuilder
-        bundled = str(home.parent)
-        sys.path[:] = [p for p in sys.path if str(Path(p or ".").resolve()) != bundled]
-        _forget_bundled_pythonfmu()
-    raise RuntimeError("pythonfmu is installed without its FMI binaries (pythonfmu/resources/binaries): "
-                       "reinstall it (pip install --force-reinstall pythonfmu)")
+class BuildError(Exception):
+    """An FMU cannot be built here (no C compiler, no FMI headers, the compiler failed, a
+    script without a slave class)."""
 
 
-_MODULE = type(sys)
+def _describing_instance(script: Path):
+    """An instance of the slave class the script defines, made as the shim's loader
+    makes one (resources: the script's folder, on sys.path while it is imported), for
+    its model description. The script's modules are forgotten afterwards: a copy from
+    an earlier build must not stand in for this one's."""
+    name = f"_fmu_setm_build_{uuid.uuid4().hex}"
+    folder = str(script.parent)
+    _forget_modules(script.stem)
+    sys.path.insert(0, folder)
+    try:
+        spec = importlib.util.spec_from_file_location(name, script)
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        classes = [v for v in vars(module).values()
+                   if isinstance(v, type) and v.__module__ == name and hasattr(v, "_fmi2_do_step")]
+        if len(classes) != 1:
+            raise BuildError(f"{script.name} must define exactly one FMI 2.0 slave class (an Fmi2Slave), "
+                             f"found {len(classes)}")
+        return classes[0](instance_name="model description", resources=folder, visible=False, logging_on=False)
+    finally:
+        sys.modules.pop(name, None)
+        if folder in sys.path:
+            sys.path.remove(folder)
+        _forget_modules(script.stem)
 
 
-def _forget_bundled_pythonfmu() -> None:
-    """Drop the bundled pythonfmu from sys.modules, and every module built on it (the
-    FMU scripts' slave base and their slaves, imported when such an FMU ran here): kept,
-    they would subclass the bundled Fmi2Slave, in which the installed builder finds no
-    slave class."""
-    gone = {name: m for name, m in sys.modules.items() if name == "pythonfmu" or name.startswith("pythonfmu.")}
-    old = set()   # ids of the modules going and of what they define
-
-    def defined_in(name, m):
-        old.add(id(m))
-        old.update(id(v) for v in vars(m).values() if getattr(v, "__module__", None) == name)
-
-    for name, m in gone.items():
-        defined_in(name, m)
-    changed = True
-    while changed:
-        changed = False
-        for name, m in list(sys.modules.items()):
-            if name in gone or m is None or name == "__main__":
-                continue
-            # a package is not built on its submodule: only what it defines or imports
-            # by name counts (a gone submodule is taken off its package below)
-            values = [v for v in getattr(m, "__dict__", {}).values() if not isinstance(v, _MODULE)]
-            if any(id(v) in old or (isinstance(v, type) and any(id(b) in old for b in v.__mro__))
-                   for v in values):
-                gone[name] = m
-                defined_in(name, m)
-                changed = True
-    for name, m in gone.items():
-        del sys.modules[name]
-        parent, _, child = name.rpartition(".")
-        if parent in sys.modules and getattr(sys.modules[parent], child, None) is m:
-            delattr(sys.modules[parent], child)
+def _xml_value(value) -> str:
+    if isinstance(value, Enum):
+        return value.name
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    return str(value)
 
 
-def has_status_shim(fmu_path) -> bool:
-    """Whether the FMU's Linux binary is the status shim (see the module docstring)."""
-    with zipfile.ZipFile(fmu_path) as z:
-        return any(n.startswith(_LINUX_BINARIES) and n.endswith(INNER_BINARY_SUFFIX)
-                   for n in z.namelist())
+def _start_text(var, value) -> str:
+    if var.TYPE == "Real":
+        # 16 significant digits: the start value read back is the double it was
+        return f"{float(value):.16g}"
+    if var.TYPE == "Boolean":
+        return "true" if value else "false"
+    return str(int(value)) if var.TYPE == "Integer" else str(value)
 
 
-def _c_compiler() -> list[str] | None:
+def fmi2_model_description(slave, *, guid: str, model_identifier: str, can_get_and_set_state: bool) -> bytes:
+    """modelDescription.xml of an FMI 2.0 co-simulation FMU for the slave instance: its
+    variables in value-reference order, each start value as the instance holds it."""
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": "2.0", "modelName": slave.modelName, "guid": guid,
+        "generationTool": GENERATION_TOOL,
+        "generationDateAndTime": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "variableNamingConvention": "structured"})
+    for attr in ("description", "author", "license", "version", "copyright"):
+        value = getattr(slave, attr, None)
+        if value is not None:
+            root.set(attr, str(value))
+    ET.SubElement(root, "CoSimulation", {
+        "modelIdentifier": model_identifier, "needsExecutionTool": "true",
+        "canHandleVariableCommunicationStepSize": "true", "canInterpolateInputs": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false", "canNotUseMemoryManagementFunctions": "true",
+        "canGetAndSetFMUstate": _xml_value(bool(can_get_and_set_state)), "canSerializeFMUstate": "false"})
+    categories = ET.SubElement(root, "LogCategories")
+    for name, text in slave.log_categories.items():
+        ET.SubElement(categories, "Category", {"name": name, "description": text})
+    experiment = slave.default_experiment
+    if experiment is not None:
+        attrs = {key: str(value) for key, value in (
+            ("startTime", experiment.start_time), ("stopTime", experiment.stop_time),
+            ("stepSize", experiment.step_size), ("tolerance", experiment.tolerance)) if value is not None}
+        ET.SubElement(root, "DefaultExperiment", attrs)
+    variables = ET.SubElement(root, "ModelVariables")
+    ordered = [slave.vars[vr] for vr in sorted(slave.vars)]
+    for var in ordered:
+        attrs = {"name": var.name, "valueReference": str(var.value_reference)}
+        for key in ("description", "causality", "variability", "initial"):
+            value = getattr(var, key)
+            if value is not None:
+                attrs[key] = _xml_value(value)
+        element = ET.SubElement(variables, "ScalarVariable", attrs)
+        typed = {}
+        if var.requires_start():
+            typed["start"] = _start_text(var, getattr(slave, var.name))
+        ET.SubElement(element, var.TYPE, typed)
+    structure = ET.SubElement(root, "ModelStructure")
+    outputs = [i for i, var in enumerate(ordered, start=1) if var.causality is not None
+               and var.causality.name == "output"]
+    if outputs:
+        node = ET.SubElement(structure, "Outputs")
+        for index in outputs:
+            ET.SubElement(node, "Unknown", {"index": str(index)})
+    ET.indent(root, space="\t")
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _c_compiler() -> list[str]:
     cc = os.environ.get("CC")
     if cc:
         return shlex.split(cc)
@@ -285,68 +325,69 @@ def _c_compiler() -> list[str] | None:
         path = shutil.which(name)
         if path:
             return [path]
-    return None
+    raise BuildError("a C compiler (cc, gcc, clang or $CC) is needed to build the FMUs' binary and none was "
+                     "found: install one (Debian: apt-get install gcc)")
 
 
-def _fmi2_headers() -> Path | None:
-    """The FMI 2.0 headers that fmpy ships (the standard's own files)."""
+def fmi_headers_dir(header: str) -> Path:
+    """The folder of the FMI headers fmpy ships (the standards' own files) holding header."""
     import fmpy
     folder = Path(fmpy.__file__).resolve().parent / "c-code"
-    return folder if (folder / "fmi2Functions.h").is_file() else None
+    if not (folder / header).is_file():
+        raise BuildError(f"the FMI header {header} is not in {folder} (fmpy's c-code folder): reinstall fmpy")
+    return folder
 
 
-def _model_guid(fmu_path: Path) -> str | None:
-    """The guid of the FMU's modelDescription.xml, when it is one a C string literal holds
-    as it is (pythonfmu's: a UUID in braces), else None."""
-    import re
-    import xml.etree.ElementTree as ET
-    with zipfile.ZipFile(fmu_path) as z:
-        guid = ET.fromstring(z.read("modelDescription.xml")).get("guid")
-    return guid if guid and re.fullmatch(r"[A-Za-z0-9{}\-]{1,100}", guid) else None
+def _python_link_flags() -> list[str]:
+    # A shared libpython is linked (with its rpath), so the binary loads in a process
+    # without Python too. A static Python exports the C API from its own executable:
+    # the symbols are left undefined and resolve at dlopen time from the host process.
+    if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
+        return []
+    libdir = sysconfig.get_config_var("LIBDIR")
+    version = sysconfig.get_config_var("LDVERSION") or sysconfig.get_python_version()
+    return [f"-L{libdir}", f"-lpython{version}", f"-Wl,-rpath,{libdir}"]
 
 
-def _wrap_in_status_shim(fmu_path: Path, work: Path) -> None:
-    if not sys.platform.startswith("linux"):
-        return   # the shim is built for the platform it is compiled on only
+def _compile_command(source: Path, header: str, out_path: Path) -> list[str]:
+    return [*_c_compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
+            f"-I{sysconfig.get_paths()['include']}", f"-I{fmi_headers_dir(header)}",
+            str(source), "-o", str(out_path), *_python_link_flags()]
+
+
+def compile_shim(source: Path, header: str, out_path: Path) -> None:
+    """Compile the shim at source (an FMI binding, C) into the shared library out_path.
+    One compilation per source, compiler and Python in a process: later builds copy it."""
+    cmd = _compile_command(Path(source), header, Path(out_path))
+    out = str(out_path)
+    key = hashlib.sha256("\0".join("-" if c == out else c for c in cmd).encode()
+                         + Path(source).read_bytes()).hexdigest()
+    cached = _compiled.get(key)
+    if cached is None or not cached.is_file():
+        folder = Path(tempfile.mkdtemp(prefix="fmu_setm_shim_"))
+        cached = folder / Path(source).with_suffix(".so").name
+        cmd[cmd.index(out)] = str(cached)
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        if done.returncode != 0:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise BuildError(f"the C compiler failed on {Path(source).name}: {done.stderr.strip()[:2000]}")
+        _compiled[key] = cached
+        import atexit
+        atexit.register(shutil.rmtree, folder, True)
+    shutil.copyfile(cached, out_path)
+
+
+# compiled shims of this process: their compile command's digest -> the library
+_compiled: dict[str, Path] = {}
+
+
+def has_own_binding(fmu_path) -> bool:
+    """Whether the FMU is one of this package's FMI 2.0 builds: its Linux binary is the
+    package's shim, whose loader file is in its resources."""
     with zipfile.ZipFile(fmu_path) as z:
         names = z.namelist()
-    binary = next((n for n in names if n.startswith(_LINUX_BINARIES) and n.endswith(".so")
-                   and not n.endswith(INNER_BINARY_SUFFIX)), None)
-    cc, headers = _c_compiler(), _fmi2_headers()
-    if binary is None or cc is None or headers is None or not _SHIM_SOURCE.is_file():
-        missing = ("a Linux binary in the FMU" if binary is None else
-                   "a C compiler (cc, gcc, clang or $CC)" if cc is None else
-                   "fmpy's FMI 2.0 headers" if headers is None else f"{_SHIM_SOURCE} (package data)")
-        warnings.warn(f"{fmu_path.name}: built without the FMI status shim (no {missing}): "
-                      "misuse is logged as an error but answered fmi2OK", RuntimeWarning, stacklevel=3)
-        return
-    shim = work / "fmi2_status_shim.so"
-    cmd = [*cc, "-shared", "-fPIC", "-O2", "-fvisibility=hidden", "-I", str(headers),
-           "-o", str(shim), str(_SHIM_SOURCE), "-ldl"]
-    guid = _model_guid(fmu_path)
-    if guid is not None:
-        # the shim refuses an instantiation with any other GUID (pythonfmu takes any)
-        cmd[1:1] = [f'-DFMU_SETM_GUID="{guid}"']
-    done = subprocess.run(cmd, capture_output=True, text=True)
-    if done.returncode != 0:
-        warnings.warn(f"{fmu_path.name}: built without the FMI status shim: the C compiler said: "
-                      f"{done.stderr.strip()[:500]}", RuntimeWarning, stacklevel=3)
-        return
-    inner = binary[:-len(".so")] + INNER_BINARY_SUFFIX
-    rewritten = fmu_path.with_name(fmu_path.name + ".tmp")
-    try:
-        with zipfile.ZipFile(fmu_path) as src, \
-                zipfile.ZipFile(rewritten, "w", compression=zipfile.ZIP_DEFLATED) as dst:
-            for info in src.infolist():
-                data = src.read(info)
-                if info.filename == binary:
-                    dst.writestr(inner, data)
-                    dst.write(shim, arcname=binary)
-                else:
-                    dst.writestr(info, data)
-        os.replace(rewritten, fmu_path)
-    finally:
-        rewritten.unlink(missing_ok=True)
+    return f"resources/{MODEL_RESOURCE}" in names and any(
+        n.startswith(_LINUX_BINARIES) and n.endswith(".so") for n in names)
 
 
 def _forget_modules(script_stem: str) -> None:

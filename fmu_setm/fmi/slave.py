@@ -6,9 +6,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pythonfmu.default_experiment import DefaultExperiment
-
-from fmu_setm.models.fmi_slave import GuardedSlave
+from fmu_setm.models.fmi_slave import DefaultExperiment, GuardedSlave
 
 from ..scenario import parse_scenario
 from .build import KEY_RESOURCE, SCENARIO_RESOURCE, with_bundled_keys

@@ -2,7 +2,7 @@
 
 The physics module and the slave base (models/fmi_slave.py: the FMI state machine, the
 guarded doStep, the FMU state) are bundled in the FMU's resources under names no other
-FMU uses: every pythonfmu FMU shares the host's interpreter and sys.modules.
+FMU uses: every FMU of this package shares the host's interpreter and sys.modules.
 
 A step is computed into locals and committed only when every output is finite: a step
 that would give a non-finite output, or one longer than the integration's stability
@@ -13,12 +13,8 @@ shorter step.
 
 import math
 
-from pythonfmu import Boolean, Fmi2Causality, Integer, Real
-from pythonfmu.default_experiment import DefaultExperiment
-from pythonfmu.enums import Fmi2Status
-
 import fmu_setm_plant_physics as physics
-from fmu_setm_plant_slave import GuardedSlave
+from fmu_setm_plant_slave import Boolean, DefaultExperiment, Fmi2Causality, Fmi2Status, GuardedSlave, Integer, Real
 
 # the interface is declared once, beside the physics
 _PLANT_REAL_PARAMETERS = physics.REAL_PARAMETERS

@@ -56,9 +56,6 @@ LOG_ENV = "FMU_SETM_BUS_LOG"
 from pathlib import Path
 
 import can
-from pythonfmu import Fmi2Causality, Integer, Real, String
-from pythonfmu.enums import Fmi2Status
-
 from fmu_setm.can_bus import fmi_frames
 from fmu_setm.can_bus.bus import make_message
 from fmu_setm.can_bus.codec import FrameCodec
@@ -75,7 +72,7 @@ from fmu_setm.nodes.ids import DegradationPolicy, detector_from_scenario
 from fmu_setm.nodes.monitor import Monitor
 from fmu_setm.nodes.security import protection_of
 from fmu_setm.scenario import build_law, neighbour_slots
-from fmu_setm.models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
+from fmu_setm.models.fmi_slave import COMMUNICATION_TOLERANCE_S, Fmi2Causality, Fmi2Status, Integer, Real, String, int32
 from fmu_setm.models.plant import OUTPUT_NAMES
 
 _P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output

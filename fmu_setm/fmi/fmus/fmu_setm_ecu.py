@@ -36,9 +36,6 @@ from collections import deque
 
 import can
 
-from pythonfmu import Boolean, Fmi2Causality, Integer, Real
-from pythonfmu.enums import Fmi2Status
-
 from fmu_setm.can_bus import fmi_frames
 from fmu_setm.can_bus.codec import FrameCodec
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
@@ -46,7 +43,8 @@ from fmu_setm.faults import FaultPlan
 from fmu_setm.fmi.slave import ScenarioSlave
 from fmu_setm.fmi.system import (GRID_TOLERANCE_S, RX_ALARM_COUNT, frame_bytes, grid_step, rx_alarm_names,
                                  rx_alarm_slot_values, rx_alarm_slots, slot_variables)
-from fmu_setm.models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
+from fmu_setm.models.fmi_slave import (COMMUNICATION_TOLERANCE_S, Boolean, Fmi2Causality, Fmi2Status, Integer,
+                                       Real, int32)
 from fmu_setm.nodes.ecu import Ecu, apply_distrust_mask
 from fmu_setm.nodes.ids import detector_from_scenario
 from fmu_setm.nodes.sensors import SENSORS as _SENSORS
