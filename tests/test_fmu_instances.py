@@ -1,9 +1,9 @@
 """Many instances of the exported FMUs in one process: they keep independent states,
 sys.path does not grow with instances, and memory stays flat over a long run.
 
-pythonfmu runs every instance inside this interpreter: the FMU's script module is in
-sys.modules, and every instantiate puts the resources folder on sys.path again (the
-controller and bus FMUs remove the repeats, fmu_setm.fmi_slave; the plant FMU too)."""
+The package's FMI 2.0 binding runs every instance inside this interpreter: each
+instance's script module is in sys.modules under a name of its own until freeInstance,
+and the resources folder is on sys.path only while the script is imported."""
 
 import gc
 import os
@@ -127,12 +127,13 @@ def test_instantiate_free_cycles_do_not_grow_sys_path(exported, tmp_path, fmu):
         Driven(exported, fmu, f"j{k}", unzipdir=unzipdir, **kwargs).close()
     gc.collect()
     assert len(sys.path) == path_len
-    assert sys.path.count(os.path.join(unzipdir, "resources")) == 1
+    assert os.path.join(unzipdir, "resources") not in sys.path
+    assert not [m for m in sys.modules if m.startswith("_fmu_setm_fmi2_instance_")]
     per_cycle_kib = (rss_mib() - rss0) * 1024 / cycles
     print(f"\n{fmu}: {cycles} instantiate/free cycles, sys.path {path_len} entries before and after, "
           f"resident memory {per_cycle_kib:+.0f} KiB per cycle")
-    # pythonfmu's C++ wrapper keeps some of every instance (measured: tens of KiB);
-    # a growth of the FMU's own state per instance would be far larger
+    # the allocator keeps some of every instance (measured: a few KiB); a growth of the
+    # FMU's own state per instance would be far larger
     assert per_cycle_kib < 512
 
 
@@ -161,10 +162,9 @@ def test_long_run_keeps_memory_and_sys_path_flat(exported, tmp_path):
 
 
 def test_a_child_that_inherits_an_fmu_resources_folder_still_builds_whole_fmus(tmp_path):
-    """Every pythonfmu FMU bundles a copy of pythonfmu (without its FMI binaries) in its
-    resources folder, which an in-process instance puts on sys.path; a process spawned
-    from there (a sweep's Dask worker) inherits the path. Its plant FMU must still carry
-    the Linux binary (the bundled copy used to build FMUs without one)."""
+    """A process whose sys.path starts with an FMU's resources folder (a child spawned
+    by a master that put it there) still builds whole plant FMUs, the package's binary
+    in them."""
     import subprocess
     import zipfile
     from fmu_setm.fmi.build import build_ecu_fmu
@@ -172,8 +172,7 @@ def test_a_child_that_inherits_an_fmu_resources_folder_still_builds_whole_fmus(t
     ecu = build_ecu_fmu(tmp_path / "ecu", scenario_text("paper-published")[0])
     zipfile.ZipFile(ecu).extractall(tmp_path / "x")
     resources = tmp_path / "x" / "resources"
-    assert (resources / "pythonfmu" / "builder.py").is_file()
-    assert not (resources / "pythonfmu" / "resources" / "binaries").exists()
+    assert (resources / "fmu_setm_ecu.py").is_file()
     code = (f"import sys; sys.path.insert(0, {str(resources)!r}); import zipfile\n"
             "from fmu_setm.fmi.build import build_plant_fmu\n"
             f"p = build_plant_fmu({str(tmp_path / 'plant')!r})\n"
@@ -184,20 +183,16 @@ def test_a_child_that_inherits_an_fmu_resources_folder_still_builds_whole_fmus(t
 
 
 def test_a_process_that_ran_an_ecu_fmu_first_still_exports(exported, tmp_path):
-    """An ECU FMU run in a process that had not imported pythonfmu yet (a notebook that
-    simulates an exported FMU with fmpy, then exports again) imports the copy of
-    pythonfmu bundled in the FMU's resources, and the package's slave base on top of it.
-    A later export in that process must still find the slave classes and build whole
-    FMUs, and the FMU that ran first must have run on the bundled copy (or the test
-    proves nothing)."""
+    """An ECU FMU run in a process first (a notebook that simulates an exported FMU with
+    fmpy, then exports again): the later export in that process still finds the slave
+    classes and builds whole FMUs, and the process ends normally."""
     import subprocess
     import zipfile
     ecu = exported.out_dir / ECU_FMU
     code = ("import sys\n"
             "from fmpy import simulate_fmu\n"
-            f"simulate_fmu({str(ecu)!r}, stop_time=0.01, step_size=0.001, start_values={{'vehicle': 1}})\n"
-            "import pythonfmu\n"
-            "print('first:', pythonfmu.__file__)\n"
+            f"r = simulate_fmu({str(ecu)!r}, stop_time=0.01, step_size=0.001, start_values={{'vehicle': 1}})\n"
+            "print('first:', len(r))\n"
             "from fmu_setm.fmi.export import export\n"
             f"e = export('paper', {str(tmp_path / 'again')!r}, cross_check=False)\n"
             "print('exported:', sorted(p.name for p in e.fmus.values()))\n")
@@ -205,7 +200,7 @@ def test_a_process_that_ran_an_ecu_fmu_first_still_exports(exported, tmp_path):
                          cwd=tmp_path)
     assert out.returncode == 0, out.stderr[-3000:]
     first = next(line for line in out.stdout.splitlines() if line.startswith("first:"))
-    assert "resources" in first and "site-packages" not in first, out.stdout
+    assert int(first.split()[1]) >= 10, out.stdout
     for fmu in (BUS_FMU, ECU_FMU, PLANT_FMU):
         names = zipfile.ZipFile(tmp_path / "again" / fmu).namelist()
         assert any(n.startswith("binaries/linux64/") and n.endswith(".so") for n in names), (fmu, names)
