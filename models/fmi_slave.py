@@ -582,6 +582,17 @@ class GuardedSlave(Fmi2Slave):
         except Exception as err:
             self.log(f"terminate: {err!r}", Fmi2Status.error)
 
+    def free(self):
+        # freed without terminate (libcosim, a master that stops early): what _finish
+        # writes (the bus's log, its report) is written all the same
+        if self._phase in (INITIALISING, STEPPING):
+            self._phase = TERMINATED
+            self._can_step = False
+            try:
+                self._finish()
+            except Exception as err:
+                self.log(f"freeInstance: {err!r}", Fmi2Status.error)
+
     def last_successful_time_s(self) -> float:
         """Where the last step taken ended (the start time before the first)."""
         return self._time_s

@@ -73,35 +73,6 @@ def tool(name):
     return path
 
 
-# One full run in a dozen ended, after every test had passed, with glibc aborting on a
-# corrupted heap while the interpreter shut down ("corrupted double-linked list"). The
-# FMUs are Python classes run by pythonfmu's C++ wrapper inside this interpreter; its
-# library state is torn down by C++ static destructors that run after Python's own
-# finalisation. Ending the process with os._exit once pytest has reported skips that
-# teardown, so the exit status is pytest's own.
-_EXIT_STATUS = {}
-
-
-def pytest_sessionfinish(session, exitstatus):
-    _EXIT_STATUS["status"] = int(exitstatus)
-
-
-@pytest.hookimpl(trylast=True)
-def pytest_unconfigure(config):
-    if "status" in _EXIT_STATUS and not config.getoption("--fmu-setm-normal-exit"):
-        import os
-        import sys
-        # os._exit flushes nothing: everything pytest wrote must be out first, through
-        # whichever stream object it holds
-        reporter = config.pluginmanager.get_plugin("terminalreporter")
-        if reporter is not None:
-            reporter._tw.flush()
-        for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
-            if stream is not None:
-                stream.flush()
-        os._exit(_EXIT_STATUS["status"])
-
-
 def _module_fixture_group(item) -> str | None:
     """The test's file when it uses a fixture of module (or class, package) scope, else
     None."""
@@ -131,11 +102,6 @@ def pytest_collection_modifyitems(config, items):
             if group is not None:
                 item.add_marker(pytest.mark.xdist_group(name=group))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)
-
-
-def pytest_addoption(parser):
-    parser.addoption("--fmu-setm-normal-exit", action="store_true",
-                     help="let the interpreter finalise normally at the end (to hunt the exit-time crash)")
 
 
 def simbus_channel(prefix: str, bitrate_bps: int = 500_000, **defaults):

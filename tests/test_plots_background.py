@@ -3,6 +3,7 @@ this process, a figure that fails raises in wait(), a drawing process that dies 
 error and not a hang, and `fmu-setm run` says where the figures are drawn."""
 
 import os
+import signal
 import sys
 from pathlib import Path
 
@@ -65,7 +66,7 @@ def test_a_figure_that_fails_raises_its_error_in_wait(record, tmp_path, monkeypa
 
 def test_a_drawing_process_that_dies_is_an_error_not_a_hang(record, tmp_path, monkeypatch):
     def dies(ctx, save):
-        os._exit(9)   # as the kernel's OOM killer would leave it: no exception, no result
+        os.kill(os.getpid(), signal.SIGKILL)   # as the kernel's OOM killer leaves it: no exception, no result
 
     monkeypatch.setitem(plots._DRAWERS, "fig3", dies)
     job = start_figures(record, tmp_path, workers=2)

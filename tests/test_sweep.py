@@ -201,7 +201,7 @@ def test_rows_are_the_numbers_of_in_process_runs(external_sweep, dask_cluster):
         try:
             here = run_point(task_of(p, None))
         finally:
-            remove_worker_fmu_dir()   # pytest ends with os._exit: no atexit removes it
+            remove_worker_fmu_dir()   # now, not at the session's end
         assert here["worker"] == "in-process" and row["pid"] != os.getpid()
         assert _numbers(row) == _numbers(here), p.label()
         # --keep summary: the run's own summary.json, whose headline the row carries
@@ -364,7 +364,7 @@ def _dying_task(task: dict) -> dict:
     marker = Path(task["marker_dir"]) / f"died-{task['seed']}"
     if task["seed"] == 2 or (task["seed"] == 3 and not marker.exists()):
         marker.touch()
-        os._exit(1)   # its plant FMU stays in the worker's local directory: Dask purges it
+        os.kill(os.getpid(), signal.SIGKILL)   # its plant FMU stays in the worker's local directory: Dask purges it
     return run_point(task)
 
 

@@ -222,11 +222,4 @@ def _main(argv) -> int:
 
 
 def entry() -> None:
-    code = main(_exiting=True)
-    # Everything is written and closed by now. Skip the interpreter's teardown: the
-    # plant FMU's C++ wrapper (pythonfmu) has been seen to corrupt the heap while the
-    # process exits, which would turn a finished run into a crash (see docs/method.md).
-    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
-        if stream is not None:
-            stream.flush()
-    os._exit(code)
+    sys.exit(main(_exiting=True))

@@ -12,6 +12,7 @@ import ctypes
 import multiprocessing
 import os
 import signal
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -111,7 +112,7 @@ def _worker_start() -> None:
     except (OSError, AttributeError):
         pass
     if os.getppid() != _PARENT_PID:   # the parent ended before the call above
-        os._exit(1)
+        sys.exit(1)
     from . import plots   # matplotlib: here, in the worker
     _CONTEXT = plots._context(_FORKED_RECORD)
 

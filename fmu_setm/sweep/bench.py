@@ -96,7 +96,7 @@ def bench_sweep(scenario="paper", *, duration_s: float | None = None,
         _timed_in_process(task, 1)   # warm-up: imports, the plant FMU
         in_process = median(_timed_in_process(task, in_process_runs))
     finally:
-        remove_worker_fmu_dir()      # the CLI ends with os._exit: no atexit to do it
+        remove_worker_fmu_dir()      # now, not at exit: the cluster's timing follows
     one = _timed_on_cluster(task, 1, runs_per_worker)
     many = _timed_on_cluster(task, n, runs_per_worker * n) if n > 1 else None
     per_task_1 = one["wall_s"] / one["runs"]

@@ -212,8 +212,8 @@ def _start_forkserver_deaf() -> None:
 
 def _stop_forkserver() -> None:
     """Stop the fork server and remove the folder multiprocessing made for its socket in
-    TMPDIR (pymp-*): a sweep leaves nothing there, even when the process then ends with
-    os._exit, which runs no exit handler. multiprocessing has no public call for either:
+    TMPDIR (pymp-*): a sweep leaves nothing there, whatever the process does next.
+    multiprocessing has no public call for either:
     the ones its own tests use, guarded, so a Python without them only leaves the folder."""
     import multiprocessing.process
     from multiprocessing import forkserver

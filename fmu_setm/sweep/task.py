@@ -53,7 +53,7 @@ def worker_fmu_dir() -> Path:
     """This process's folder of the plant FMU (built there by the first run): on a Dask
     worker inside its local directory, which Dask removes when the worker closes and
     purges when a dead worker left it; elsewhere a temporary folder, removed at exit
-    (and by remove_worker_fmu_dir(), for a process that ends with os._exit)."""
+    (or earlier by remove_worker_fmu_dir())."""
     global _FMU_DIR
     with _FMU_LOCK:
         if _FMU_DIR is None:

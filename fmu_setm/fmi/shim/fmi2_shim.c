@@ -21,7 +21,8 @@
  * At fmi2Instantiate the loader reads resources/fmu_setm_model.txt (module, class, guid),
  * refuses another GUID, and executes the module under a name unique to the instance
  * (two instances never share module globals), with the resources folder on sys.path
- * while it runs: the plant's script imports its physics and slave base from there.
+ * while it runs: the plant's script imports its physics and slave base from there (a
+ * module of the same name from another FMU's folder is imported again from this one).
  *
  * Strings handed out by fmi2GetString point into Python bytes objects the instance
  * keeps until its next call (FMI 2.0's lifetime); FMU states are Python objects, one
@@ -216,6 +217,14 @@ static const char *LOADER =
     "    if guid != info['guid']:\n"
     "        raise ValueError(f'GUID {guid} is not this FMU\\'s, {info[\"guid\"]} (its modelDescription.xml): '\n"
     "                         'instantiate it with the model description it came with')\n"
+    "    # the script's own modules (the plant's physics and slave base) come from this folder:\n"
+    "    # one of the same name imported from another FMU's is set aside for this import\n"
+    "    here = os.path.realpath(resources)\n"
+    "    for entry in os.listdir(resources):\n"
+    "        name = entry[:-3] if entry.endswith('.py') else None\n"
+    "        held = sys.modules.get(name) if name and name != info['module'] else None\n"
+    "        if held is not None and os.path.dirname(os.path.realpath(getattr(held, '__file__', None) or '')) != here:\n"
+    "            del sys.modules[name]\n"
     "    spec = importlib.util.spec_from_file_location(module_name, os.path.join(resources, info['module'] + '.py'))\n"
     "    module = importlib.util.module_from_spec(spec)\n"
     "    sys.modules[module_name] = module\n"
