@@ -1,6 +1,6 @@
 """CAN frames as FMI 2.0 Integer signals.
 
-FMI 2.0 has no binary type and pythonfmu no FMI 3.0 clocks, so a frame travels between
+FMI 2.0 has neither a binary type nor FMI 3.0's clocks, so a frame travels between
 FMUs as Integers: a running `count` (a new frame whenever it changes), the data bytes
 as little-endian 32-bit words and, where the receiver needs it, `time_s`, the
 simulation time at which the frame's end of frame reached the receivers. The

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from .api import compare, run
     from .fmi.export import export as export_system
-    from .fmi.master import simulate_system
+    from .fmi.fmi2.master import simulate_system
     from .results.tables import read_runs, read_trace
     from .scenario import Scenario, load_scenario
 
@@ -32,7 +32,7 @@ _EXPORTS = {
     "run": ("api", "run"),
     "Scenario": ("scenario", "Scenario"),
     "load_scenario": ("scenario", "load_scenario"),
-    "simulate_system": ("fmi.master", "simulate_system"),
+    "simulate_system": ("fmi.fmi2.master", "simulate_system"),
     "export_system": ("fmi.export", "export"),
     "read_trace": ("results.tables", "read_trace"),
     "read_runs": ("results.tables", "read_runs"),

@@ -1,9 +1,9 @@
 """SIGINT and SIGTERM: noted at once, acted on where it is safe.
 
-A plant FMU's doStep runs Python code (pythonfmu) under C++: an exception raised there
-by a signal handler comes back as a failed FMI call, or corrupts the wrapper (a
-segmentation fault was seen). So the handler installed here never raises while an FMU
-call can be under way:
+A plant FMU's doStep runs Python code under the FMI binding's C (fmi/shim): an exception
+raised there by a signal handler comes back as a failed FMI call (fmi2Error), far from
+where the signal was meant to land. So the handler installed here never raises while an
+FMU call can be under way:
 
 - inside `deferred()` (the stepper's loop, opening and closing plants, a whole cosim or
   export) it only notes the signal; the code there calls `check()` between steps, which

@@ -125,8 +125,8 @@ def test_ctrl_c_is_130_and_one_line(monkeypatch, capsys, tmp_path):
 
 
 def test_ctrl_c_that_an_fmu_turned_into_an_error_is_still_130(monkeypatch, capsys, tmp_path):
-    """pythonfmu runs the plant FMU's Python code under C++: a Ctrl-C that lands there
-    comes back as a refused FMI call."""
+    """The FMI binding runs the plant FMU's Python code under C: a Ctrl-C that lands
+    there comes back as a refused FMI call."""
     def refused_by_the_fmu(*args, **kwargs):
         try:
             signal.raise_signal(signal.SIGINT)

@@ -114,7 +114,7 @@ def test_the_exported_system_writes_no_file_where_nobody_asked(short_export, tmp
     import os
     d, _ = short_export
     ssp = d / "out" / "short.ssp"
-    code = ("import sys; from fmu_setm.fmi.master import simulate_system; "
+    code = ("import sys; from fmu_setm.fmi.fmi2.master import simulate_system; "
             "r = simulate_system(sys.argv[1], stop_time_s=0.05); print(int(r['CAN.frames_delivered'][-1]))")
     here = tmp_path / "cwd"
     here.mkdir()

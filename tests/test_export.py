@@ -12,7 +12,7 @@ from fmpy.util import read_csv
 from fmpy.validation import validate_fmu
 
 from fmu_setm.scenario import load_scenario, neighbours_of
-from fmu_setm.fmi.master import simulate_system
+from fmu_setm.fmi.fmi2.master import simulate_system
 from fmu_setm.fmi.export import BUS_FMU, CROSS_CHECK_S, ECU_FMU, PLANT_FMU
 from fmu_setm.fmi.ssp import OSP_NS, read_ssp
 

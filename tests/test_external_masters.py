@@ -25,7 +25,7 @@ import numpy as np
 import pytest
 
 from fmu_setm.scenario import load_scenario
-from fmu_setm.fmi.master import simulate_system
+from fmu_setm.fmi.fmi2.master import simulate_system
 from fmu_setm.sim.run import run_scenario
 from fmu_setm.results.summary import summarize
 

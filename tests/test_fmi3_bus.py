@@ -1,5 +1,5 @@
-"""The FMI 3.0 CAN bus simulation FMU of FMI-LS-BUS (fmu_setm.fmi.lsbus_bus_fmu,
-fmu_setm/fmi/fmus/fmu_setm_bus3.py), 3 nodes, driven through fmpy's FMU3Slave: the test
+"""The FMI 3.0 CAN bus simulation FMU of FMI-LS-BUS (fmu_setm.fmi.lsbus.bus,
+fmu_setm/fmi/fmi3/fmus/fmu_setm_bus3.py), 3 nodes, driven through fmpy's FMU3Slave: the test
 plays the nodes and the importer (countdown Tx clocks read with fmi3GetIntervalDecimal).
 
 Timing is can_bus.simbus's: a frame occupies the bus for can_bus.timing's duration (IFS
@@ -22,8 +22,8 @@ from fmpy.validation import validate_fmu  # noqa: E402
 from fmu_setm.can_bus import lsbus_can as ls  # noqa: E402
 from fmu_setm.can_bus.interfaces.simbus import IFS_BITS  # noqa: E402
 from fmu_setm.can_bus.timing import fd_frame_bits, frame_duration_s  # noqa: E402
-from fmu_setm.fmi import lsbus_bus_fmu, lsbus_fmu  # noqa: E402
-from fmu_setm.fmi.fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED  # noqa: E402
+from fmu_setm.fmi.lsbus import bus as lsbus_bus_fmu, terminal as lsbus_fmu  # noqa: E402
+from fmu_setm.fmi.fmi3.slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED  # noqa: E402
 from fmi3_support import Log, extracted  # noqa: E402
 
 N = 3

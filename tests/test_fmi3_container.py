@@ -1,5 +1,5 @@
 """fmu_manipulation_toolbox 2.0 (PyPI) as an external importer of the FMI 3.0 system:
-fmi.container.build_container puts ECU_1..4.fmu and the LS-BUS bus simulation CAN.fmu of
+fmi.fmi3.container.build_container puts ECU_1..4.fmu and the LS-BUS bus simulation CAN.fmu of
 `export("paper", fmi=3)` into one FMI 3.0 CS FMU container, FMPy runs the container
 (FMU3Slave, 1 s at the scenario's 0.001 s) and a spy on the FMUs' Python models (they run
 in this interpreter: the shim borrows it) records what the container hands them.
@@ -44,10 +44,10 @@ pytest.importorskip("fmu_manipulation_toolbox")
 from fmpy.fmi3 import FMU3Slave  # noqa: E402
 
 from fmu_setm.can_bus import lsbus_can as ls  # noqa: E402
-from fmu_setm.fmi.container import BUS_FMU, build_container  # noqa: E402
+from fmu_setm.fmi.fmi3.container import BUS_FMU, build_container  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
-from fmu_setm.fmi.fmus.fmu_setm_bus3 import BusFmi3  # noqa: E402
-from fmu_setm.fmi.fmus.fmu_setm_ecu3 import EcuFmi3  # noqa: E402
+from fmu_setm.fmi.fmi3.fmus.fmu_setm_bus3 import BusFmi3  # noqa: E402
+from fmu_setm.fmi.fmi3.fmus.fmu_setm_ecu3 import EcuFmi3  # noqa: E402
 
 STOP_S = 1.0
 PLANTS_STOP_S = 0.5

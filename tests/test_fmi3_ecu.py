@@ -1,5 +1,5 @@
-"""The FMI 3.0 ECU FMU with one FMI-LS-BUS CAN terminal (fmu_setm.fmi.lsbus_fmu,
-fmu_setm/fmi/fmus/fmu_setm_ecu3.py): built for vehicle 1 of the paper scenario and
+"""The FMI 3.0 ECU FMU with one FMI-LS-BUS CAN terminal (fmu_setm.fmi.lsbus.terminal,
+fmu_setm/fmi/fmi3/fmus/fmu_setm_ecu3.py): built for vehicle 1 of the paper scenario and
 driven through fmpy's FMU3Slave as an importer would."""
 
 import shutil
@@ -19,8 +19,8 @@ from fmpy.validation import validate_fmu  # noqa: E402
 from fmu_setm.can_bus import lsbus_can  # noqa: E402
 from fmu_setm.can_bus.codec import FrameCodec  # noqa: E402
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
-from fmu_setm.fmi import lsbus_fmu  # noqa: E402
-from fmu_setm.fmi.fmi3_build import known_fmpy_false_positive  # noqa: E402
+from fmu_setm.fmi.lsbus import terminal as lsbus_fmu  # noqa: E402
+from fmu_setm.fmi.fmi3.build import known_fmpy_false_positive  # noqa: E402
 from fmu_setm.scenario import initial_position, initial_velocity, parse_scenario, scenario_text  # noqa: E402
 from fmi3_support import Log, extracted  # noqa: E402
 

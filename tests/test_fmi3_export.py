@@ -18,10 +18,10 @@ from fmpy.fmi3 import FMU3Slave, fmi3Float64, fmi3IntervalQualifier, fmi3ValueRe
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from fmu_setm.can_bus import lsbus_can as ls  # noqa: E402
-from fmu_setm.fmi import lsbus_fmu  # noqa: E402
-from fmu_setm.fmi.fmi3_build import known_fmpy_false_positive  # noqa: E402
+from fmu_setm.fmi.lsbus import terminal as lsbus_fmu  # noqa: E402
+from fmu_setm.fmi.fmi3.build import known_fmpy_false_positive  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
-from fmu_setm.fmi.fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN  # noqa: E402
+from fmu_setm.fmi.fmi3.slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN  # noqa: E402
 from fmu_setm.scenario import load_scenario  # noqa: E402
 
 N_VEHICLES = 4

@@ -1,6 +1,6 @@
-"""fmi.master3.simulate_fmi3_system: the FMI 3.0 system of `export(..., fmi=3)` (ECU_1..4 on
+"""fmi.fmi3.master.simulate_fmi3_system: the FMI 3.0 system of `export(..., fmi=3)` (ECU_1..4 on
 the LS-BUS bus FMU CAN.fmu, the FMI 2.0 plant, the actuator gateway in the master) against
-the FMI 2.0 system of the same export run by fmi.master (Gauss-Seidel).
+the FMI 2.0 system of the same export run by fmi.fmi2.master (Gauss-Seidel).
 
 Measured (`python3 /tmp/cmp3.py` style runs, bus.log lines compared as text, plants with
 numpy): the paper scenario over its whole 50 s, 3968 frames, the two bus.log files the
@@ -26,8 +26,8 @@ from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, read_log  # noqa: E402
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id  # noqa: E402
 from fmu_setm.errors import InputError  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
-from fmu_setm.fmi.master import simulate_system  # noqa: E402
-from fmu_setm.fmi.master3 import simulate_fmi3_system  # noqa: E402
+from fmu_setm.fmi.fmi2.master import simulate_system  # noqa: E402
+from fmu_setm.fmi.fmi3.master import simulate_fmi3_system  # noqa: E402
 from fmu_setm.scenario import builtin_path, load_scenario  # noqa: E402
 
 STOP_S = 2.0

@@ -1,4 +1,4 @@
-"""The FMI 3.0 CS binding (fmu_setm.fmi (fmi3_slave, fmi3_build, shim/fmi3_shim.c)): a Python class built into an FMU whose binary
+"""The FMI 3.0 CS binding (fmu_setm.fmi (fmi3.slave, fmi3.build, shim/fmi3_shim.c)): a Python class built into an FMU whose binary
 is the package's own C shim, driven through fmpy's FMU3Slave as any importer would."""
 
 import shutil
@@ -18,7 +18,7 @@ from fmi3_support import Log  # noqa: E402
 # An echo: y follows u; bytes received on rx (clock rx_clock, set in Event Mode) are sent
 # back on tx (clock tx_clock) by the next DoStep, which then asks for event handling.
 ECHO = textwrap.dedent('''
-    from fmu_setm.fmi.fmi3_slave import Fmi3Slave, Variable
+    from fmu_setm.fmi.fmi3.slave import Fmi3Slave, Variable
 
     class Model(Fmi3Slave):
         DESCRIPTION = "echo for the FMI 3.0 shim test"
@@ -60,7 +60,7 @@ T, U, Y, RX_CLOCK, RX, TX_CLOCK, TX, FAIL, COUNT = range(9)
 
 @pytest.fixture(scope="module")
 def fmu(tmp_path_factory):
-    from fmu_setm.fmi.fmi3_build import build_fmu3
+    from fmu_setm.fmi.fmi3.build import build_fmu3
 
     tmp = tmp_path_factory.mktemp("fmi3")
     slave = tmp / "echo.py"

@@ -11,7 +11,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2Discard, fmi2Error
 from fmpy.validation import validate_fmu
 
-from fmu_setm.fmi.master import logging_callbacks
+from fmu_setm.fmi.fmi2.master import logging_callbacks
 
 from fmu_setm.fmi.build import PLANT_FMU_NAME, build_plant_fmu
 from fmu_setm.models.plant import (

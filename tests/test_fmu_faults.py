@@ -1,5 +1,5 @@
 """Safe degradation, fault campaigns and SecOC through the exported FMI 2.0 system (the
-plant, ECU and bus FMUs stepped by this package's master, fmi.master), against the
+plant, ECU and bus FMUs stepped by this package's master, fmi.fmi2.master), against the
 in-process run of the same scenario: the same candump log byte for byte, the same
 intrusion alarms, the same safe-state transitions; the bounds checked against the
 plant FMUs' outputs."""
@@ -27,7 +27,7 @@ from fmu_setm.errors import SimulationError
 from fmu_setm.fmi.build import KEY_RESOURCE, carries_keys
 from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU, export
 from fmu_setm.fmi.host import ExtractedFmu
-from fmu_setm.fmi.master import simulate_system
+from fmu_setm.fmi.fmi2.master import simulate_system
 from fmu_setm.fmi.system import BUS_COMPONENT
 from fmu_setm.scenario import load_scenario, scenario_text
 

@@ -14,7 +14,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.util import read_csv
 
-from fmu_setm.fmi.master import simulate_system
+from fmu_setm.fmi.fmi2.master import simulate_system
 from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU
 
 DT_S = 0.001

@@ -23,7 +23,7 @@ from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2Discard, fmi2Error, fmi2FMUst
 
 from fmu_setm.fmi.build import has_own_binding
 from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU
-from fmu_setm.fmi.master import logging_callbacks
+from fmu_setm.fmi.fmi2.master import logging_callbacks
 
 DT_S = 0.001
 UNKNOWN_VR = 987654

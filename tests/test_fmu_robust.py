@@ -5,7 +5,7 @@ inputs (hypothesis, one instance per test, many steps). Statuses are read from t
 functions directly, as any master sees them; `fmpy validate` passes on every FMU.
 
 The rules tested are models/fmi_slave.py's; the frame rules are the ECU and bus FMU
-scripts' (fmu_setm/fmi/fmus)."""
+scripts' (fmu_setm/fmi/fmi2/fmus)."""
 
 import contextlib
 import re
@@ -29,7 +29,7 @@ from fmu_setm.can_bus.crc import e2e_crc
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.fmi.build import has_own_binding
 from fmu_setm.fmi.export import BUS_FMU, ECU_FMU, PLANT_FMU
-from fmu_setm.fmi.master import logging_callbacks
+from fmu_setm.fmi.fmi2.master import logging_callbacks
 from fmu_setm.models.fmi_slave import TIME_LIMIT_S
 from fmu_setm.models.plant import PlantParams, max_stable_substep_s
 

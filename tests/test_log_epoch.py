@@ -251,7 +251,7 @@ def test_bus_fmu_declares_the_epoch_and_the_ssd_sets_it(exported):
 
 @pytest.mark.parametrize("epoch_s", [None, 5.0])
 def test_bus_fmu_log_equals_the_in_process_log(exported, tmp_path, fmu_dir, epoch_s):
-    from fmu_setm.fmi.master import simulate_system
+    from fmu_setm.fmi.fmi2.master import simulate_system
     from fmu_setm.sim.run import run_scenario
     stop_s = 0.5
     params = {"CAN.log_path": str(tmp_path / "gs.log")}
@@ -267,7 +267,7 @@ def test_bus_fmu_log_equals_the_in_process_log(exported, tmp_path, fmu_dir, epoc
 
 
 def test_bus_fmu_refuses_a_negative_epoch(exported, tmp_path):
-    from fmu_setm.fmi.master import simulate_system
+    from fmu_setm.fmi.fmi2.master import simulate_system
     with pytest.raises(SetmError, match="log_epoch_s must be >= 0 s"):
         simulate_system(exported.ssp, stop_time_s=0.01,
                         parameters={"CAN.log_path": str(tmp_path / "x.log"), "CAN.log_epoch_s": -1.0})

@@ -318,7 +318,7 @@ def test_a_64_vehicle_export_builds_wires_every_vehicle_and_runs_like_the_in_pro
     import numpy as np
 
     from fmu_setm.fmi.export import export
-    from fmu_setm.fmi.master import simulate_system
+    from fmu_setm.fmi.fmi2.master import simulate_system
     from fmu_setm.fmi.ssp import read_ssp
     from fmu_setm.sim.run import run_scenario
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fmu_setm import api
-from fmu_setm.fmi.master import SystemResult
+from fmu_setm.fmi.fmi2.master import SystemResult
 from fmu_setm.results.compare import Claim, Comparison, Headline, comparison, headline, paper_claim
 from fmu_setm.results.record import RunResult, SignalRecord
 from fmu_setm.results.summary import Summary, summarize

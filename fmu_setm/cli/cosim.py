@@ -8,7 +8,7 @@ import os
 from pathlib import Path
 
 from fmu_setm import signals
-from fmu_setm.fmi.master import MAX_STEPS, ORDERS, simulate_system
+from fmu_setm.fmi.fmi2.master import MAX_STEPS, ORDERS, simulate_system
 from fmu_setm.errors import InputError
 from fmu_setm.cli.progress import ProgressBar
 from fmu_setm.fmi.ssp import read_ssp
@@ -93,13 +93,13 @@ def main(args) -> int:
 def _fmi3_main(args) -> int:
     """The FMI 3.0 system: the ECUs' frames through the LS-BUS bus FMU, bus.log as the FMI
     2.0 bus FMU writes it."""
-    from fmu_setm.fmi.master3 import simulate_fmi3_system
+    from fmu_setm.fmi.fmi3.master import simulate_fmi3_system
     if not (args.ssp / "CAN.fmu").is_file() and not (args.ssp / "ECU_1.fmu").is_file():
         raise InputError(str(args.ssp), "a folder, but not the fmi3 folder of `fmu-setm export --fmi 3` "
                                         "(no ECU_1.fmu, no CAN.fmu in it): give DIR/<scenario>.ssp or DIR/fmi3")
     if args.order is not None:
         raise InputError("--order", "the FMI 3.0 system has one order (the LS-BUS event order of "
-                                    "fmi.master3); leave --order out, or give the .ssp")
+                                    "fmi.fmi3.master); leave --order out, or give the .ssp")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
         raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
     log = args.log or args.ssp / "bus.log"

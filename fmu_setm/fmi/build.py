@@ -1,6 +1,6 @@
 """Build the FMI 2.0 FMUs: the plant from models/fmu (with the physics of models/plant.py
 and its slave base models/fmi_slave.py bundled), and, for one scenario, the ECU and the
-CAN bus from fmu_setm/fmi/fmus.
+CAN bus from fmu_setm/fmi/fmi2/fmus.
 
 Each FMU's binary is the package's own FMI 2.0 shim (shim/fmi2_shim.c), compiled here with
 the system's C compiler against the FMI 2.0 headers fmpy ships and the running Python's
@@ -72,7 +72,7 @@ def with_bundled_keys(sc, key_path) -> tuple[object, str | None]:
     return dataclasses.replace(sc, security=dataclasses.replace(sec, key_file=str(key_path))), None
 
 _MODELS_DIR = Path(models.__file__).resolve().parent
-_SCRIPTS_DIR = Path(__file__).resolve().parent / "fmus"
+_SCRIPTS_DIR = Path(__file__).resolve().parent / "fmi2" / "fmus"
 _SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "fmi2_shim.c"
 _LINUX_BINARIES = "binaries/linux64/"
 # what the shim's loader reads at fmi2Instantiate: the slave's module and class, the GUID
@@ -352,7 +352,7 @@ def _python_link_flags() -> list[str]:
 def _compile_command(source: Path, header: str, out_path: Path) -> list[str]:
     return [*_c_compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
             f"-I{sysconfig.get_paths()['include']}", f"-I{fmi_headers_dir(header)}",
-            str(source), "-o", str(out_path), *_python_link_flags()]
+            str(source), "-o", str(out_path), *_python_link_flags(), "-ldl"]
 
 
 def compile_shim(source: Path, header: str, out_path: Path) -> None:

@@ -3,7 +3,7 @@ FMUs, for comparing another FMI tool against this one.
 
 The plant's come from a command profile (command_profile). The ECU's and the
 bus's inputs are taken from the exported system run by this package's master
-(Gauss-Seidel, fmi.master) over CROSS_CHECK_S: ECU_1's sensors and neighbour frames,
+(Gauss-Seidel, fmi.fmi2.master) over CROSS_CHECK_S: ECU_1's sensors and neighbour frames,
 and the frames of every ECU as the bus took them; fmpy then runs each FMU alone on
 those inputs and its outputs are the reference.
 """
@@ -19,7 +19,7 @@ from fmu_setm.models.plant import INPUT_NAMES, OUTPUT_NAMES
 
 from ..scenario import Scenario
 from .host import ExtractedFmu
-from .master import simulate_system
+from .fmi2.master import simulate_system
 from .system import BUS_COMPONENT, BUS_FMU, ECU_FMU, PLANT_FMU, ecu_component
 
 # how long the ECU and bus reference results run: long enough for the start-up

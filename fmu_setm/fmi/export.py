@@ -9,8 +9,8 @@
 
 With fmi=3, beside that FMI 2.0 system (unchanged), an FMI 3.0 one with FMI-LS-BUS:
 
-    DIR/fmi3/ECU_<n>.fmu                  per vehicle, the FMI 3.0 ECU FMU (lsbus_fmu), vehicle n
-    DIR/fmi3/CAN.fmu                      the bus simulation FMU (lsbus_bus_fmu), Node1..NodeN
+    DIR/fmi3/ECU_<n>.fmu                  per vehicle, the FMI 3.0 ECU FMU (lsbus.terminal), vehicle n
+    DIR/fmi3/CAN.fmu                      the bus simulation FMU (lsbus.bus), Node1..NodeN
     DIR/fmi3/FmuSetmVehiclePlant.fmu      the FMI 2.0 plant FMU, copied (the plant stays FMI 2.0)
 
 The system itself (components, connections) is fmi.system's.
@@ -38,7 +38,7 @@ from .build import PLANT_FMU_NAME as PLANT_FMU
 from .build import KEY_RESOURCE_MODE, build_bus_fmu, build_ecu_fmu, build_plant_fmu
 from .crosscheck import CROSS_CHECK_S, write_system_cross_checks
 from .ssp import SystemStructure, osp_xml, write_ssp
-from .fmi3_build import known_fmpy_false_positive
+from .fmi3.build import known_fmpy_false_positive
 from .system import system_structure
 
 OSP_NAME = "OspSystemStructure.xml"
@@ -115,8 +115,8 @@ def _build_fmi3(sc, text: str, keys: bytes | None, plant: Path, dest: Path) -> l
     """The FMI 3.0 FMUs into dest: ECU_<n>.fmu per vehicle, CAN.fmu, the plant (copied)."""
     from fmpy.validation import validate_fmu
 
-    from .lsbus_bus_fmu import build_bus_fmu3
-    from .lsbus_fmu import build_ecu_fmu3
+    from .lsbus.bus import build_bus_fmu3
+    from .lsbus.terminal import build_ecu_fmu3
 
     dest.mkdir()
     n = len(sc.vehicles)

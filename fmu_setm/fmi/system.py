@@ -2,7 +2,7 @@
 bus FMUs of a scenario, as an SSP/OSP system structure.
 
 Components are listed ECUs, plants, bus: a Gauss-Seidel master stepping them in that
-order reproduces the in-process run step for step (fmi.master), faults and security
+order reproduces the in-process run step for step (fmi.fmi2.master), faults and security
 included. Besides the frames (can_bus.fmi_frames; 16-byte slots under SecOC) the wiring
 carries what the in-process run's pieces read of each other: every plant's outputs into
 the bus (AVi_x_m ...: the actuator's own sensors for its safe state) and its

@@ -4,7 +4,7 @@ One shape for every runtime: a SignalRecord holds the sample times t_s and signa
 named "Component.variable" ("AV1.x_m", "AV1.z2_x", "CAN.frames_delivered"), each an
 (n+1,) array at t_s; signal("x_m") stacks one variable of every component that has it
 into an (n+1, N) array. RunResult (the in-process and the split runs) and
-fmu_setm.fmi.master.SystemResult (an exported system under this package's master) are
+fmu_setm.fmi.fmi2.master.SystemResult (an exported system under this package's master) are
 both SignalRecords.
 """
 

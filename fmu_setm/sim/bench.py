@@ -24,7 +24,6 @@ from .stepper import open_plants, run_steps
 # where a profiled function's file lives -> what the time is spent on
 CATEGORIES = (
     ("fmu_setm_", "plant FMU (Python inside the FMU)"),
-    ("pythonfmu", "plant FMU (pythonfmu glue)"),
     ("fmpy", "fmpy (FMI calls)"),
     ("fmu_setm/control/law", "controller law"),
     ("fmu_setm/control/constraint_map", "controller law"),
@@ -102,7 +101,7 @@ def exported_runs(spec, sc: Scenario) -> dict[str, float]:
     import os
 
     from ..fmi.export import export
-    from ..fmi.master import simulate_system
+    from ..fmi.fmi2.master import simulate_system
     from ..fmi.ssp import fmpy_parameter_set
 
     out: dict[str, float] = {}

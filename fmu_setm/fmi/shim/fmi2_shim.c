@@ -29,9 +29,11 @@
  * reference each, released by fmi2FreeFMUstate or fmi2FreeInstance. The FMUs never
  * declare canSerializeFMUstate: the serialisation functions answer fmi2Error here.
  */
+#define _GNU_SOURCE
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 
+#include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -166,6 +168,7 @@ static int bind_methods(Shim *s) {
 #define BEGIN(function)                                                   \
     Shim *s = (Shim *)c;                                                  \
     const char *fn_name = function;                                       \
+    (void)fn_name;                                                        \
     if (!s) return fmi2Error;                                             \
     PyGILState_STATE gil = PyGILState_Ensure();                           \
     Py_CLEAR(s->keep);
@@ -276,6 +279,11 @@ static int attach(Shim *s) {
 /* A process without a Python interpreter (a C importer) gets one, never finalised. */
 static int ensure_interpreter(void) {
     if (Py_IsInitialized()) return 1;
+    /* the importer loaded this library, and libpython with it, privately (RTLD_LOCAL):
+       the extension modules Python imports resolve the C API from the global scope */
+    Dl_info info;
+    if (dladdr((void *)&Py_InitializeEx, &info) && info.dli_fname)
+        dlopen(info.dli_fname, RTLD_NOW | RTLD_NOLOAD | RTLD_GLOBAL);
     Py_InitializeEx(0);
     if (!Py_IsInitialized()) return 0;
     PyEval_SaveThread(); /* every call takes the GIL as in a Python importer */

@@ -1,5 +1,5 @@
 """FMI-LS-BUS 1.0 pieces of an FMI 3.0 FMU with one CAN network terminal, and the build
-of the FMI 3.0 ECU FMU (fmus/fmu_setm_ecu3.py) on fmi3_build.
+of the FMI 3.0 ECU FMU (fmi3/fmus/fmu_setm_ecu3.py) on fmi3.build.
 
     terminal_variables(first_vr)   CAN.Rx_Data, CAN.Rx_Clock, CAN.Tx_Data, CAN.Tx_Clock
     terminals_and_icons_xml()      terminalsAndIcons/terminalsAndIcons.xml
@@ -25,10 +25,10 @@ import os
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from fmu_setm.can_bus import lsbus_can
+from ...can_bus import lsbus_can
 
-from .build import KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE
-from .fmi3_slave import Variable
+from ..build import KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE
+from ..fmi3.slave import Variable
 
 __all__ = ["TERMINAL", "TERMINAL_KIND", "MATCHING_RULE", "MEMBERS", "TERMINALS_PATH", "MANIFEST_PATH",
            "LS_NS", "LS_NAME", "LS_VERSION", "ECU3_FMU_NAME", "ECU3_MODEL_NAME", "KEY_RESOURCE",
@@ -54,7 +54,7 @@ LS_NS = "http://fmi-standard.org/fmi-ls-manifest"
 MANIFEST_PATH = f"extra/{LS_NAME}/fmi-ls-manifest.xml"
 ECU3_MODEL_NAME = "FmuSetmEcu3"
 ECU3_FMU_NAME = f"{ECU3_MODEL_NAME}.fmu"
-_SLAVE_MODULE = "fmu_setm.fmi.fmus.fmu_setm_ecu3"
+_SLAVE_MODULE = "fmu_setm.fmi.fmi3.fmus.fmu_setm_ecu3"
 
 
 def member_name(member: str, terminal: str = TERMINAL) -> str:
@@ -125,12 +125,12 @@ def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *
                    model_name: str = ECU3_MODEL_NAME, vehicle: int = 1) -> Path:
     """Write out_dir/<model_name>.fmu: the FMI 3.0 ECU FMU with one LS-BUS CAN terminal for
     the scenario whose TOML text is given (parameter `vehicle` picks the vehicle). It runs
-    only in this Python with this package importable (fmi3_build). key_file: the SecOC key
+    only in this Python with this package importable (fmi3.build). key_file: the SecOC key
     file's bytes, carried as resources/KEY_RESOURCE (the FMU file is then 0600).
     vehicle: the start value of the parameter `vehicle` (1..the scenario's vehicles)."""
-    from ..scenario import parse_scenario, slot_count
-    from .fmi3_build import build_shaped_fmu3
-    from .system import rx_alarm_slots
+    from ...scenario import parse_scenario, slot_count
+    from ..fmi3.build import build_shaped_fmu3
+    from ..system import rx_alarm_slots
 
     sc = parse_scenario(scenario_toml, SCENARIO_RESOURCE)
     n_slots, n_alarms = slot_count(sc), rx_alarm_slots(sc)

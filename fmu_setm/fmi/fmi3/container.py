@@ -9,7 +9,7 @@ keep their start values (every vehicle at rest at the origin), so the ECUs only 
 the bus. With plants=True the container also embeds one plant instance per vehicle (AV1.fmu
 .. AVN.fmu, the FMI 2.0 FMU in the FMI 3.0 container), wired as fmi.system wires them
 (sensors, radar of the neighbour slots, the scenario's plant parameters), except the
-actuation: the actuator gateway of fmi.master3 is no FMU, so each plant takes its ECU's own
+actuation: the actuator gateway of fmi.fmi3.master is no FMU, so each plant takes its ECU's own
 last actuator command (force_x_cmd_n / force_y_cmd_n, the frame it sent, as decoded), not
 what crossed the bus: no end-to-end or SecOC check, no command timeout, no bus delay.
 See the README ("FMI 3.0 and FMI-LS-BUS") for what the container shows and its Rx defect
@@ -24,7 +24,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from ..errors import InputError
+from ...errors import InputError
 
 BUS_FMU = "CAN.fmu"
 #: the container's outputs of each ECU_k.fmu, named "ECU_k.<output>"
@@ -118,9 +118,9 @@ def _add_plants(node, fmi3_dir: Path, ecus: list[str]) -> None:
     """AV1.fmu..AVN.fmu, instances of the plant, wired to the ECUs (see the module docstring)."""
     import zipfile
 
-    from ..scenario import parse_scenario
-    from ..scenario.derive import neighbour_slots, plant_start_values
-    from .lsbus_fmu import SCENARIO_RESOURCE
+    from ...scenario import parse_scenario
+    from ...scenario.derive import neighbour_slots, plant_start_values
+    from ..lsbus.terminal import SCENARIO_RESOURCE
 
     if not (fmi3_dir / PLANT_FMU).is_file():
         raise InputError(str(fmi3_dir), f"must hold {PLANT_FMU} for plants=True")

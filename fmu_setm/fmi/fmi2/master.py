@@ -25,11 +25,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
-from ..results.record import SignalRecord
-from .host import ExtractedFmu, FmuInstance, keep_private_modes
-from .host import logging_callbacks  # noqa: F401  (API)
-from .ssp import SystemStructure, read_ssp
+from ...errors import InputError
+from ...results.record import SignalRecord
+from ..host import ExtractedFmu, FmuInstance, keep_private_modes
+from ..host import logging_callbacks  # noqa: F401  (API)
+from ..ssp import SystemStructure, read_ssp
 
 # a bound on a master's loop, so a typo (--stop-time 1e300) does not run for ever
 MAX_STEPS = 10_000_000

@@ -1,5 +1,5 @@
 """FMI 3.0 co-simulation slave of one vehicle's ECU (fmu_setm.nodes.ecu.Ecu) with one
-FMI-LS-BUS CAN terminal (`CAN`), for the shim of fmu_setm.fmi.fmi3_slave / fmi3_build.
+FMI-LS-BUS CAN terminal (`CAN`), for the shim of fmu_setm.fmi.fmi3.slave / fmi3.build.
 
 The non-bus side is the FMI 2.0 ECU FMU's (fmus/fmu_setm_ecu.py), Float64 for Real and
 Int32 for Integer: sensors in (x_m, y_m, vx_mps, vy_mps, sensors_valid), the radar inputs
@@ -33,7 +33,7 @@ Mode, and setting CAN.Rx_Data while CAN.Rx_Clock is not active, are fmi3Error.
 
 The variables depend on the scenario's shape (neighbour slots, receiver alarm outputs):
 `model_class(n_slots, n_alarm_slots)` makes the Model class; the FMU's model.py
-(written by fmu_setm.fmi.lsbus_fmu.build_ecu_fmu3) calls it. The scenario itself is
+(written by fmu_setm.fmi.lsbus.terminal.build_ecu_fmu3) calls it. The scenario itself is
 read at instantiation from the resources, as the FMI 2.0 ECU reads it.
 """
 
@@ -44,9 +44,9 @@ from pathlib import Path
 from fmu_setm.can_bus.codec import FrameCodec
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.can_bus.interfaces.lsbus import LsBusCanBus
-from fmu_setm.fmi.fmi3_slave import EVENT, Fmi3Error, Fmi3Slave, Variable
+from fmu_setm.fmi.fmi3.slave import EVENT, Fmi3Error, Fmi3Slave, Variable
 from fmu_setm.fmi.build import with_bundled_keys
-from fmu_setm.fmi.lsbus_fmu import (BUS_NOTIFICATIONS, KEY_RESOURCE, SCENARIO_RESOURCE, TERMINAL, member_name,
+from fmu_setm.fmi.lsbus.terminal import (BUS_NOTIFICATIONS, KEY_RESOURCE, SCENARIO_RESOURCE, TERMINAL, member_name,
                                     terminal_variables)
 from fmu_setm.fmi.system import (GRID_TOLERANCE_S, RX_ALARM_COUNT, grid_step, rx_alarm_names, rx_alarm_slot_values,
                                  rx_alarm_slots)

@@ -46,9 +46,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, SimulationError
-from .host import ExtractedFmu, model_description
-from .master import MAX_STEPS
+from ...errors import InputError, SimulationError
+from ..host import ExtractedFmu, model_description
+from ..fmi2.master import MAX_STEPS
 
 ECU_OUTPUTS = ("frames_sent", "frames_received")
 # an announced delivery this close to a grid point is taken at it
@@ -86,7 +86,7 @@ def check_can_terminals(path) -> None:
     keep): a terminal of another bus, or of no declared type, is not connected."""
     import xml.etree.ElementTree as ET
 
-    from fmu_setm.can_bus.lsbus_can import MIME_TYPE
+    from ...can_bus.lsbus_can import MIME_TYPE
     with zipfile.ZipFile(path) as z:
         root = ET.fromstring(z.read("modelDescription.xml"))
     for v in root.iter("Binary"):
@@ -100,8 +100,8 @@ def check_can_terminals(path) -> None:
 
 
 def _scenario(ecu_fmu: Path):
-    from ..scenario import parse_scenario
-    from .lsbus_fmu import SCENARIO_RESOURCE
+    from ...scenario import parse_scenario
+    from ..lsbus.terminal import SCENARIO_RESOURCE
 
     with zipfile.ZipFile(ecu_fmu) as z:
         try:
@@ -115,7 +115,7 @@ def _scenario(ecu_fmu: Path):
 def _keyed_scenario(sc, ecu_fmu: Path, tmp: Path):
     """The scenario with its SecOC key file as the ECU FMUs carry it (the gateway checks
     the actuator frames with the same keys); the scenario itself otherwise."""
-    from .build import KEY_RESOURCE, with_bundled_keys
+    from ..build import KEY_RESOURCE, with_bundled_keys
     path = tmp / "gateway_keys"
     with zipfile.ZipFile(ecu_fmu) as z:
         if f"resources/{KEY_RESOURCE}" in z.namelist():
@@ -130,7 +130,7 @@ def _frames(buffers: list[bytes], t_s: float) -> list[tuple[float, int, bytes, o
     """The frames of one delivery event, in delivery order, from the nodes' Tx buffers:
     every node gets each frame, as a Confirm if it sent it; the sender's Confirm is
     matched with the same frame at any other node."""
-    from fmu_setm.can_bus import lsbus_can as ls
+    from ...can_bus import lsbus_can as ls
 
     ops = [[op for op in ls.decode(b).operations
             if isinstance(op, (ls.Confirm, ls.CanTransmit, ls.CanFdTransmit))] for b in buffers]
@@ -154,20 +154,20 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
     import can
     from fmpy.fmi3 import fmi3Float64, fmi3IntervalQualifier, fmi3ValueReference
 
-    from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S
-    from fmu_setm.models.plant import OUTPUT_NAMES
+    from ...can_bus.log import DEFAULT_LOG_EPOCH_S
+    from ...models.plant import OUTPUT_NAMES
 
-    from fmu_setm.can_bus.codec import FrameCodec
+    from ...can_bus.codec import FrameCodec
 
-    from ..nodes.gateway import Gateway
-    from ..nodes.monitor import Monitor
-    from ..nodes.security import protection_of
-    from ..nodes.sensors import SENSOR_NAMES
-    from ..scenario import neighbour_slots, plant_start_values
-    from .export import fmi3_ecu_name
-    from .fmi3_slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED
-    from .fmus.fmu_setm_can_bus import safe_state_name
-    from .system import RADAR, plant_component
+    from ...nodes.gateway import Gateway
+    from ...nodes.monitor import Monitor
+    from ...nodes.security import protection_of
+    from ...nodes.sensors import SENSOR_NAMES
+    from ...scenario import neighbour_slots, plant_start_values
+    from ..export import fmi3_ecu_name
+    from .slave import INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED
+    from ..fmi2.fmus.fmu_setm_can_bus import safe_state_name
+    from ..system import RADAR, plant_component
 
     root = Path(fmi3_dir)
     if not root.is_dir():

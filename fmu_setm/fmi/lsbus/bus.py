@@ -1,5 +1,5 @@
 """FMI-LS-BUS 1.0 pieces of the FMI 3.0 CAN *bus simulation* FMU (fmus/fmu_setm_bus3.py)
-and its build on fmi3_build.
+and its build on fmi3.build.
 
     bus_terminal_variables(k, first_vr)  NodeK.Rx_Data, NodeK.Rx_Clock, NodeK.Tx_Data, NodeK.Tx_Clock
     variables(n_nodes)                   every variable of the bus FMU, value references from 0
@@ -22,12 +22,12 @@ import hashlib
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
-from fmu_setm.can_bus import lsbus_can
-from fmu_setm.can_bus.interfaces.simbus import DEFAULT_BITRATE_BPS, DEFAULT_DATA_BITRATE_BPS
+from ...can_bus import lsbus_can
+from ...can_bus.interfaces.simbus import DEFAULT_BITRATE_BPS, DEFAULT_DATA_BITRATE_BPS
 
-from .fmi3_slave import Variable
-from . import lsbus_fmu
-from .lsbus_fmu import MANIFEST_PATH, TERMINALS_PATH, member_name, network_terminal_element, xml_bytes
+from ..fmi3.slave import Variable
+from . import terminal as lsbus_fmu
+from .terminal import MANIFEST_PATH, TERMINALS_PATH, member_name, network_terminal_element, xml_bytes
 
 __all__ = ["BUS3_MODEL_NAME", "BUS3_FMU_NAME", "DEFAULT_N_NODES", "node_terminal", "bus_terminal_variables",
            "variables", "terminals_and_icons_xml", "ls_manifest_xml", "build_bus_fmu3"]
@@ -35,7 +35,7 @@ __all__ = ["BUS3_MODEL_NAME", "BUS3_FMU_NAME", "DEFAULT_N_NODES", "node_terminal
 BUS3_MODEL_NAME = "FmuSetmBus3"
 BUS3_FMU_NAME = f"{BUS3_MODEL_NAME}.fmu"
 DEFAULT_N_NODES = 3
-_SLAVE_MODULE = "fmu_setm.fmi.fmus.fmu_setm_bus3"
+_SLAVE_MODULE = "fmu_setm.fmi.fmi3.fmus.fmu_setm_bus3"
 
 
 def node_terminal(k: int) -> str:
@@ -103,8 +103,8 @@ def build_bus_fmu3(out_dir, n_nodes: int = DEFAULT_N_NODES, *, bitrate_bps: int 
                    data_bitrate_bps: int = DEFAULT_DATA_BITRATE_BPS, model_name: str = BUS3_MODEL_NAME) -> Path:
     """Write out_dir/<model_name>.fmu: the FMI 3.0 CAN bus simulation FMU of n_nodes nodes
     (bitrate_bps, data_bitrate_bps: the start values of its fixed parameters). It runs only
-    in this Python with this package importable (fmi3_build)."""
-    from .fmi3_build import build_shaped_fmu3
+    in this Python with this package importable (fmi3.build)."""
+    from ..fmi3.build import build_shaped_fmu3
 
     n_nodes = int(n_nodes)
     variables(n_nodes, bitrate_bps, data_bitrate_bps)   # checks n_nodes

@@ -40,7 +40,7 @@ from fmu_setm.can_bus import fmi_frames
 from fmu_setm.can_bus.codec import FrameCodec
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.faults import FaultPlan
-from fmu_setm.fmi.slave import ScenarioSlave
+from fmu_setm.fmi.fmi2.slave import ScenarioSlave
 from fmu_setm.fmi.system import (GRID_TOLERANCE_S, RX_ALARM_COUNT, frame_bytes, grid_step, rx_alarm_names,
                                  rx_alarm_slot_values, rx_alarm_slots, slot_variables)
 from fmu_setm.models.fmi_slave import (COMMUNICATION_TOLERANCE_S, Boolean, Fmi2Causality, Fmi2Status, Integer,

@@ -1,8 +1,9 @@
 """Build an FMI 3.0 Co-Simulation FMU from a Python slave module (a `Model` class
-deriving from fmu_setm.fmi.fmi3_slave.Fmi3Slave).
+deriving from fmu_setm.fmi.fmi3.slave.Fmi3Slave).
 
-The binary is this package's own C shim (shim/fmi3_shim.c), compiled here with gcc against the
-FMI 3.0 headers fmpy ships and the running Python's headers. The FMU therefore only
+The binary is this package's own C shim (shim/fmi3_shim.c), compiled by the builder both FMI
+versions share (fmu_setm.fmi.build.compile_shim) against the FMI 3.0 headers fmpy ships and
+the running Python's headers. The FMU therefore only
 runs in a process that is this Python (same version, fmu_setm importable): the shim
 borrows that interpreter, see shim/fmi3_shim.c.
 """
@@ -10,30 +11,23 @@ borrows that interpreter, see shim/fmi3_shim.c.
 from __future__ import annotations
 
 import importlib.util
-import os
 import re
-import shlex
-import shutil
-import subprocess
 import sys
-import sysconfig
 import tempfile
 import uuid
 import xml.etree.ElementTree as ET
 import zipfile
 from pathlib import Path
 
-from .fmi3_slave import Fmi3Slave, Variable, default_start
+from ..build import BuildError
+from ..build import compile_shim as _compile_shim
+from .slave import Fmi3Slave, Variable, default_start
 
-SHIM_SOURCE = Path(__file__).parent / "shim" / "fmi3_shim.c"
+SHIM_SOURCE = Path(__file__).resolve().parent.parent / "shim" / "fmi3_shim.c"
 PLATFORM = "x86_64-linux"
 TOKEN_RESOURCE = "instantiation_token.txt"
 MODEL_RESOURCE = "model.py"
 LOG_CATEGORIES = ("logStatusError", "logStatusWarning", "logEvents")
-
-
-class BuildError(Exception):
-    """The FMU could not be built (no compiler, a bad model declaration, gcc failed)."""
 
 
 # fmpy 0.3.x wants output Clocks among the InitialUnknowns; FMI 3.0 leaves them out
@@ -51,44 +45,9 @@ def known_fmpy_false_positive(problem: str, output_clocks=frozenset({"CAN.Tx_Clo
     return bool(expected - was) and expected - was <= set(output_clocks) and was <= expected
 
 
-def fmi3_headers_dir() -> Path:
-    import fmpy
-
-    headers = Path(fmpy.__file__).parent / "c-code"
-    if not (headers / "fmi3Functions.h").is_file():
-        raise BuildError(f"the FMI 3.0 headers are not in {headers}")
-    return headers
-
-
-def _compiler() -> list[str]:
-    cc = os.environ.get("CC")
-    if cc:
-        return shlex.split(cc)
-    path = shutil.which("gcc")
-    if not path:
-        raise BuildError("gcc is needed to compile the FMI 3.0 shim and was not found")
-    return [path]
-
-
-def _python_link_flags() -> list[str]:
-    # A shared libpython is linked (with its rpath) so that a non-Python importer gets
-    # a clean "needs a Python importer" from fmi3InstantiateCoSimulation instead of a
-    # dlopen failure. A static Python exports the C API from its own executable, so
-    # the symbols are left undefined and resolve at dlopen time from the host process.
-    if not sysconfig.get_config_var("Py_ENABLE_SHARED"):
-        return []
-    libdir = sysconfig.get_config_var("LIBDIR")
-    version = sysconfig.get_config_var("LDVERSION") or sysconfig.get_python_version()
-    return [f"-L{libdir}", f"-lpython{version}", f"-Wl,-rpath,{libdir}"]
-
-
 def compile_shim(out_path: Path) -> None:
-    cmd = [*_compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
-           f"-I{sysconfig.get_paths()['include']}", f"-I{fmi3_headers_dir()}",
-           str(SHIM_SOURCE), "-o", str(out_path), *_python_link_flags()]
-    done = subprocess.run(cmd, capture_output=True, text=True)
-    if done.returncode != 0:
-        raise BuildError(f"gcc failed on {SHIM_SOURCE.name}: {done.stderr.strip()[:2000]}")
+    """The FMI 3.0 shim compiled into out_path, by the builder both versions share."""
+    _compile_shim(SHIM_SOURCE, "fmi3Functions.h", out_path)
 
 
 def load_model_class(slave_module_path: Path) -> type[Fmi3Slave]:

@@ -64,7 +64,7 @@ from fmu_setm.can_bus.interfaces.simbus import SimBus, SimChannel
 from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
 from fmu_setm.can_bus.timing import classic_bitrate_problem
 from fmu_setm.faults import ATTACKER_NODE, GATEWAY_NODE, AttackerStage, FaultPlan
-from fmu_setm.fmi.slave import ScenarioSlave
+from fmu_setm.fmi.fmi2.slave import ScenarioSlave
 from fmu_setm.fmi.system import (RX_ALARM_COUNT, bus_rx_alarm_input, frame_bytes, rx_alarm_kind, rx_alarm_names,
                                  rx_alarm_slots, slot_variables)
 from fmu_setm.nodes.gateway import Gateway

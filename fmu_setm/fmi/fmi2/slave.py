@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fmu_setm.models.fmi_slave import DefaultExperiment, GuardedSlave
+from ...models.fmi_slave import DefaultExperiment, GuardedSlave
 
-from ..scenario import parse_scenario
-from .build import KEY_RESOURCE, SCENARIO_RESOURCE, with_bundled_keys
+from ...scenario import parse_scenario
+from ..build import KEY_RESOURCE, SCENARIO_RESOURCE, with_bundled_keys
 
 
 class ScenarioSlave(GuardedSlave):

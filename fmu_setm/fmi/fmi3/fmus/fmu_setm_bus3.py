@@ -1,5 +1,5 @@
 """FMI 3.0 co-simulation slave of the FMI-LS-BUS CAN *bus simulation* FMU: N nodes, one
-network terminal each (NodeK, see fmu_setm.fmi.lsbus_bus_fmu), the medium this package's
+network terminal each (NodeK, see fmu_setm.fmi.lsbus.bus), the medium this package's
 simulated bus (can_bus.interfaces.simbus: per-node FIFO TX queues, lowest id wins
 arbitration, exact stuffed frame length by can_bus.timing, delivery at end of frame).
 
@@ -26,10 +26,10 @@ from can import Message
 
 from fmu_setm.can_bus import lsbus_can as ls
 from fmu_setm.can_bus.interfaces.simbus import SimBus, SimChannel
-from fmu_setm.fmi.fmi3_slave import (EVENT, INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED,
+from fmu_setm.fmi.fmi3.slave import (EVENT, INTERVAL_CHANGED, INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED,
                                      Fmi3Error, Fmi3Slave)
-from fmu_setm.fmi.lsbus_bus_fmu import node_terminal, variables
-from fmu_setm.fmi.lsbus_fmu import member_name
+from fmu_setm.fmi.lsbus.bus import node_terminal, variables
+from fmu_setm.fmi.lsbus.terminal import member_name
 
 _INT32_SPAN = 1 << 32
 TX_QUEUE_DEPTH = 256
