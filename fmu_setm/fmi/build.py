@@ -74,6 +74,8 @@ def with_bundled_keys(sc, key_path) -> tuple[object, str | None]:
 _MODELS_DIR = Path(models.__file__).resolve().parent
 _SCRIPTS_DIR = Path(__file__).resolve().parent / "fmi2" / "fmus"
 _SHIM_SOURCE = Path(__file__).resolve().parent / "shim" / "fmi2_shim.c"
+# what the FMI 2.0 and FMI 3.0 shims share, included by both
+SHIM_CORE = _SHIM_SOURCE.with_name("fmi_shim_core.h")
 _LINUX_BINARIES = "binaries/linux64/"
 # what the shim's loader reads at fmi2Instantiate: the slave's module and class, the GUID
 MODEL_RESOURCE = "fmu_setm_model.txt"
@@ -95,7 +97,7 @@ def plant_source_digest() -> str:
     slave base, the shim's C source, this builder and the Python it is compiled for."""
     h = hashlib.sha256()
     for path in (_MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, _MODELS_DIR / "plant.py",
-                 _MODELS_DIR / "fmi_slave.py", _SHIM_SOURCE, Path(__file__).resolve()):
+                 _MODELS_DIR / "fmi_slave.py", _SHIM_SOURCE, SHIM_CORE, Path(__file__).resolve()):
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     h.update(sys.version.encode() + b"\0" + sys.executable.encode())
     return h.hexdigest()
@@ -351,7 +353,7 @@ def _python_link_flags() -> list[str]:
 
 def _compile_command(source: Path, header: str, out_path: Path) -> list[str]:
     return [*_c_compiler(), "-shared", "-fPIC", "-O2", "-Wall", "-fvisibility=hidden",
-            f"-I{sysconfig.get_paths()['include']}", f"-I{fmi_headers_dir(header)}",
+            f"-I{sysconfig.get_paths()['include']}", f"-I{fmi_headers_dir(header)}", f"-I{source.parent}",
             str(source), "-o", str(out_path), *_python_link_flags(), "-ldl"]
 
 
@@ -360,8 +362,8 @@ def compile_shim(source: Path, header: str, out_path: Path) -> None:
     One compilation per source, compiler and Python in a process: later builds copy it."""
     cmd = _compile_command(Path(source), header, Path(out_path))
     out = str(out_path)
-    key = hashlib.sha256("\0".join("-" if c == out else c for c in cmd).encode()
-                         + Path(source).read_bytes()).hexdigest()
+    key = hashlib.sha256("\0".join("-" if c == out else c for c in cmd).encode() + Path(source).read_bytes()
+                         + SHIM_CORE.read_bytes()).hexdigest()
     cached = _compiled.get(key)
     if cached is None or not cached.is_file():
         folder = Path(tempfile.mkdtemp(prefix="fmu_setm_shim_"))

@@ -30,8 +30,7 @@
  * declare canSerializeFMUstate: the serialisation functions answer fmi2Error here.
  */
 #define _GNU_SOURCE
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "fmi_shim_core.h"
 
 #include <dlfcn.h>
 #include <stdarg.h>
@@ -90,24 +89,9 @@ static void shim_fmt(Shim *s, const char *fmt, ...) {
     shim_say(s, fmi2Error, "logStatusError", text);
 }
 
-/* "<function>: <Type>: <text>" of the pending Python exception, which is cleared. */
-static void exception_text(const char *function, char *buffer, size_t size) {
-    PyObject *type, *value, *trace;
-    PyErr_Fetch(&type, &value, &trace);
-    PyErr_NormalizeException(&type, &value, &trace);
-    PyObject *str = value ? PyObject_Str(value) : NULL;
-    const char *text = str ? PyUnicode_AsUTF8(str) : NULL;
-    if (!text) { PyErr_Clear(); text = "(no message)"; }
-    snprintf(buffer, size, "%s: %s: %s", function, type ? ((PyTypeObject *)type)->tp_name : "error", text);
-    Py_XDECREF(str);
-    Py_XDECREF(type);
-    Py_XDECREF(value);
-    Py_XDECREF(trace);
-}
-
 static void log_exception(Shim *s, const char *function) {
     char buffer[2048];
-    exception_text(function, buffer, sizeof buffer);
+    core_exception_text(function, buffer, sizeof buffer);
     shim_say(s, fmi2Error, "logStatusError", buffer);
 }
 
@@ -176,16 +160,7 @@ static int bind_methods(Shim *s) {
 #define END(status)                                                       \
     do { fmi2Status end_status_ = (status); PyGILState_Release(gil); return end_status_; } while (0)
 
-static PyObject *vr_list(const fmi2ValueReference vr[], size_t n) {
-    PyObject *list = PyList_New((Py_ssize_t)n);
-    if (!list) return NULL;
-    for (size_t i = 0; i < n; i++) {
-        PyObject *v = PyLong_FromUnsignedLong(vr[i]);
-        if (!v) { Py_DECREF(list); return NULL; }
-        PyList_SET_ITEM(list, (Py_ssize_t)i, v);
-    }
-    return list;
-}
+static PyObject *vr_list(const fmi2ValueReference vr[], size_t n) { return core_vr_list(vr, n); }
 
 /* ---------------------------------------------------------------- logger */
 
@@ -247,21 +222,8 @@ static const char *LOADER =
 
 static PyObject *load_model(const char *location, PyObject *module_name, const char *instance_name,
                             const char *guid, int visible, int logging_on) {
-    PyObject *globals = PyDict_New();
-    if (!globals) return NULL;
-    PyObject *result = NULL;
-    if (PyDict_SetItemString(globals, "__builtins__", PyEval_GetBuiltins()) == 0) {
-        PyObject *ran = PyRun_String(LOADER, Py_file_input, globals, globals);
-        if (ran) {
-            Py_DECREF(ran);
-            PyObject *load = PyDict_GetItemString(globals, "load"); /* borrowed */
-            if (load)
-                result = PyObject_CallFunction(load, "sOssOO", location, module_name, instance_name, guid,
-                                               visible ? Py_True : Py_False, logging_on ? Py_True : Py_False);
-        }
-    }
-    Py_DECREF(globals);
-    return result;
+    return core_load(LOADER, "(sOssOO)", location, module_name, instance_name, guid,
+                     visible ? Py_True : Py_False, logging_on ? Py_True : Py_False);
 }
 
 /* The slave's logger is the shim's; the capsule points at s, so it is dropped before s. */
@@ -460,12 +422,7 @@ static PyObject *load_value(Kind k, const void *values, size_t i) {
 
 /* The slave's values as a list of exactly n items (a new reference), or NULL (logged). */
 static PyObject *exactly(Shim *s, const char *function, PyObject *values, size_t n) {
-    PyObject *list = PySequence_List(values);
-    if (list && (size_t)PyList_GET_SIZE(list) != n) {
-        PyErr_Format(PyExc_ValueError, "the slave returned %zd values for %zu value references",
-                     PyList_GET_SIZE(list), n);
-        Py_CLEAR(list);
-    }
+    PyObject *list = core_exactly(values, n, function);
     if (!list) log_exception(s, function);
     return list;
 }

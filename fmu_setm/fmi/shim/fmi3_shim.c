@@ -14,8 +14,7 @@
  * String and Binary values handed out by fmi3GetString/fmi3GetBinary point into Python
  * bytes objects the instance keeps until its next fmi3 call (the standard's lifetime).
  */
-#define PY_SSIZE_T_CLEAN
-#include <Python.h>
+#include "fmi_shim_core.h"
 
 #include <stdarg.h>
 #include <stdio.h>
@@ -55,20 +54,8 @@ static void log_fmt(Shim *s, fmi3Status status, const char *fmt, ...) {
 /* Logs the pending Python exception as "<function>: <Type>: <text>" and clears it. */
 static void log_exception(fmi3LogMessageCallback log_message, fmi3InstanceEnvironment env,
                           const char *function) {
-    PyObject *type, *value, *trace;
-    PyErr_Fetch(&type, &value, &trace);
-    PyErr_NormalizeException(&type, &value, &trace);
-    const char *text = NULL;
-    PyObject *str = value ? PyObject_Str(value) : NULL;
-    if (str) text = PyUnicode_AsUTF8(str);
-    if (!text) { PyErr_Clear(); text = "(no message)"; }
     char buffer[2048];
-    snprintf(buffer, sizeof buffer, "%s: %s: %s", function,
-             type ? ((PyTypeObject *)type)->tp_name : "error", text);
-    Py_XDECREF(str);
-    Py_XDECREF(type);
-    Py_XDECREF(value);
-    Py_XDECREF(trace);
+    core_exception_text(function, buffer, sizeof buffer);
     log_text(log_message, env, fmi3Error, "logStatusError", buffer);
 }
 
@@ -114,22 +101,11 @@ static fmi3Status simple(fmi3Instance instance, const char *function, const char
     END(status);
 }
 
-static PyObject *vr_list(const fmi3ValueReference vr[], size_t n) {
-    PyObject *list = PyList_New((Py_ssize_t)n);
-    if (!list) return NULL;
-    for (size_t i = 0; i < n; i++) PyList_SET_ITEM(list, (Py_ssize_t)i, PyLong_FromUnsignedLong(vr[i]));
-    return list;
-}
+static PyObject *vr_list(const fmi3ValueReference vr[], size_t n) { return core_vr_list(vr, n); }
 
 /* A sequence of exactly n items as a new list, or NULL with a Python exception set. */
 static PyObject *as_list(PyObject *result, size_t n, const char *function) {
-    PyObject *list = PySequence_List(result);
-    if (list && (size_t)PyList_GET_SIZE(list) != n) {
-        PyErr_Format(PyExc_ValueError, "%s: the model returned %zd values for %zu", function,
-                     PyList_GET_SIZE(list), n);
-        Py_CLEAR(list);
-    }
-    return list;
+    return core_exactly(result, n, function);
 }
 
 /* ---------------------------------------------------------------- numeric Get/Set */
@@ -456,24 +432,9 @@ static const char *LOADER =
 static PyObject *load_model(const char *resource_dir, PyObject *module_name, fmi3String instance_name,
                             fmi3String token, int logging_on, int event_mode_used,
                             int early_return_allowed) {
-    PyObject *globals = PyDict_New();
-    if (!globals) return NULL;
-    PyObject *result = NULL;
-    if (PyDict_SetItemString(globals, "__builtins__", PyEval_GetBuiltins()) == 0) {
-        PyObject *ran = PyRun_String(LOADER, Py_file_input, globals, globals);
-        if (ran) {
-            Py_DECREF(ran);
-            PyObject *load = PyDict_GetItemString(globals, "load"); /* borrowed */
-            if (load)
-                result = PyObject_CallFunction(load, "sOssOOO", resource_dir, module_name,
-                                               instance_name ? instance_name : "", token ? token : "",
-                                               logging_on ? Py_True : Py_False,
-                                               event_mode_used ? Py_True : Py_False,
-                                               early_return_allowed ? Py_True : Py_False);
-        }
-    }
-    Py_DECREF(globals);
-    return result;
+    return core_load(LOADER, "(sOssOOO)", resource_dir, module_name, instance_name ? instance_name : "",
+                     token ? token : "", logging_on ? Py_True : Py_False,
+                     event_mode_used ? Py_True : Py_False, early_return_allowed ? Py_True : Py_False);
 }
 
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
