@@ -221,7 +221,7 @@ RESULT_TYPES = (
     ("fmu_setm.results.compare", "Headline"),
     ("fmu_setm.results.baseline", "BaselineSearch"),
     ("fmu_setm.fmi.export", "Export"),
-    ("fmu_setm.fmi.master", "SystemResult"),
+    ("fmu_setm.fmi.fmi2.master", "SystemResult"),
 )
 
 

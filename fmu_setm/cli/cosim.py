@@ -39,9 +39,9 @@ def add_parser(sub):
 
 
 def order(text: str) -> str:
-    """One of fmi.master.ORDERS (checked when given: the master's module loads numpy and
+    """One of fmi.fmi2.master.ORDERS (checked when given: the master's module loads numpy and
     fmpy, and `--help` loads neither)."""
-    from fmu_setm.fmi.master import ORDERS
+    from fmu_setm.fmi.fmi2.master import ORDERS
     if text not in ORDERS:
         raise argparse.ArgumentTypeError(f"invalid choice: {text!r} (choose from "
                                          f"{', '.join(map(repr, ORDERS))})")
@@ -77,7 +77,7 @@ def main(args) -> int:
     if args.ssp.is_dir():
         return _fmi3_main(args)
     from fmu_setm.cli.progress import ProgressBar
-    from fmu_setm.fmi.master import MAX_STEPS, ORDERS, simulate_system
+    from fmu_setm.fmi.fmi2.master import MAX_STEPS, ORDERS, simulate_system
     args.order = args.order or ORDERS[0]
     if not args.ssp.is_file():
         raise InputError(str(args.ssp), "no such file; run `fmu-setm export --out DIR` first")
@@ -113,13 +113,13 @@ def _fmi3_main(args) -> int:
     """The FMI 3.0 system: the ECUs' frames through the LS-BUS bus FMU, bus.log as the FMI
     2.0 bus FMU writes it."""
     from fmu_setm.cli.progress import ProgressBar
-    from fmu_setm.fmi.master3 import simulate_fmi3_system
+    from fmu_setm.fmi.fmi3.master import simulate_fmi3_system
     if not (args.ssp / "CAN.fmu").is_file() and not (args.ssp / "ECU_1.fmu").is_file():
         raise InputError(str(args.ssp), "a folder, but not the fmi3 folder of `fmu-setm export --fmi 3` "
                                         "(no ECU_1.fmu, no CAN.fmu in it): give DIR/<scenario>.ssp or DIR/fmi3")
     if args.order is not None:
         raise InputError("--order", "the FMI 3.0 system has one order (the LS-BUS event order of "
-                                    "fmi.master3); leave --order out, or give the .ssp")
+                                    "fmi.fmi3.master); leave --order out, or give the .ssp")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
         raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
     log = args.log or args.ssp / "bus.log"

@@ -56,9 +56,6 @@ LOG_ENV = "FMU_SETM_BUS_LOG"
 from pathlib import Path
 
 import can
-from pythonfmu import Fmi2Causality, Integer, Real, String
-from pythonfmu.enums import Fmi2Status
-
 from fmu_setm.can_bus import fmi_frames
 from fmu_setm.can_bus.bus import make_message
 from fmu_setm.can_bus.codec import FrameCodec
@@ -67,7 +64,7 @@ from fmu_setm.can_bus.interfaces.simbus import SimBus, SimChannel
 from fmu_setm.can_bus.log import DEFAULT_LOG_EPOCH_S, log_epoch_problem
 from fmu_setm.can_bus.timing import classic_bitrate_problem
 from fmu_setm.faults import ATTACKER_NODE, GATEWAY_NODE, AttackerStage, FaultPlan
-from fmu_setm.fmi.slave import ScenarioSlave
+from fmu_setm.fmi.fmi2.slave import ScenarioSlave
 from fmu_setm.fmi.system import (RX_ALARM_COUNT, bus_rx_alarm_input, frame_bytes, rx_alarm_kind, rx_alarm_names,
                                  rx_alarm_slots, slot_variables)
 from fmu_setm.nodes.gateway import Gateway
@@ -75,7 +72,7 @@ from fmu_setm.nodes.ids import DegradationPolicy, detector_from_scenario
 from fmu_setm.nodes.monitor import Monitor
 from fmu_setm.nodes.security import protection_of
 from fmu_setm.scenario import build_law, neighbour_slots
-from fmu_setm.models.fmi_slave import COMMUNICATION_TOLERANCE_S, int32
+from fmu_setm.models.fmi_slave import COMMUNICATION_TOLERANCE_S, Fmi2Causality, Fmi2Status, Integer, Real, String, int32
 from fmu_setm.models.plant import OUTPUT_NAMES
 
 _P, _IN, _OUT = Fmi2Causality.parameter, Fmi2Causality.input, Fmi2Causality.output
