@@ -10,6 +10,7 @@ held, no second chance for the next pulse), 0 violating steps; under secoc nothi
 is taken, and nothing keyless makes a node distrust anyone or enter a safe state."""
 
 import dataclasses
+from pathlib import Path
 
 import can
 import pytest
@@ -144,6 +145,18 @@ def test_keyless_frames_on_every_id_are_a_denial_of_service_under_e2e_and_nothin
     assert secoc["formation"]["final_error_m"] < 0.1
     # what the denial of service costs under e2e (the formation is given up for safety)
     assert e2e["formation"]["final_error_m"] > secoc["formation"]["final_error_m"]
+    # the README's two final errors are these runs'
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8").split())
+    assert f"final formation error {e2e['formation']['final_error_m']:.2f} m; under `secoc`" in readme
+    assert f"(no distrust, no safe state, {secoc['formation']['final_error_m']:.2f} m)" in readme
+    # and docs/method.md's table of the two, row by row
+    method = (Path(__file__).resolve().parents[1] / "docs" / "method.md").read_text(encoding="utf-8")
+    for mode, s in (("e2e", e2e), ("secoc", secoc)):
+        safe = len({c["vehicle"] for c in s["security"]["safe_states"] if c["entered"]})
+        pairs = len({(d["ecu"], d["neighbour"]) for d in s["security"]["degraded"]})
+        row = (f"| {mode} | {f'all {N}' if safe == N else safe} | {'all 8' if pairs == 8 else pairs} | "
+               f"{s['constraints']['violations']} | {s['formation']['final_error_m']:.2f} m |")
+        assert f"\n  {row}\n" in method, row
 
 
 def test_compare_security_replays_the_pulsed_forger_under_every_mode(tmp_path):

@@ -7,6 +7,7 @@ The bounds are checked against the plant outputs (summary constraints), the fram
 against the bus log the monitor wrote (what was on the wire, attacker included)."""
 
 import dataclasses
+from pathlib import Path
 
 import can
 import pytest
@@ -97,6 +98,9 @@ def test_a_dead_ecu_brakes_its_vehicle_and_the_platoon_keeps_its_bounds(tmp_path
     [entered] = [c for c in sec["safe_states"] if c["vehicle"] == "AV3"]
     assert entered["entered"]
     assert last + sc.bus.command_timeout_s <= entered["t_s"] <= last + sc.bus.command_timeout_s + 2 * sc.step_s
+    # the instant the README states is this run's
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8").split())
+    assert f"(AV3 safe at {entered['t_s']:.3f} s, one timeout after its last heartbeat)" in readme
     assert {(d["ecu"], d["why"]) for d in sec["degraded"] if d["neighbour"] == "AV3"} == \
         {("AV2", "silent"), ("AV4", "silent")}
     assert s["constraints"]["violations"] == 0 and s["constraints"]["min_spacing_m"] > sc.constraints.spacing_m[0]

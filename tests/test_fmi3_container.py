@@ -32,6 +32,7 @@ import collections
 import shutil
 import time
 import zipfile
+from pathlib import Path
 
 import pytest
 
@@ -48,6 +49,9 @@ from fmu_setm.fmi.fmi3.container import BUS_FMU, build_container  # noqa: E402
 from fmu_setm.fmi.export import export  # noqa: E402
 from fmu_setm.fmi.fmi3.fmus.fmu_setm_bus3 import BusFmi3  # noqa: E402
 from fmu_setm.fmi.fmi3.fmus.fmu_setm_ecu3 import EcuFmi3  # noqa: E402
+
+# the README's section on the container states this file's counts
+README = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8").split())
 
 STOP_S = 1.0
 PLANTS_STOP_S = 0.5
@@ -177,7 +181,8 @@ def test_the_container_is_an_fmi3_cs_fmu_of_the_ecus_and_the_bus(run):
 def test_every_frame_the_ecus_send_reaches_the_bus(run):
     sent = _sent(run)
     assert all(n > 0 for n in sent.values()), sent
-    assert sum(sent.values()) >= 100                           # 196 measured
+    assert sum(sent.values()) >= 100
+    assert f"every frame the ECUs send reaches the bus ({sum(sent.values())})" in README     # its count
     assert dict(run["into_bus"]) == sent                      # each Transmit, into its node's Rx_Data
     assert run["ints"]["CAN.frames_delivered"] == sum(sent.values())
     assert run["ints"]["CAN.frames_rejected"] == 0
@@ -199,7 +204,8 @@ def test_the_countdown_clocks_tick_at_the_announced_deliveries(run):
         assert len(announced) >= 100
         on_time = sum(j < len(ticks) and abs(ticks[j] - due) < 1e-9
                       for due in announced for j in [bisect.bisect_left(ticks, due - 1e-9)])
-        assert on_time == len(announced), (k, on_time, len(announced))   # 197 of 197 measured
+        assert on_time == len(announced), (k, on_time, len(announced))
+        assert f"({on_time} of {len(announced)} per node)" in README, (k, on_time)   # the README's count
 
 
 def test_known_defect_the_ecus_never_receive_rx_data(run):

@@ -730,6 +730,11 @@ def test_genuine_frames_a_receiver_missed_are_replays_when_sent_again_a_second_l
     assert taken == 0 and st["replays"] == 60 and st["stale"] == 60 and st["auth_failures"] == 0
     taken_counter, _ = attack(protection())
     assert taken_counter > 0                          # what the counter scheme let through
+    readme = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8").split())
+    assert (f"{taken} of {st['replays']} taken, where the counter scheme, `freshness = \"counter\"`, "
+            f"takes {taken_counter})") in readme
+    method = " ".join((Path(__file__).resolve().parents[1] / "docs" / "method.md").read_text(encoding="utf-8").split())
+    assert f"stream: {taken} of {st['replays']}, the counter scheme {taken_counter})" in method
 
 
 def test_a_frame_repeated_within_the_window_and_one_4096_ms_later_are_replays():
