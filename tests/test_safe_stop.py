@@ -11,6 +11,8 @@ pressing the lower bound), AV1 and AV4 follow (a dead one falls back, pressing t
 bound of its spacing to the vehicle ahead)."""
 
 import dataclasses
+import re
+from pathlib import Path
 
 import pytest
 
@@ -20,6 +22,8 @@ from fmu_setm.scenario import load_scenario
 from fmu_setm.scenario.model import FaultConfig
 
 DEATHS_S = (1.0, 4.0, 24.0)
+README = " ".join((Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8").split())
+METHOD = " ".join((Path(__file__).resolve().parents[1] / "docs" / "method.md").read_text(encoding="utf-8").split())
 AFTER_S = 10.0
 
 
@@ -48,6 +52,13 @@ def test_a_dead_ecus_safe_stop_keeps_the_named_margin_to_both_spacing_bounds(dea
         assert c["violations"] == 0, (v, t)
         assert c["min_spacing_m"] - lo >= margin, (v, t, c["min_spacing_m"])
         assert hi - c["max_spacing_m"] >= margin, (v, t, c["max_spacing_m"])
+        # the README's span ("1.049 to 1.100 m kept to both bounds") holds every run's
+        # margin (its ends, over all twelve runs: `python3 docs/measure.py safestop`)
+        kept_lo, kept_hi = map(float, re.search(r"dying at 1, 4 or 24 s \(([\d.]+) to ([\d.]+) m kept to both bounds\)",
+                                                README).groups())
+        assert f"dying at 1, 4 and 24 s, {kept_lo:.3f} to {kept_hi:.3f} m to both spacing bounds" in METHOD  # the same
+        kept = round(min(c["min_spacing_m"] - lo, hi - c["max_spacing_m"]), 3)
+        assert kept_lo <= kept <= kept_hi, (v, t, kept)
 
 
 def test_the_dead_vehicle_is_in_its_safe_state_within_a_timeout_and_a_heartbeat(deaths):
