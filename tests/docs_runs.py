@@ -13,7 +13,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 GROUP = "docs-runs"
-DOCS = ("README.md", "docs/method.md", "docs/stress.md", "docs/sweeps.md")
+# docs/scenario.md and docs/library.md are generated (tests/test_reference.py keeps them current)
+DOCS = ("README.md", "docs/method.md", "docs/stress.md", "docs/sweeps.md", "docs/scenario.md", "docs/library.md")
 
 _MADE: dict = {}
 

@@ -97,7 +97,15 @@ SNIPPETS = {
     ("docs/sweeps.md", "from fmu_setm.sweep.grid import build_grid"):
         ("reduced", 'seeds="1" and duration_s=0.2 (5 seeds of 10 s), run as a script: the workers '
                     "import it again"),
+    ("docs/library.md", "import fmu_setm\n\nsummary = fmu_setm.run("):
+        ("reduced", "the scenario cut to 3 s (test_library_reference_snippet)"),
 }
+# docs/library.md's signatures: a generated listing, each the function's own
+# (tests/test_reference.py holds the page to its generator)
+SNIPPETS.update({("docs/library.md", f"{name}("): ("text", "a generated signature (tests/test_reference.py)")
+                 for name in ("run", "compare", "compare_security", "find_baseline", "check", "rig", "ecu",
+                              "load_scenario", "parse_scenario", "export_system", "simulate_system", "read_trace",
+                              "read_runs")})
 
 
 def _key(doc: str, text: str) -> tuple[str, str]:
@@ -354,6 +362,19 @@ def test_library_snippet(tmp_path):
            "import os; os._exit(0)", tmp_path)
     assert (tmp_path / "results" / "paper" / "summary.json").is_file()
     assert (tmp_path / "export" / "paper.ssp").is_file()
+
+
+@pytest.mark.slow
+def test_library_reference_snippet(tmp_path):
+    code = reduced(block("docs/library.md", "import fmu_setm\n\nsummary = fmu_setm.run("),
+                   ("import fmu_setm\n", "import dataclasses\nimport fmu_setm\n"
+                                         'paper = dataclasses.replace(fmu_setm.load_scenario("paper"), duration_s=3.0)\n'),
+                   ('fmu_setm.run("paper",', "fmu_setm.run(paper,"))
+    out = python(code, tmp_path).stdout.split()
+    # the settling time it prints is its summary's (the formation settles within 3 s)
+    import json
+    s = json.loads((tmp_path / "results" / "paper" / "summary.json").read_text())
+    assert 0 < s["formation"]["settling_time_s"] < 3.0 and out == [repr(s["formation"]["settling_time_s"])], out
 
 
 def test_layout_lists_paths_that_exist():
