@@ -8,14 +8,17 @@ the instance stays usable. `GuardedSlave` on top of it holds the rules, the same
 three FMUs:
 
 - The FMI 2.0 co-simulation state machine: instantiated -> setupExperiment ->
-  enterInitializationMode -> exitInitializationMode -> doStep ... -> terminate. A call
-  in a state where FMI 2.0 does not allow it is an fmi2Error and changes nothing: doStep
-  before exitInitializationMode or after terminate, setupExperiment or
-  enterInitializationMode twice or late, exitInitializationMode outside initialisation,
-  terminate before initialisation or twice, any get before enterInitializationMode, any
-  set after terminate. Parameters may be set until exitInitializationMode, inputs until
-  terminate, outputs never; a value of the wrong type or an unknown value reference is
-  an fmi2Error. Values are checked where they are used: parameters (finite, in range) by
+  enterInitializationMode -> exitInitializationMode -> doStep ... -> terminate, as the
+  state table of models/fmi_states.py (FMI2, shared with the FMI 3.0 slaves) has it,
+  consulted for every call that depends on the state. A call in a state where the table
+  does not allow it is an fmi2Error and changes nothing: doStep before
+  exitInitializationMode or after terminate, setupExperiment or enterInitializationMode
+  twice or late (enterInitializationMode also waits for setupExperiment),
+  exitInitializationMode outside initialisation, terminate before initialisation or
+  twice, any get before enterInitializationMode, any set after terminate. Parameters
+  may be set until exitInitializationMode, inputs until terminate, outputs never; a
+  value of the wrong type or an unknown value reference is an fmi2Error. Values are
+  checked where they are used: parameters (finite, in range) by
   exitInitializationMode, which stays in initialisation mode when it refuses them (the
   master may correct them and call it again); Real inputs (finite: not NaN, not
   infinite) by every doStep.
@@ -37,16 +40,27 @@ three FMUs:
   and answers both with fmi2Error (setFMUstate changes nothing).
 - fmi2Reset gives a new slave object, as fmi2Instantiate made it.
 
-Standard library only: nothing of fmu_setm. The plant FMU carries a copy of this file in
-its resources (under the name fmu_setm.fmi.build gives it), so that it runs without
-this package.
+Standard library only: nothing of fmu_setm. The plant FMU carries a copy of this file and
+one of models/fmi_states.py in its resources (under the names fmu_setm.fmi.build gives
+them), so that it runs without this package.
 """
 
 from __future__ import annotations
 
 import copy
 import enum
+import importlib
 import math
+
+# the name of the state table's copy beside this file's copy in the plant FMU's
+# resources (fmu_setm.fmi.build bundles it under this name)
+BUNDLED_STATES_MODULE = "fmu_setm_plant_states"
+
+if __package__:
+    from . import fmi_states as _states
+else:   # the plant FMU's copy, a top-level module: the table's copy is beside it
+    _states = importlib.import_module(BUNDLED_STATES_MODULE)
+FMI2 = _states.FMI2
 
 
 class Fmi2Status(enum.IntEnum):
@@ -341,8 +355,6 @@ COMMUNICATION_TOLERANCE_S = 1e-9
 # tolerance, and every step of at least the tolerance advances the time
 TIME_LIMIT_S = float(2 ** 20)
 
-INSTANTIATED, INITIALISING, STEPPING, TERMINATED = "instantiated", "initialisation mode", "stepping", "terminated"
-
 _isfinite = math.isfinite
 _REFUSED = {Real: math.nan, Integer: 0, Boolean: False, String: ""}
 _CALL = {Real: "Real", Integer: "Integer", Boolean: "Boolean", String: "String"}
@@ -401,13 +413,11 @@ class GuardedSlave(Fmi2Slave):
         self._inputs = {Real: {}, Integer: {}, Boolean: {}, String: {}}
         self._real_outputs = []
         self._real_inputs = []
-        self._settable = self._parameters_and_inputs()
-        self._phase = INSTANTIATED
         self._experiment_set = False
         self._start_time_s = 0.0
         self._time_s = 0.0
         self._failed = ""
-        self._can_step = False   # stepping and not failed
+        self._enter(FMI2.start)
 
     def add(self, kind, name: str, start, causality, text: str, variability=None, initial=None) -> int:
         if variability is None:
@@ -432,27 +442,52 @@ class GuardedSlave(Fmi2Slave):
             self._real_outputs.append(name)
         if causality == Fmi2Causality.input and kind is Real:
             self._real_inputs.append(name)
-        if causality in (Fmi2Causality.parameter, Fmi2Causality.input):
-            # settable from instantiation on: masters set parameters before
-            # enterInitializationMode as well as in it
+        if self._may_set(causality, self._phase):
+            # masters set parameters before enterInitializationMode as well as in it
             self._settable[kind][vr] = name
         return vr
 
-    def _parameters_and_inputs(self):
-        return {k: {**self._parameters[k], **self._inputs[k]} for k in self._names}
+    # --- FMI life cycle: the state table's (models/fmi_states.py) ------------------------
 
-    # --- FMI life cycle ----------------------------------------------------------------
-
-    def _out_of_order(self, call: str, allowed) -> bool:
-        """Log and return True when `call` is not allowed in the current phase."""
-        if self._phase in allowed:
+    @staticmethod
+    def _may_set(causality, state) -> bool:
+        """Whether a variable of this causality may be set in state: any (an input) by
+        the table's "set", a parameter by its "setFixed" too; outputs never."""
+        if causality not in (Fmi2Causality.parameter, Fmi2Causality.input):
             return False
-        self.log(f"{call} refused: not allowed in {self._phase} (FMI 2.0 allows it in "
-                 f"{' or '.join(allowed)})", Fmi2Status.error)
-        return True
+        return FMI2.allows("set", state) and (causality != Fmi2Causality.parameter
+                                              or FMI2.allows("setFixed", state))
+
+    def _enter(self, state) -> None:
+        """Into state: what may be read, set and stepped there, looked up once here so
+        that the calls of every step (doStep, the gets and sets) need no table."""
+        self._phase = state
+        self._readable = FMI2.allows("get", state)
+        parameters = self._may_set(Fmi2Causality.parameter, state)
+        inputs = self._may_set(Fmi2Causality.input, state)
+        self._settable = {k: {**(self._parameters[k] if parameters else {}),
+                              **(self._inputs[k] if inputs else {})} for k in self._names}
+        # a step that failed stops the stepping until setFMUstate or fmi2Reset (_fail)
+        self._can_step = FMI2.allows("doStep", state) and not self._failed
+
+    def _out_of_order(self, call: str) -> bool:
+        """Log and return True when the table does not allow `call` in the current state."""
+        why = FMI2.refusal(call, self._phase)
+        if why:
+            self.log(why, Fmi2Status.error)
+        return bool(why)
+
+    def _fmi2_reset(self):
+        """The new slave in the state the table says fmi2Reset leads to."""
+        self._worst = _OK
+        if self._out_of_order("reset"):
+            return self._settle(), self
+        status, fresh = super()._fmi2_reset()
+        fresh._enter(FMI2.after("reset", self._phase))
+        return status, fresh
 
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
-        if self._out_of_order("setupExperiment", (INSTANTIATED,)):
+        if self._out_of_order("setupExperiment"):
             return
         if not -TIME_LIMIT_S <= start_time <= TIME_LIMIT_S:   # NaN fails too
             self.log(f"setupExperiment refused: startTime must be finite and within "
@@ -464,18 +499,18 @@ class GuardedSlave(Fmi2Slave):
             return
         self._start_time_s = self._time_s = float(start_time)
         self._experiment_set = True
+        self._enter(FMI2.after("setupExperiment", self._phase))
 
     def enter_initialization_mode(self):
-        if self._out_of_order("enterInitializationMode", (INSTANTIATED,)):
+        if self._out_of_order("enterInitializationMode"):
             return
         if not self._experiment_set:
             self.log("enterInitializationMode refused: call setupExperiment first", Fmi2Status.error)
             return
-        self._phase = INITIALISING
-        self._settable = self._parameters_and_inputs()
+        self._enter(FMI2.after("enterInitializationMode", self._phase))
 
     def exit_initialization_mode(self):
-        if self._out_of_order("exitInitializationMode", (INITIALISING,)):
+        if self._out_of_order("exitInitializationMode"):
             return
         try:
             problems = self._initialise()
@@ -486,11 +521,9 @@ class GuardedSlave(Fmi2Slave):
                      + "; still in initialisation mode: correct the parameters and call "
                      "it again", Fmi2Status.error)
             return
-        self._phase = STEPPING
         self._time_s = self._start_time_s
         self._failed = ""
-        self._can_step = True
-        self._settable = dict(self._inputs)
+        self._enter(FMI2.after("exitInitializationMode", self._phase))
 
     def do_step(self, current_time, step_size):
         t_s, h_s = current_time, step_size
@@ -538,10 +571,10 @@ class GuardedSlave(Fmi2Slave):
         return True
 
     def _step_refused(self, t, h) -> str:
-        if self._phase != STEPPING:
-            return ("the instance is terminated" if self._phase == TERMINATED else
+        if not FMI2.allows("doStep", self._phase):
+            return ("the instance is terminated" if self._phase is _states.TERMINATED else
                     "the instance is not (validly) initialised") + (
-                f": not allowed in {self._phase}, doStep follows a successful "
+                f": not allowed in {FMI2.name(self._phase)}, doStep follows a successful "
                 "exitInitializationMode and precedes terminate")
         if self._failed:
             return (f"an earlier step failed ({self._failed}); setFMUstate to an earlier state "
@@ -572,11 +605,9 @@ class GuardedSlave(Fmi2Slave):
                  "is refused", Fmi2Status.error)
 
     def terminate(self):
-        if self._out_of_order("terminate", (STEPPING,)):
+        if self._out_of_order("terminate"):
             return
-        self._phase = TERMINATED
-        self._can_step = False
-        self._settable = {k: {} for k in self._names}
+        self._enter(FMI2.after("terminate", self._phase))
         try:
             self._finish()
         except Exception as err:
@@ -585,9 +616,8 @@ class GuardedSlave(Fmi2Slave):
     def free(self):
         # freed without terminate (libcosim, a master that stops early): what _finish
         # writes (the bus's log, its report) is written all the same
-        if self._phase in (INITIALISING, STEPPING):
-            self._phase = TERMINATED
-            self._can_step = False
+        if FMI2.began(self._phase):
+            self._enter(FMI2.after("terminate", self._phase))
             try:
                 self._finish()
             except Exception as err:
@@ -648,9 +678,8 @@ class GuardedSlave(Fmi2Slave):
     # --- variable access ---------------------------------------------------------------
 
     def _get(self, kind, vrs):
-        if self._phase == INSTANTIATED:
-            self.log(f"get{_CALL[kind]} refused: not allowed in {INSTANTIATED} (FMI 2.0 allows "
-                     "it from enterInitializationMode on)", Fmi2Status.error)
+        if not self._readable:
+            self.log(FMI2.refusal("get", self._phase, shown=f"get{_CALL[kind]}"), Fmi2Status.error)
             return [_REFUSED[kind]] * len(vrs)
         names = self._names[kind]
         try:
@@ -666,7 +695,7 @@ class GuardedSlave(Fmi2Slave):
             name = names.get(vr)
             if name is None:
                 why = (f"not {_A[kind]} variable" if vr not in self._names[kind] else
-                       f"may not be set in {self._phase}: outputs never, parameters only before "
+                       f"may not be set in {FMI2.name(self._phase)}: outputs never, parameters only before "
                        "exitInitializationMode, inputs until terminate")
                 self._refuse(f"set{_CALL[kind]}", vr, why)
             else:

@@ -1,6 +1,6 @@
-"""Build the FMI 2.0 FMUs: the plant from models/fmu (with the physics of models/plant.py
-and its slave base models/fmi_slave.py bundled), and, for one scenario, the ECU and the
-CAN bus from fmu_setm/fmi/fmi2/fmus.
+"""Build the FMI 2.0 FMUs: the plant from models/fmu (with the physics of models/plant.py,
+its slave base models/fmi_slave.py and the state table models/fmi_states.py bundled),
+and, for one scenario, the ECU and the CAN bus from fmu_setm/fmi/fmi2/fmus.
 
 Each FMU's binary is the package's own FMI 2.0 shim (shim/fmi2_shim.c), compiled here with
 the system's C compiler against the FMI 2.0 headers fmpy ships and the running Python's
@@ -29,6 +29,7 @@ from enum import Enum
 from pathlib import Path
 
 from fmu_setm import models
+from fmu_setm.models.fmi_slave import BUNDLED_STATES_MODULE
 
 PLANT_FMU_NAME = "FmuSetmVehiclePlant.fmu"
 PLANT_SCRIPT_NAME = "fmu_setm_vehicle_plant.py"
@@ -37,6 +38,8 @@ PLANT_SCRIPT_NAME = "fmu_setm_vehicle_plant.py"
 PLANT_PHYSICS_MODULE = "fmu_setm_plant_physics"
 # and its slave base (models/fmi_slave.py) under this one
 PLANT_SLAVE_MODULE = "fmu_setm_plant_slave"
+# and the state table (models/fmi_states.py) under the name the slave base imports it by
+PLANT_STATES_MODULE = BUNDLED_STATES_MODULE
 ECU_FMU_NAME = "FmuSetmEcu.fmu"
 ECU_SCRIPT_NAME = "fmu_setm_ecu.py"
 BUS_FMU_NAME = "FmuSetmCanBus.fmu"
@@ -94,10 +97,12 @@ PLANT_SOURCE_RESOURCE = "fmu_setm_plant_source.sha256"
 @functools.lru_cache(maxsize=1)
 def plant_source_digest() -> str:
     """SHA-256 of everything the plant FMU is built from: its script, the physics, the
-    slave base, the shim's C source, this builder and the Python it is compiled for."""
+    slave base, the state table, the shim's C source, this builder and the Python it is
+    compiled for."""
     h = hashlib.sha256()
     for path in (_MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, _MODELS_DIR / "plant.py",
-                 _MODELS_DIR / "fmi_slave.py", _SHIM_SOURCE, SHIM_CORE, Path(__file__).resolve()):
+                 _MODELS_DIR / "fmi_slave.py", _MODELS_DIR / "fmi_states.py", _SHIM_SOURCE, SHIM_CORE,
+                 Path(__file__).resolve()):
         h.update(path.name.encode() + b"\0" + path.read_bytes() + b"\0")
     h.update(sys.version.encode() + b"\0" + sys.executable.encode())
     return h.hexdigest()
@@ -106,13 +111,15 @@ def plant_source_digest() -> str:
 def build_plant_fmu(out_dir) -> Path:
     """Write PLANT_FMU_NAME into out_dir (created if missing) and return its path.
 
-    The FMU carries its own copy of the physics and of its slave base, so it needs
-    neither numpy nor this package at run time.
+    The FMU carries its own copy of the physics, of its slave base and of the state
+    table, so it needs neither numpy nor this package at run time.
     """
     physics = (_MODELS_DIR / "plant.py").read_text(encoding="utf-8")
     slave = (_MODELS_DIR / "fmi_slave.py").read_text(encoding="utf-8")
+    states = (_MODELS_DIR / "fmi_states.py").read_text(encoding="utf-8")
     return _build_fmu(out_dir, _MODELS_DIR / "fmu" / PLANT_SCRIPT_NAME, PLANT_FMU_NAME,
                       {f"{PLANT_PHYSICS_MODULE}.py": physics, f"{PLANT_SLAVE_MODULE}.py": slave,
+                       f"{PLANT_STATES_MODULE}.py": states,
                        PLANT_SOURCE_RESOURCE: plant_source_digest() + "\n"})
 
 
@@ -393,7 +400,7 @@ def has_own_binding(fmu_path) -> bool:
 
 
 def _forget_modules(script_stem: str) -> None:
-    for name in (script_stem, PLANT_PHYSICS_MODULE, PLANT_SLAVE_MODULE):
+    for name in (script_stem, PLANT_PHYSICS_MODULE, PLANT_SLAVE_MODULE, PLANT_STATES_MODULE):
         sys.modules.pop(name, None)
 
 

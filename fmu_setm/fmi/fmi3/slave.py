@@ -4,16 +4,20 @@ A slave module (copied into the FMU as resources/model.py) defines `Model`, a su
 of `Fmi3Slave` that declares its variables in VARIABLES and overrides the hooks
 (`do_step`, `enter_event_mode`, `update_discrete_states`, `enter_step_mode`, ...).
 
-The shim calls only the `_fmi3_*` methods: they hold the FMI state machine, so a hook
-never runs in a mode the standard forbids, and misuse is an `Fmi3Error` whose text the
-shim logs before it returns fmi3Error. Any other exception is reported the same way:
-nothing a model raises crashes the importer.
+The shim calls only the `_fmi3_*` methods: they ask the state table the FMI 2.0 slaves
+share (fmu_setm.models.fmi_states, FMI3) before every call that depends on the mode and
+take the next mode from it, so a hook never runs in a mode the table forbids, and misuse
+is an `Fmi3Error` whose text the shim logs before it returns fmi3Error. Any other
+exception is reported the same way: nothing a model raises crashes the importer.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+
+# EVENT for the models' own rules (their terminals' data move in Event Mode only)
+from fmu_setm.models.fmi_states import EVENT, FMI3  # noqa: F401
 
 # The FMI 3.0 types the shim converts; Clock is a type of its own (fmi3Get/SetClock).
 NUMERIC_TYPES = (
@@ -24,14 +28,6 @@ TYPES = NUMERIC_TYPES + ("String", "Binary", "Clock")
 
 # Interval qualifiers of fmi3GetInterval*, as in fmi3FunctionTypes.h.
 INTERVAL_NOT_YET_KNOWN, INTERVAL_UNCHANGED, INTERVAL_CHANGED = 0, 1, 2
-
-# Modes of the CS state machine (FMI 3.0, section 4.2).
-INSTANTIATED = "Instantiated"
-INITIALIZATION = "Initialization Mode"
-STEP = "Step Mode"
-EVENT = "Event Mode"
-TERMINATED = "Terminated"
-
 
 # how far a doStep's currentCommunicationPoint may lie from the FMU's own time [s]
 TIME_TOLERANCE_S = 1e-9
@@ -103,10 +99,10 @@ class Fmi3Slave:
         self.variables = {v.value_reference: v for v in self.VARIABLES}
         if len(self.variables) != len(self.VARIABLES):
             raise ValueError("two variables share a value reference")
+        self.mode = FMI3.start
         self._reset_values()
 
     def _reset_values(self):
-        self.mode = INSTANTIATED
         self.time_s = 0.0
         self.values = {vr: (v.start if v.start is not None else default_start(v.type))
                        for vr, v in self.variables.items()}
@@ -155,10 +151,16 @@ class Fmi3Slave:
 
     # ---- what the shim calls ----------------------------------------------------------
 
-    def _require(self, function, *modes):
-        if self.mode not in modes:
-            raise Fmi3Error(f"{function} is not allowed in {self.mode} "
-                            f"(only in {' or '.join(modes)})")
+    def _require(self, call):
+        """Fmi3Error when the state table does not allow call (its version-neutral name,
+        "doStep") in the current mode."""
+        why = FMI3.refusal(call, self.mode, self.event_mode_used)
+        if why:
+            raise Fmi3Error(why)
+
+    def _advance(self, call):
+        """Into the mode the state table says call leads to."""
+        self.mode = FMI3.after(call, self.mode, self.event_mode_used)
 
     def _variable(self, vr, type_name):
         v = self.variables.get(vr)
@@ -172,26 +174,24 @@ class Fmi3Slave:
         self.logging_on = bool(logging_on)
 
     def _fmi3_enter_initialization_mode(self, tolerance, start_time_s, stop_time_s):
-        self._require("fmi3EnterInitializationMode", INSTANTIATED)
+        self._require("enterInitializationMode")
         self.time_s = start_time_s
         self.enter_initialization_mode(tolerance, start_time_s, stop_time_s)
-        self.mode = INITIALIZATION
+        self._advance("enterInitializationMode")
 
     def _fmi3_exit_initialization_mode(self):
-        self._require("fmi3ExitInitializationMode", INITIALIZATION)
+        self._require("exitInitializationMode")
         self.exit_initialization_mode()
-        # FMI 3.0 CS: with eventModeUsed the importer leaves initialization into Event Mode.
-        self.mode = EVENT if self.event_mode_used else STEP
+        # FMI 3.0 CS: with eventModeUsed the importer leaves initialization into Event Mode
+        self._advance("exitInitializationMode")
 
     def _fmi3_enter_event_mode(self):
-        self._require("fmi3EnterEventMode", STEP)
-        if not self.event_mode_used:
-            raise Fmi3Error("fmi3EnterEventMode needs eventModeUsed=true at instantiation")
+        self._require("enterEventMode")
         self.enter_event_mode()
-        self.mode = EVENT
+        self._advance("enterEventMode")
 
     def _fmi3_update_discrete_states(self):
-        self._require("fmi3UpdateDiscreteStates", EVENT)
+        self._require("updateDiscreteStates")
         flags = tuple(self.update_discrete_states())
         # The clocks of this super-dense instant are handled: input clocks fall back.
         for vr, v in self.variables.items():
@@ -201,15 +201,15 @@ class Fmi3Slave:
             bool(flags[4]), float(flags[5])
 
     def _fmi3_evaluate_discrete_states(self):
-        self._require("fmi3EvaluateDiscreteStates", EVENT)
+        self._require("evaluateDiscreteStates")
 
     def _fmi3_enter_step_mode(self):
-        self._require("fmi3EnterStepMode", EVENT)
+        self._require("enterStepMode")
         self.enter_step_mode()
-        self.mode = STEP
+        self._advance("enterStepMode")
 
     def _fmi3_do_step(self, current_time_s, step_size_s, no_set_fmu_state_prior):
-        self._require("fmi3DoStep", STEP)
+        self._require("doStep")
         if not (math.isfinite(step_size_s) and step_size_s > 0.0):   # NaN and inf fail here too
             raise Fmi3Error(f"fmi3DoStep: communicationStepSize {step_size_s!r} must be a finite number of "
                             "seconds > 0")
@@ -227,14 +227,17 @@ class Fmi3Slave:
             bool(early), float(last_s)
 
     def _fmi3_terminate(self):
-        self._require("fmi3Terminate", INITIALIZATION, STEP, EVENT)
+        self._require("terminate")
         self.terminate()
-        self.mode = TERMINATED
+        self._advance("terminate")
 
     def _fmi3_reset(self):
+        self._require("reset")
         self._reset_values()
+        self._advance("reset")
 
     def _fmi3_get(self, type_name, vrs):
+        self._require("get")
         out = []
         for vr in vrs:
             v = self._variable(vr, type_name)
@@ -255,15 +258,20 @@ class Fmi3Slave:
         if v.causality in ("output", "independent", "calculatedParameter", "local") or \
                 v.variability == "constant":
             raise Fmi3Error(f"{v.name} (causality {v.causality}) cannot be set")
-        if self.mode == TERMINATED:
+        if not FMI3.allows("set", self.mode):
             raise Fmi3Error(f"{v.name} cannot be set in {self.mode}")
-        if v.variability == "fixed" and self.mode not in (INSTANTIATED, INITIALIZATION):
+        if v.variability == "fixed" and not FMI3.allows("setFixed", self.mode):
             raise Fmi3Error(f"fixed parameter {v.name} cannot be set in {self.mode}")
-        if v.type == "Clock" and self.mode != EVENT:
-            raise Fmi3Error(f"clock {v.name} can only be set in {EVENT}, not in {self.mode}")
-        if v.clocks and self.mode not in (EVENT, INITIALIZATION, INSTANTIATED):
-            raise Fmi3Error(f"clocked variable {v.name} can only be set in {EVENT}, "
+        if v.type == "Clock" and not FMI3.allows("setClock", self.mode):
+            raise Fmi3Error(f"clock {v.name} can only be set in {self._modes('setClock')}, "
                             f"not in {self.mode}")
+        if v.clocks and not FMI3.allows("setClocked", self.mode):
+            raise Fmi3Error(f"clocked variable {v.name} can only be set in {self._modes('setClocked')}, "
+                            f"not in {self.mode}")
+
+    @staticmethod
+    def _modes(call):
+        return " or ".join(FMI3.name(m) for m in FMI3.rule(call).allowed)
 
     def _fmi3_get_interval_decimal(self, vrs):
         out = []
