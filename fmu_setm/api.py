@@ -15,7 +15,7 @@ from fmu_setm.can_bus.timing import classic_bitrate_problem
 
 from . import signals
 from .errors import InputError
-from .fmi.build import ensure_plant_fmu
+from .fmi.build import ensure_plant_fmu, require_plant_fmu
 from .results.baseline import CANDIDATE_PERIODS_S, BaselineSearch, baseline_search, candidate
 from .faults import FaultPlan
 from .results.compare import Comparison, comparison, headline
@@ -157,6 +157,7 @@ def run(scenario="paper", out_dir=None, *, bus: str | None = None, trace_every_s
     every = max(min(int(round(every_s / sc.step_s)), sc.n_steps + 1), 1)
     # every input checked before the output folder is touched (a previous result stays)
     pre = preflight(sc, bus, epoch_s)
+    require_plant_fmu(Path(fmu_dir) if fmu_dir else out / "fmus")   # a compiler, if it must be built
     _prepare(out)
     fmu_dir = _plant_fmu_dir(fmu_dir, out)
     result = run_scenario(sc, out, fmu_dir=fmu_dir, bus_spec=pre.bus_spec, progress=progress, realtime=realtime,

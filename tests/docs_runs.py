@@ -5,6 +5,7 @@ loadgroup` one worker runs all of them and makes each run once."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -146,6 +147,8 @@ def exported_masters(tmp_path_factory) -> dict:
         osp_code = reduced(block("README.md", "from libcosimpy.CosimLogging"), ("ex.step(10_000)", steps))
         out["stdout"]["libcosim"] = python(osp_code, d, "libcosim_snippet.py").stdout
         out["frames"]["libcosim"] = frames(log)
+        report = log.with_suffix(".security.json")
+        out["libcosim_report"] = report.is_file() and json.loads(report.read_text())
         log.unlink()
         sc = dataclasses.replace(load_scenario("paper"), duration_s=MASTERS_STOP_S)
         run_scenario(sc, d / "inproc")

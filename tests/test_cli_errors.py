@@ -306,3 +306,26 @@ def test_a_bus_that_cannot_open_costs_the_previous_result_nothing_and_makes_no_f
     proc = run_cli("rig", "--bus", "socketcan:vcan0", "--out", tmp_path / "rig")
     assert proc.returncode == 2 and "--bus: cannot open socketcan:vcan0" in one_message(proc.stderr), proc.stderr
     assert not (tmp_path / "rig").exists()
+
+
+def test_a_machine_without_a_c_compiler_is_told_before_anything_is_written(tmp_path):
+    """The FMUs' binary is compiled at first use (the package's own shim): without cc, gcc,
+    clang or $CC a run ends with one message naming the fix, exit 1, and no output folder."""
+    import os
+    import shutil
+    from fmu_setm.scenario import builtin_path
+    bin_dir = os.path.dirname(sys.executable)
+    if any(shutil.which(c, path=bin_dir) for c in ("cc", "gcc", "clang")):
+        pytest.skip(f"{bin_dir} holds a C compiler: no PATH here hides it")
+    toml = tmp_path / "short.toml"
+    toml.write_text(builtin_path("paper").read_text().replace("duration_s = 50.0", "duration_s = 0.2"))
+    env = {k: v for k, v in os.environ.items() if k != "CC"}
+    env["PATH"] = bin_dir
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-m", "fmu_setm", "run", str(toml), "--out", str(out), "--no-figures"],
+                          capture_output=True, text=True, timeout=120, env=env)
+    assert proc.returncode == 1, proc.stderr
+    message = one_line(proc.stderr)
+    assert message.startswith("fmu-setm: error: FMU build: a C compiler") and "apt-get install gcc" in message
+    assert "internal error" not in message and "Traceback" not in proc.stderr
+    assert not out.exists()

@@ -197,10 +197,9 @@ def test_what_agrees_with_what(masters):
     fr = masters["frames"]
     assert fr["gauss-seidel"] == fr["inproc"]
     assert int(number(agrees, r"in `bus.log` \((\d+)\), bit for bit")) == len(fr["inproc"])
-    # the libcosim snippet's log lacks the frames of its last half second or so: os._exit
-    # ends the process before the bus FMU writes them out (the issue "One FMI binding";
-    # tests/test_external_masters.py compares libcosim's whole log, in process)
-    assert fr["libcosim"] and fr["jacobi"][:len(fr["libcosim"])] == fr["libcosim"]
+    # the libcosim snippet, run as printed, ends its process normally: its bus log is whole
+    assert fr["libcosim"] == fr["jacobi"]
+    assert masters["libcosim_report"], "the bus FMU's report beside its log, written at the end"
     assert int(number(agrees, r"bit for bit on the bus log \((\d+) frames\)")) == len(fr["jacobi"])
     fmpy_n, inproc_n = map(int, groups(agrees, r"\(fmpy:\s+(\d+) against (\d+):"))
     assert (fmpy_n, inproc_n) == (len(fr["fmpy"]), len(fr["inproc"]))

@@ -358,8 +358,7 @@ def test_library_snippet(tmp_path):
     python(code + "\n" + tables + "\nprint(summary['vehicles'][0]['control_updates'], len(result['AV1.x_m']))\n"
            "assert trace.xs('events', axis=1, level='variable').sum().tolist() == "
            "[v['control_updates'] for v in summary['vehicles']]\n"
-           "assert len(steps) == len(result['AV1.x_m'])\n"
-           "import os; os._exit(0)", tmp_path)
+           "assert len(steps) == len(result['AV1.x_m'])", tmp_path)
     assert (tmp_path / "results" / "paper" / "summary.json").is_file()
     assert (tmp_path / "export" / "paper.ssp").is_file()
 

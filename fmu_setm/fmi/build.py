@@ -30,6 +30,7 @@ from pathlib import Path
 
 from fmu_setm import models
 from fmu_setm.models.fmi_slave import BUNDLED_STATES_MODULE
+from fmu_setm.errors import ExportError
 
 PLANT_FMU_NAME = "FmuSetmVehiclePlant.fmu"
 PLANT_SCRIPT_NAME = "fmu_setm_vehicle_plant.py"
@@ -227,9 +228,19 @@ def _write_private(path: Path, data: bytes) -> None:
         f.write(data)
 
 
-class BuildError(Exception):
+class BuildError(ExportError):
     """An FMU cannot be built here (no C compiler, no FMI headers, the compiler failed, a
-    script without a slave class)."""
+    script without a slave class). One message, exit status 1 (errors.ExportError)."""
+
+    def __init__(self, rule: str, key: str = "FMU build"):
+        super().__init__(key, rule)
+
+
+def require_plant_fmu(fmu_dir) -> None:
+    """BuildError, before anything is written, when the plant FMU in fmu_dir would have to
+    be built and this machine cannot build it (no C compiler)."""
+    if not _complete(Path(fmu_dir) / PLANT_FMU_NAME, plant_source_digest()):
+        _c_compiler()
 
 
 def _describing_instance(script: Path):

@@ -1,8 +1,9 @@
 """FMI 2.0 co-simulation wrapper of the vehicle plant (models/plant.py).
 
-The physics module and the slave base (models/fmi_slave.py: the FMI state machine, the
-guarded doStep, the FMU state) are bundled in the FMU's resources under names no other
-FMU uses: every FMU of this package shares the host's interpreter and sys.modules.
+The physics module, the slave base (models/fmi_slave.py: the guarded doStep, the FMU
+state) and the state table it consults (models/fmi_states.py) are bundled in the FMU's
+resources under names no other FMU uses: every FMU of this package shares the host's
+interpreter and sys.modules.
 
 A step is computed into locals and committed only when every output is finite: a step
 that would give a non-finite output, or one longer than the integration's stability

@@ -21,7 +21,7 @@
  * At fmi2Instantiate the loader reads resources/fmu_setm_model.txt (module, class, guid),
  * refuses another GUID, and executes the module under a name unique to the instance
  * (two instances never share module globals), with the resources folder on sys.path
- * while it runs: the plant's script imports its physics and slave base from there (a
+ * while it runs: the plant's script imports its physics, slave base and state table from there (a
  * module of the same name from another FMU's folder is imported again from this one).
  *
  * Strings handed out by fmi2GetString point into Python bytes objects the instance
