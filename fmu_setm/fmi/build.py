@@ -205,19 +205,36 @@ def _build_fmu(out_dir, script_path: Path, fmu_name: str, resources: dict[str, s
                                      can_get_and_set_state=_STATE_OPTIONS[fmu_name])
         binary = Path(tmp) / f"{model_identifier}.so"
         compile_shim(_SHIM_SOURCE, "fmi2Functions.h", binary)
-        partial = dest.with_name(dest.name + ".part")
-        try:
-            with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as z:
-                z.writestr("modelDescription.xml", xml)
-                z.write(binary, f"{_LINUX_BINARIES}{model_identifier}.so")
-                for f in sorted(project.rglob("*")):
-                    if f.is_file() and f.parent.name != "__pycache__":
-                        z.write(f, f"resources/{f.relative_to(project).as_posix()}")
-            os.replace(partial, dest)
-        finally:
-            partial.unlink(missing_ok=True)
+        files = {f"resources/{f.relative_to(project).as_posix()}": f for f in sorted(project.rglob("*"))
+                 if f.is_file() and f.parent.name != "__pycache__"}
+        package_fmu(dest, xml, binary, model_identifier, files)
     if secrets:
         os.chmod(dest, KEY_RESOURCE_MODE)
+    return dest
+
+
+def package_fmu(dest: Path, model_description: bytes, library: Path, model_identifier: str,
+                files: dict, binaries: str = _LINUX_BINARIES) -> Path:
+    """The FMU zip of either FMI version at dest: its model description, the compiled shim
+    as <binaries><model_identifier>.so (binaries: the version's platform folder, FMI 2.0's
+    binaries/linux64/, FMI 3.0's binaries/x86_64-linux/), and files (path inside the zip ->
+    bytes, or a Path whose file is copied with its mode). Written beside dest and renamed
+    over it, so a reader sees no FMU or a whole one."""
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    partial = dest.with_name(dest.name + ".part")
+    try:
+        with zipfile.ZipFile(partial, "w", compression=zipfile.ZIP_DEFLATED) as z:
+            z.writestr("modelDescription.xml", model_description)
+            z.write(library, f"{binaries}{model_identifier}.so")
+            for name, data in files.items():
+                if isinstance(data, Path):
+                    z.write(data, name)
+                else:
+                    z.writestr(name, bytes(data))
+        os.replace(partial, dest)
+    finally:
+        partial.unlink(missing_ok=True)
     return dest
 
 

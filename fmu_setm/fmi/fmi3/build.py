@@ -16,10 +16,9 @@ import sys
 import tempfile
 import uuid
 import xml.etree.ElementTree as ET
-import zipfile
 from pathlib import Path
 
-from ..build import BuildError
+from ..build import BuildError, package_fmu
 from ..build import compile_shim as _compile_shim
 from .slave import Fmi3Slave, Variable, default_start
 
@@ -175,15 +174,10 @@ def build_fmu3(slave_module_path, out_path, *, model_name: str,
         library = Path(tmp) / f"{model_identifier}.so"
         compile_shim(library)
         xml = ET.tostring(root, encoding="utf-8", xml_declaration=True)
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        with zipfile.ZipFile(out_path, "w", zipfile.ZIP_DEFLATED) as zf:
-            zf.writestr("modelDescription.xml", xml)
-            zf.write(library, f"binaries/{PLATFORM}/{model_identifier}.so")
-            zf.write(slave_module_path, f"resources/{MODEL_RESOURCE}")
-            zf.writestr(f"resources/{TOKEN_RESOURCE}", instantiation_token)
-            for name, data in sorted(extra_files.items()):
-                zf.writestr(name, bytes(data))
-    return out_path
+        files = {f"resources/{MODEL_RESOURCE}": slave_module_path,
+                 f"resources/{TOKEN_RESOURCE}": instantiation_token.encode("utf-8")}
+        files.update(sorted(extra_files.items()))
+        return package_fmu(out_path, xml, library, model_identifier, files, binaries=f"binaries/{PLATFORM}/")
 
 
 def build_shaped_fmu3(out_path, slave_module: str, model_kwargs: dict, *, model_name: str, token_key: str,
