@@ -1,10 +1,17 @@
-"""Re-measure the tables of docs/method.md that take minutes of runs, and compare them
-with the text: each table row read out of the page, each number measured again.
+"""Re-measure the tables of docs/method.md (and the README's and docs/sweeps.md's numbers
+of the same kind) that take minutes of runs, and compare them with the text: each table
+row read out of the page, each number measured again.
 
     python3 docs/measure.py seeds     # "Communication that pays": the default scenario, seeds 1 to 10
     python3 docs/measure.py stress    # the stress scenarios under the default rule
-    python3 docs/measure.py compare   # Results: `fmu-setm compare paper-published`, every rule
-    python3 docs/measure.py           # all three
+    python3 docs/measure.py compare   # Results: `fmu-setm compare paper-published`, every rule (and
+                                      # the README's offered load of its 1 kHz baseline)
+    python3 docs/measure.py gains     # the gain table: six gain sets over seeds 1, 3, 5
+    python3 docs/measure.py topology  # "Platoons to 64": the topologies on 64 vehicles, 25 s
+    python3 docs/measure.py counterexample   # the gain condition's counterexample, both rules
+    python3 docs/measure.py memory    # docs/sweeps.md: a worker's growth per run, 30 runs
+    python3 docs/measure.py safestop  # README: the safe stop's margin, every ECU dying at 1, 4, 24 s
+    python3 docs/measure.py           # all eight
 
 Prints each row as the page has it and as measured, and exits 1 if any differs (0 if
 none does). The shorter runs' numbers are checked by the test suite
@@ -25,7 +32,8 @@ def _run(scenario, out_dir: Path):
     from fmu_setm.results.summary import summarize
     from fmu_setm.sim.run import run_scenario
     scenario.validate()
-    r = run_scenario(scenario, out_dir)
+    # one plant FMU for every run of a measurement, built beside them at the first
+    r = run_scenario(scenario, out_dir, fmu_dir=out_dir.parent / "fmus")
     return summarize(r), r
 
 
@@ -118,20 +126,183 @@ def compare_rows(work: Path) -> list[tuple[str, str]]:
         page_cells = [c.strip() for c in cells.split("|")]
         measured = [_cell(c, float(got[k])) for c, k in zip(page_cells, COMPARE_COLUMNS)]
         out.append((f"| {name} | {' | '.join(page_cells)} |", f"| {name} | {' | '.join(measured)} |"))
+    # the README's "What `fmu-setm run` prints": the paper's 1 kHz baseline, a state frame
+    # per command (the default scenario sends its states on drift even then), is this row's
+    readme = " ".join((METHOD.parent.parent / "README.md").read_text(encoding="utf-8").split())
+    page = re.search(r"with a state frame per command offers [\d.]+ % of this bus", readme).group(0)
+    if "periodic" in result["rules"]:
+        load = result["rules"]["periodic"]["offered_load_pct"]
+        out.append((page, f"with a state frame per command offers {load:.0f} % of this bus"))
     return out
 
 
+def gains_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's row, the measured row) per gain set of the gain table: the sweep its
+    command makes (the zipped sets, seeds 1, 3, 5, 50 s), run point by point."""
+    from fmu_setm.scenario import load_scenario
+    text = METHOD.read_text(encoding="utf-8")
+    start = text.index("**The gain table**")
+    scenario, seeds = re.search(r"fmu-setm sweep (\S+) --set controller\.k1_per_s=[^\n]*\n[^\n]*\n\s*--zip --seeds ([\d,]+) "
+                                r"--out sweeps/gains", text[start:]).groups()
+    seeds = [int(s) for s in seeds.split(",")]
+    out = []
+    for page in re.findall(r"^\| [\d.]+ \| [\d.]+ \| [\d.]+ \| \d+ \(seed \d+\) \| .*\|$", text[start:], re.M):
+        k1, k2, d2 = (float(c) for c in page.split("|")[1:4])
+        runs = []
+        for seed in seeds:
+            base = load_scenario(scenario)
+            sc = dataclasses.replace(base, seed=seed,
+                                     controller=dataclasses.replace(base.controller, k1_per_s=k1, k2_per_s=k2),
+                                     trigger=dataclasses.replace(base.trigger, delta2=d2))
+            s, _ = _run(sc, work / f"k1-{k1:g}-k2-{k2:g}-d2-{d2:g}-seed{seed}")
+            runs.append((seed, s))
+        most, seed_most = max((max(v["control_updates"] for v in s["vehicles"]), seed) for seed, s in runs)
+        settling = max(s["formation"]["settling_time_s"] for _, s in runs)
+        accel = max(v["peak_accel_mps2"] for _, s in runs for v in s["vehicles"])
+        violations = sum(s["constraints"]["violations"] for _, s in runs)
+        cells = [c.strip() for c in page.split("|")[1:-1]]
+        measured = (f"| {cells[0]} | {cells[1]} | {cells[2]} | {most} (seed {seed_most}) | "
+                    f"{_cell(cells[4], settling)} | {_cell(cells[5], accel)} |"
+                    f"{'' if violations == 0 else f' ({violations} violating steps)'}")
+        out.append((page, measured))
+    return out
+
+
+def topology_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's row, the measured row) per row of the table of topologies on
+    platoon64's 64 vehicles, 25 s: settling, the formation error at 25 s and the most
+    updates of a vehicle."""
+    from fmu_setm.scenario import load_scenario
+    from fmu_setm.scenario.model import FormationConfig, lanes_of
+    text = METHOD.read_text(encoding="utf-8")
+    start = text.index("| topology | pinned | settling s |")
+    rows = re.findall(r"^\| ((?:predecessor-follower|ring|bidirectional)[^|]*) \| ([^|]+) \| (.*) \|$",
+                      text[start:], re.M)
+    base = load_scenario("platoon64")
+    lanes = lanes_of([tuple(v.offset_m) for v in base.vehicles])
+    pinned_of = {"all": "all", "lane leaders": "lane-leaders", "vehicle 1": [1],
+                 "every 8th per lane": sorted(k for lane in lanes for k in lane[::8])}
+    out = []
+    for topology, pinned, cells in rows:
+        name = topology.split(" (")[0]
+        sc = dataclasses.replace(base, duration_s=25.0,
+                                 formation=FormationConfig(topology=name, pinned=pinned_of[pinned.strip()]))
+        s, _ = _run(sc, work / f"{name}-{pinned.strip().replace(' ', '-')}")
+        page_cells = [c.strip() for c in cells.split("|")]
+        f = s["formation"]
+        measured = [_cell(page_cells[0], f["settling_time_s"]), _cell(page_cells[1], f["final_error_m"]),
+                    str(max(v["control_updates"] for v in s["vehicles"]))]
+        violations = s["constraints"]["violations"]
+        out.append((f"| {topology} | {pinned.strip()} | {' | '.join(page_cells)} |",
+                    f"| {topology} | {pinned.strip()} | {' | '.join(measured)} |"
+                    f"{'' if violations == 0 else f' ({violations} violating steps)'}"))
+    return out
+
+
+def counterexample_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's sentence, the measured one) of the gain condition's counterexample:
+    the sweep `--out sweeps/gain-counterexample` (K1 = 20, K2 = 1.0, delta1 = 0.85,
+    delta2 = 0.9, the switched rule and the fixed threshold 0.9) on paper-published."""
+    from fmu_setm.scenario import load_scenario
+    text = " ".join(METHOD.read_text(encoding="utf-8").split())
+    page = re.search(r"meets it \(1\.0 > 0\.5 \+ 0\.45\) and never forms: .*? m off", text).group(0)
+    base = load_scenario("paper-published")
+    ctrl = dataclasses.replace(base.controller, k1_per_s=20.0, k2_per_s=1.0)
+    got = {}
+    for mode in ("switched", "fixed"):
+        trig = dataclasses.replace(base.trigger, delta1=0.85, delta2=0.9, mode=mode, fixed_delta=0.9)
+        got[mode], _ = _run(dataclasses.replace(base, controller=ctrl, trigger=trig), work / mode)
+    sw, fx = got["switched"], got["fixed"]
+    settles = sw["formation"]["settling_time_s"]
+    updates = [v["control_updates"] for v in sw["vehicles"]]
+    measured = (f"meets it (1.0 > 0.5 + 0.45) and never forms: "
+                f"{'never settles' if settles in (None, float('inf')) else f'settles at {settles:.2f} s'}, "
+                f"{sw['formation']['final_error_m']:.2f} m final error, {min(updates)} to {max(updates)} updates "
+                f"per vehicle; the same gains with the fixed threshold 0.9 end {fx['formation']['final_error_m']:.2f} m off")
+    # "not necessary": the paper scenario's gains edited to break the condition, 20 s runs
+    page_nn = re.search(r"not necessary: K1 = 1, K2 = 0\.6 and 0\.3 break it and settle at [\d.]+ s and [\d.]+ s", text)
+    paper = load_scenario("paper-published")       # the paper's method, its gains edited
+    settle = []
+    for k2 in (0.6, 0.3):
+        sc = dataclasses.replace(paper, duration_s=20.0,
+                                 controller=dataclasses.replace(paper.controller, k1_per_s=1.0, k2_per_s=k2))
+        s, _ = _run(sc, work / f"k2-{k2:g}")
+        settle.append(s["formation"]["settling_time_s"])
+    measured_nn = (f"not necessary: K1 = 1, K2 = 0.6 and 0.3 break it and settle at {settle[0]:.2f} s and "
+                   f"{settle[1]:.2f} s")
+    return [(page, measured), (page_nn.group(0), measured_nn)]
+
+
+def _rss_mb() -> float:
+    """This process's resident set (Linux /proc), MB."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmRSS in /proc/self/status (Linux only)")
+
+
+def memory_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's sentence, the measured one) of docs/sweeps.md's growth of a worker per
+    run: 30 runs of the paper scenario (0.5 s each: the growth does not depend on the
+    duration) in this process, after one that builds and imports everything."""
+    from fmu_setm.scenario import load_scenario
+    text = " ".join((METHOD.parent / "sweeps.md").read_text(encoding="utf-8").split())
+    page = re.search(r"A worker process grows by about [\d.]+ MB per run \(measured over (\d+) runs", text)
+    n = int(page.group(1))
+    sc = dataclasses.replace(load_scenario("paper"), duration_s=0.5)
+    _run(sc, work / "warm-up")
+    before = _rss_mb()
+    for k in range(n):
+        _run(sc, work / f"run{k}")
+    per_run_mb = (_rss_mb() - before) / n
+    # one sample of the resident set moves by a few MB from run to run (0.24 to 0.3 MB a
+    # run measured over 30 runs of 0.5 s and of 2 s): "about" is within 0.1 MB
+    stated_mb = float(re.search(r"about ([\d.]+) MB", page.group(0)).group(1))
+    shown = stated_mb if abs(per_run_mb - stated_mb) <= 0.1 else per_run_mb
+    return [(page.group(0), f"A worker process grows by about {shown:.1f} MB per run (measured over {n} runs")]
+
+
+def safestop_rows(work: Path) -> list[tuple[str, str]]:
+    """(the README's sentence, the measured one) of the safe stop's margin: every
+    vehicle's ECU dying at 1, 4 and 24 s of fault-ecu-dead (run 10 s past the death), the
+    smallest distance of a run to either spacing bound, over the twelve runs
+    (tests/test_safe_stop.py holds each run inside the span)."""
+    from fmu_setm.scenario import load_scenario
+    from fmu_setm.scenario.model import FaultConfig
+    readme = " ".join((METHOD.parent.parent / "README.md").read_text(encoding="utf-8").split())
+    page = re.search(r"dying at 1, 4 or 24 s \([\d.]+ to [\d.]+ m kept to both bounds", readme).group(0)
+    base = load_scenario("fault-ecu-dead")
+    kept, violations = [], 0
+    for v in range(1, len(base.vehicles) + 1):
+        for t in (1.0, 4.0, 24.0):
+            sc = dataclasses.replace(base, duration_s=t + 10.0,
+                                     faults=[FaultConfig(kind="silent", vehicle=v, from_s=t)])
+            s, _ = _run(sc, work / f"dead-{v}-{t:g}")
+            lo, hi = sc.constraints.spacing_m
+            c = s["constraints"]
+            kept.append(min(c["min_spacing_m"] - lo, hi - c["max_spacing_m"]))
+            violations += c["violations"]
+    measured = (f"dying at 1, 4 or 24 s ({min(kept):.3f} to {max(kept):.3f} m kept to both bounds"
+                f"{'' if violations == 0 else f' ({violations} violating steps)'}")
+    return [(page, measured)]
+
+
+MEASURES = {"seeds": seeds_rows, "stress": stress_rows, "compare": compare_rows, "gains": gains_rows,
+            "topology": topology_rows, "counterexample": counterexample_rows, "memory": memory_rows,
+            "safestop": safestop_rows}
+
+
 def main(argv: list[str]) -> int:
-    which = argv or ["seeds", "stress", "compare"]
-    unknown = set(which) - {"seeds", "stress", "compare"}
+    which = argv or list(MEASURES)
+    unknown = set(which) - set(MEASURES)
     if unknown:
-        print(f"measure.py: error: {', '.join(sorted(unknown))}: use seeds, stress, compare or nothing (all)",
+        print(f"measure.py: error: {', '.join(sorted(unknown))}: use {', '.join(MEASURES)} or nothing (all)",
               file=sys.stderr)
         return 2
     drifted = 0
     with tempfile.TemporaryDirectory(prefix="fmu_setm_measure_") as tmp:
         for name in which:
-            rows = {"seeds": seeds_rows, "stress": stress_rows, "compare": compare_rows}[name](Path(tmp) / name)
+            rows = MEASURES[name](Path(tmp) / name)
             for page, measured in rows:
                 same = page == measured
                 drifted += not same

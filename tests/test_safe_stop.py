@@ -54,7 +54,7 @@ def test_a_dead_ecus_safe_stop_keeps_the_named_margin_to_both_spacing_bounds(dea
         assert hi - c["max_spacing_m"] >= margin, (v, t, c["max_spacing_m"])
         # the README's span ("1.049 to 1.100 m kept to both bounds") holds every run's
         # margin (its ends, over all twelve runs: `python3 docs/measure.py safestop`)
-        kept_lo, kept_hi = map(float, re.search(r"dying at 1, 4 or 24 s \(([\d.]+) to ([\d.]+) m kept to both bounds\)",
+        kept_lo, kept_hi = map(float, re.search(r"dying at 1, 4 or 24 s \(([\d.]+) to ([\d.]+) m kept to both bounds",
                                                 README).groups())
         assert f"dying at 1, 4 and 24 s, {kept_lo:.3f} to {kept_hi:.3f} m to both spacing bounds" in METHOD  # the same
         kept = round(min(c["min_spacing_m"] - lo, hi - c["max_spacing_m"]), 3)

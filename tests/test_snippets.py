@@ -73,7 +73,7 @@ SNIPPETS = {
         ("run", "tests/test_can_simbus.py::test_the_readme_simbus_snippet_runs_as_written"),
     ("README.md", "models/              physics only"): ("text", "every path it lists exists"),
     ("docs/method.md", "z1_i = sum_j a_ij"): ("text", "equations"),
-    ("docs/method.md", "fmu-setm sweep paper --set controller.k1_per_s="):
+    ("docs/method.md", "fmu-setm sweep paper-published --set controller.k1_per_s="):
         ("reduced", "--dry-run: every point built and validated, none run (18 runs of 50 s)"),
     ("docs/method.md", "fmu-setm sweep paper --seeds 1-20"): ("reduced", "--dry-run"),
     ("docs/method.md", 'fmu-setm sweep paper --set "vehicles[1]'): ("reduced", "--dry-run"),
