@@ -561,9 +561,13 @@ def test_read_runs_is_the_table_as_pandas(external_sweep):
     grid, out, res, _ = external_sweep
     df = fmu_setm.read_runs(out)
     assert isinstance(df, pd.DataFrame)
+    # the table as it is now (a rerun test may have added points to this folder)
+    parquet, _, _ = _table(out)
+    assert df["point_id"].tolist() == [r["point_id"] for r in parquet]
+    assert set(p.point_id for p in grid.points) <= set(df["point_id"])
+    for name in ("updates", "controller.k2_per_s", "seed", "violations"):
+        assert df[name].tolist() == [r[name] for r in parquet], name
+    assert [list(v) for v in df["updates_per_vehicle"]] == [r["updates_per_vehicle"] for r in parquet]
     rows = {r["point_id"]: r for r in res.rows}
-    assert df["point_id"].tolist() == [p.point_id for p in grid.points]
-    assert df["updates"].tolist() == [rows[p.point_id]["updates"] for p in grid.points]
-    assert df["controller.k2_per_s"].tolist() == [p.values["controller.k2_per_s"] for p in grid.points]
-    assert [list(v) for v in df["updates_per_vehicle"]] == [rows[p.point_id]["updates_per_vehicle"]
-                                                            for p in grid.points]
+    first = df.set_index("point_id").loc[grid.points[0].point_id]
+    assert first["updates"] == rows[grid.points[0].point_id]["updates"]

@@ -399,23 +399,24 @@ def compile_shim(source: Path, header: str, out_path: Path) -> None:
     out = str(out_path)
     key = hashlib.sha256("\0".join("-" if c == out else c for c in cmd).encode() + Path(source).read_bytes()
                          + SHIM_CORE.read_bytes()).hexdigest()
-    cached = _compiled.get(key)
-    if cached is None or not cached.is_file():
-        folder = Path(tempfile.mkdtemp(prefix="fmu_setm_shim_"))
-        cached = folder / Path(source).with_suffix(".so").name
-        cmd[cmd.index(out)] = str(cached)
-        done = subprocess.run(cmd, capture_output=True, text=True)
-        if done.returncode != 0:
-            shutil.rmtree(folder, ignore_errors=True)
-            raise BuildError(f"the C compiler failed on {Path(source).name}: {done.stderr.strip()[:2000]}")
-        _compiled[key] = cached
-        import atexit
-        atexit.register(shutil.rmtree, folder, True)
-    shutil.copyfile(cached, out_path)
+    library = _compiled.get(key)
+    if library is None:
+        # compiled in a folder of its own, kept in memory and the folder removed at once: a
+        # process that ends without its exit handlers (a sweep's worker, a forked child)
+        # leaves nothing behind
+        with tempfile.TemporaryDirectory(prefix="fmu_setm_shim_") as folder:
+            built = Path(folder) / Path(source).with_suffix(".so").name
+            cmd[cmd.index(out)] = str(built)
+            done = subprocess.run(cmd, capture_output=True, text=True)
+            if done.returncode != 0:
+                raise BuildError(f"the C compiler failed on {Path(source).name}: {done.stderr.strip()[:2000]}")
+            library = _compiled[key] = built.read_bytes()
+    Path(out_path).write_bytes(library)
+    os.chmod(out_path, 0o755)
 
 
-# compiled shims of this process: their compile command's digest -> the library
-_compiled: dict[str, Path] = {}
+# compiled shims of this process: their compile command's digest -> the library's bytes
+_compiled: dict[str, bytes] = {}
 
 
 def has_own_binding(fmu_path) -> bool:
