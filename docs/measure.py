@@ -11,7 +11,8 @@ row read out of the page, each number measured again.
     python3 docs/measure.py counterexample   # the gain condition's counterexample, both rules
     python3 docs/measure.py memory    # docs/sweeps.md: a worker's growth per run, 30 runs
     python3 docs/measure.py safestop  # README: the safe stop's margin, every ECU dying at 1, 4, 24 s
-    python3 docs/measure.py           # all eight
+    python3 docs/measure.py platoon64 # "Platoons to 64": fmu-setm run platoon64, its sentence
+    python3 docs/measure.py           # all nine
 
 Prints each row as the page has it and as measured, and exits 1 if any differs (0 if
 none does). The shorter runs' numbers are checked by the test suite
@@ -287,9 +288,26 @@ def safestop_rows(work: Path) -> list[tuple[str, str]]:
     return [(page, measured)]
 
 
+def platoon64_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's sentence, the measured one) of "Platoons to 64": `fmu-setm run platoon64`,
+    its 50 s: settling, the error at the end, violations, the busiest vehicle's updates,
+    the bus's mean load and its busiest 10 ms window (offered), drops."""
+    from fmu_setm.scenario import load_scenario
+    text = " ".join(METHOD.read_text(encoding="utf-8").split())
+    page = re.search(r"`fmu-setm run platoon64`: settled at .*?, no drops", text).group(0)
+    s, _ = _run(load_scenario("platoon64"), work / "platoon64")
+    f, b = s["formation"], s["bus"]
+    updates = max(v["control_updates"] for v in s["vehicles"])
+    measured = (f"`fmu-setm run platoon64`: settled at {f['settling_time_s']:.2f} s, {f['final_error_m']:.3f} m at "
+                f"50 s, {s['constraints']['violations']} violating steps, {updates} updates for the busiest "
+                f"vehicle, bus load {b['load_pct_mean']:.0f} % mean and {b['load_pct_peak_10ms']:.0f} % offered in its "
+                f"busiest 10 ms, {'no' if not b['drops'] else b['drops']} drops")
+    return [(page, measured)]
+
+
 MEASURES = {"seeds": seeds_rows, "stress": stress_rows, "compare": compare_rows, "gains": gains_rows,
             "topology": topology_rows, "counterexample": counterexample_rows, "memory": memory_rows,
-            "safestop": safestop_rows}
+            "safestop": safestop_rows, "platoon64": platoon64_rows}
 
 
 def main(argv: list[str]) -> int:
