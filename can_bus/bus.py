@@ -3,6 +3,7 @@ CAN_BITRATE / CAN_CONFIG and ~/.canrc, with an in-process virtual bus as the fal
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import can
@@ -94,7 +95,6 @@ class PollFilteredBus(can.BusABC):
         self.channel_info = f"{bus.channel_info} (filters tested over every queued frame)"
 
     def _recv_internal(self, timeout: float | None):
-        import time
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
             left = None if deadline is None else max(deadline - time.monotonic(), 0.0)
