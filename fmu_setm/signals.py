@@ -124,6 +124,18 @@ def install() -> bool:
     return True
 
 
+def ignore() -> None:
+    """Ignore SIGINT and SIGTERM from now on (main thread only; elsewhere nothing was
+    installed): for a process whose work is done and written, on its way out. The
+    interpreter's finalisation puts SIG_DFL back on every signal with a Python handler,
+    so a signal then would kill the process with it (exit -15, nothing said); an ignored
+    signal stays ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig in SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+
+
 def uninstall() -> None:
     """Put back the handlers install() replaced."""
     if threading.current_thread() is not threading.main_thread():

@@ -276,12 +276,5 @@ def _main(argv) -> int:
 
 def entry() -> None:
     code = main(_exiting=True)
-    # the interpreter's finalisation puts SIG_DFL back on every signal that has a Python
-    # handler: a SIGINT or SIGTERM then, after the result is written, would kill the
-    # process with the signal (exit -15, nothing said). Ignored handlers stay ignored.
-    for sig in signals.SIGNALS:
-        try:
-            signal.signal(sig, signal.SIG_IGN)
-        except (ValueError, OSError):   # not the main thread: nothing was installed
-            pass
+    signals.ignore()   # the interpreter's finalisation would put SIG_DFL back
     sys.exit(code)
