@@ -8,8 +8,11 @@ same lines (id, data, time to the microsecond) and every plant output the same f
 (max difference 0.0); also SecOC (16-byte CAN FD frames, the gateway checking the MACs
 with the FMUs' keys; 1.5 s, 482 frames) and a dead ECU (fault-ecu-dead, AV3 silent from
 0.6 s, its actuator in the gateway's safe state from 1.6 s; 3 s, 734 frames). The ECUs
-sample on the grid and return early there, so each takes every frame at its own
-delivery time, as the FMI 2.0 ECU sees it. Here: 2 s of the paper and the two stresses.
+never return early: each samples at the full return of the DoStep that ends on its
+grid point, with the plants' outputs there (the master steps the plants first), and the
+master steps it to every frame's delivery time in between, so it takes each frame at
+its own delivery time, as the FMI 2.0 ECU sees it. Here: 2 s of the paper and the two
+stresses.
 """
 
 import shutil

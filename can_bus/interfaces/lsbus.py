@@ -6,6 +6,7 @@ the Tx clock ticks, and Rx_Data, set by the importer together with the Rx clock 
 event time. This bus sits between those buffers and an unchanged python-can user (the
 ECU); it makes no FMI calls itself, the FMU shim calls it:
 
+    at the start:     bus.configure(baud_rate_bps, ...)  (the node's Configuration)
     after a step:     if bus.tx_clock_due(): GetClock(Tx_Clock) -> true once,
                                              GetBinary(Tx_Data) -> bus.take_tx()
     at an Rx event:   bus.deliver(rx_data, t_s)          (in UpdateDiscreteStates)
@@ -28,24 +29,38 @@ The model:
   appends one CanTransmit (CanFdTransmit for msg.is_fd) to the pending Tx buffer; a
   frame LS-BUS cannot carry raises can.CanOperationError naming the field. A classic
   remote frame goes out without its DLC: LS-BUS 1.0 has no field for it.
+- Configuration. The network FMUs configure the bus simulation (FMI-LS-BUS
+  4_4_1_can.adoc, "Configuration of Bus Simulation"): configure() puts this node's
+  Configuration operations (its baud rates; for a CAN FD terminal both the CAN and the
+  CAN FD rate, which the standard makes "shall"; the arbitration-lost behaviour) into
+  the pending Tx buffer, before any frame when called first.
 - Notifications. Without bus_notifications (the LS-BUS BusNotifications parameter
-  false) a frame counts as confirmed once the importer has taken it. With it, every
-  sent frame awaits the bus simulation's verdict: Confirm clears the oldest awaiting
-  frame of that id; ArbitrationLost (LS-BUS: the frame was discarded) and a BusError
-  with is_sender clear it as not delivered. These operations carry no IDE bit, so an
-  11-bit and a 29-bit frame of the same number are one id to them.
-- Receiving. deliver() never raises on bus data: decode faults, skipped unknown
-  operations and frames this node cannot take (CAN FD on a classic bus, CAN XL, which
-  python-can has no message for) are counted and their texts kept (the last
-  RECENT_PROBLEMS). Frames the acceptance filters (python-can's can_filters /
-  set_filters) do not admit are dropped on arrival and counted, as a controller's
-  filter would drop them.
+  false) a frame counts as confirmed once the importer has taken it, and Confirm,
+  ArbitrationLost and BusError received are ignored (counted only: the standard says a
+  node that does not expect them "shall ignore them", no warning). With it, every sent
+  frame awaits the bus simulation's verdict: Confirm clears the oldest awaiting frame of
+  that id; ArbitrationLost means the bus discarded it (DISCARD_AND_NOTIFY, whatever this
+  node configured), so the node transmits it again itself: it goes into the pending Tx
+  buffer once more and keeps awaiting; a BusError with is_sender clears it as not
+  delivered. These operations carry no IDE bit, so an 11-bit and a 29-bit frame of the
+  same number are one id to them.
+- Receiving. deliver() never raises on bus data. A corrupt operation (a decode fault,
+  or an unknown opCode, lsbus_can.Decoded.skipped) is answered as the standard's
+  Format Error asks (4____network_abstraction.adoc, "Format Error"): a FormatError
+  operation carrying the corrupt operation's bytes goes into the pending Tx buffer.
+  Configuration and Status received are ignored (they are the bus simulation's to
+  consume), and so is Wakeup (this node has no sleep state to wake from). Frames this
+  node cannot take (CAN FD on a classic bus, CAN XL, which python-can has no message
+  for) are counted; every problem's text is kept (the last RECENT_PROBLEMS). Frames the
+  acceptance filters (python-can's can_filters / set_filters) do not admit are dropped
+  on arrival and counted, as a controller's filter would drop them.
 """
 
 from __future__ import annotations
 
 import math
 import numbers
+import re
 from collections import deque
 
 from can import BusABC, BusState, CanOperationError, CanProtocol, Message
@@ -58,8 +73,11 @@ __all__ = ["LsBusCanBus", "RECENT_PROBLEMS"]
 # buffers grow the ECU's memory
 RECENT_PROBLEMS = 20
 
-_STATES = {ls.STATUS_ERROR_ACTIVE: BusState.ACTIVE, ls.STATUS_ERROR_PASSIVE: BusState.PASSIVE,
-           ls.STATUS_BUS_OFF: BusState.ERROR}
+# lsbus_can.decode names the operation of every fault by its byte offset
+_FAULT_OFFSET = re.compile(r"offset (\d+):")
+# a Format Error's dataLength is a u16
+_FORMAT_ERROR_MAX_BYTES = 0xFFFF
+_NOTIFICATIONS = (ls.Confirm, ls.ArbitrationLost, ls.BusError)
 
 
 def _id_text(msg) -> str:
@@ -70,6 +88,17 @@ def _id_text(msg) -> str:
 
 def _count(table: dict, key) -> None:
     table[key] = table.get(key, 0) + 1
+
+
+def _operation_bytes(buffer: bytes, offset: int) -> bytes:
+    """The bytes of the operation at offset: as far as its length field frames it, or
+    the rest of the buffer where that field is unusable (decoding stopped there)."""
+    left = len(buffer) - offset
+    if left >= ls.HEADER_BYTES:
+        length = int.from_bytes(buffer[offset + 4:offset + 8], "little")
+        if ls.HEADER_BYTES <= length <= left:
+            return bytes(buffer[offset:offset + length])
+    return bytes(buffer[offset:])
 
 
 class LsBusCanBus(BusABC):
@@ -92,15 +121,16 @@ class LsBusCanBus(BusABC):
         # frames sent and not yet answered, oldest first (bus_notifications only)
         self._awaiting: deque[Message] = deque()
         self._last_t_s: float | None = None
-        # the bus configuration the importer sent (Configuration operations); None: not
-        # configured yet
+        # this node's own configuration (configure()); None: not configured
         self.baud_rate_bps: int | None = None
         self.fd_baud_rate_bps: int | None = None
         self.xl_baud_rate_bps: int | None = None
         self.arbitration_lost_behavior: int | None = None
-        # lsbus_can.STATUS_* of the last Status operation received
-        self.last_status: int | None = None
         self._sent = 0
+        self._retransmitted = 0
+        self._format_errors_sent = 0
+        self._notifications_ignored = 0
+        self._ignored_ops: dict[str, int] = {}
         self._delivered = 0
         self._buffers = 0
         self._dropped_by_filter = 0
@@ -123,14 +153,15 @@ class LsBusCanBus(BusABC):
 
     @property
     def state(self) -> BusState:
-        """The node state the network side last reported (Status): ACTIVE until one
-        arrives; error passive -> PASSIVE, bus off -> ERROR."""
-        return _STATES.get(self.last_status, BusState.ACTIVE)
+        """ACTIVE: this node keeps no fault-confinement counters (Bus Errors are
+        counted only), and a Status received is the bus simulation's to consume, which
+        a node ignores."""
+        return BusState.ACTIVE
 
     @state.setter
     def state(self, new_state: BusState) -> None:
-        # the state is the bus simulation's to report, not the ECU's to set
-        raise NotImplementedError("lsbus: the bus state is set by Status operations only")
+        # a controller's state follows from the bus, not from its user
+        raise NotImplementedError("lsbus: the bus state cannot be set")
 
     def _check_open(self) -> None:
         if self._is_shutdown:
@@ -151,9 +182,32 @@ class LsBusCanBus(BusABC):
         self._tx_frames += 1
         self._sent += 1
         if self.bus_notifications:
-            self._awaiting.append(Message(timestamp=0.0, arbitration_id=op.id, is_extended_id=op.ide,
-                                          is_remote_frame=isinstance(op, ls.CanTransmit) and op.rtr,
-                                          is_fd=isinstance(op, ls.CanFdTransmit), data=op.data, check=False))
+            # kept as sent, for a retransmission after ArbitrationLost
+            self._awaiting.append((op.id, encoded))
+
+    def configure(self, baud_rate_bps: int, *, fd_baud_rate_bps: int | None = None,
+                  arbitration_lost_behavior: int | None = ls.ARBITRATION_LOST_BUFFER_AND_RETRANSMIT) -> None:
+        """Append this node's Configuration operations to the pending Tx buffer, in the
+        order CAN_BAUDRATE, CAN_FD_BAUDRATE (fd_baud_rate_bps; required on a CAN FD
+        terminal, refused on a classic one), ARBITRATION_LOST_BEHAVIOR (lsbus_can
+        ARBITRATION_LOST_*; None: left to the bus simulation's default). Rates in bit/s.
+        ValueError naming the argument for what the operations cannot carry; nothing is
+        appended then."""
+        self._check_open()
+        if self.fd and fd_baud_rate_bps is None:
+            raise ValueError("fd_baud_rate_bps: a CAN FD terminal configures its CAN FD rate too "
+                             "(FMI-LS-BUS: both rates shall be configured in a CAN FD scenario)")
+        if not self.fd and fd_baud_rate_bps is not None:
+            raise ValueError("fd_baud_rate_bps: this terminal is classic CAN (built without fd=True)")
+        ops = [ls.BaudRateConfiguration(ls.CONFIG_CAN_BAUDRATE, baud_rate_bps)]
+        if fd_baud_rate_bps is not None:
+            ops.append(ls.BaudRateConfiguration(ls.CONFIG_CANFD_BAUDRATE, fd_baud_rate_bps))
+        if arbitration_lost_behavior is not None:
+            ops.append(ls.ArbitrationLostConfiguration(arbitration_lost_behavior))
+        self._tx += ls.encode_all(ops)   # ValueError before anything is appended
+        self.baud_rate_bps = baud_rate_bps
+        self.fd_baud_rate_bps = fd_baud_rate_bps
+        self.arbitration_lost_behavior = arbitration_lost_behavior
 
     def _operation(self, msg: Message):
         """The Transmit operation of msg; CanOperationError for what lsbus_can.encode does
@@ -235,7 +289,8 @@ class LsBusCanBus(BusABC):
     # ------------------------------------------------------------------ FMU side
 
     def tx_clock_due(self) -> bool:
-        """Whether a Tx buffer is pending: the Tx clock ticks after this step."""
+        """Whether a Tx buffer is pending (frames, Configuration, Format Error answers):
+        the Tx clock ticks after this step."""
         return bool(self._tx)
 
     def take_tx(self) -> bytes:
@@ -262,6 +317,7 @@ class LsBusCanBus(BusABC):
             raise ValueError(f"lsbus: event time cannot go back ({t_s} s < {self._last_t_s} s, the last delivery)")
         self._last_t_s = t_s
         self._buffers += 1
+        buffer = bytes(buffer)
         decoded = ls.decode(buffer)
         for op in decoded.operations:
             try:
@@ -273,10 +329,23 @@ class LsBusCanBus(BusABC):
                 self._decode_errors += 1
         self._decode_errors += len(decoded.errors)
         for text in decoded.errors:
-            self._problem(t_s, text)
+            match = _FAULT_OFFSET.match(text)
+            answered = match is not None and self._answer_corrupt(buffer, int(match.group(1)))
+            self._problem(t_s, text + ("; answered with a Format Error" if answered else ""))
         self._skipped_ops += len(decoded.skipped)
         for offset, op_code in decoded.skipped:
-            self._problem(t_s, f"offset {offset}: unknown opCode 0x{op_code:X} skipped")
+            self._answer_corrupt(buffer, offset)
+            self._problem(t_s, f"offset {offset}: unknown opCode 0x{op_code:X} skipped; answered with a Format Error")
+
+    def _answer_corrupt(self, buffer: bytes, offset: int) -> bool:
+        """A Format Error carrying the operation at offset into the pending Tx buffer
+        (its first 65535 bytes: dataLength is a u16); whether one went."""
+        if self._is_shutdown:
+            return False
+        data = _operation_bytes(buffer, offset)[:_FORMAT_ERROR_MAX_BYTES]
+        self._tx += ls.encode(ls.FormatError(data))
+        self._format_errors_sent += 1
+        return True
 
     def _problem(self, t_s: float, text: str) -> None:
         self._problems.append(f"t={t_s!r} s: {text}")
@@ -301,6 +370,9 @@ class LsBusCanBus(BusABC):
         elif isinstance(op, ls.CanXlTransmit):
             self._rejected += 1
             self._problem(t_s, f"CAN XL frame 0x{op.id:X} dropped: python-can has no CAN XL message")
+        elif isinstance(op, _NOTIFICATIONS) and not self.bus_notifications:
+            # FMI-LS-BUS: a node not expecting notifications "shall ignore them", no warning
+            self._notifications_ignored += 1
         elif isinstance(op, ls.Confirm):
             if self._settle(op.id):
                 self._confirmed += 1
@@ -308,34 +380,45 @@ class LsBusCanBus(BusABC):
                 self._unexpected_confirms += 1
         elif isinstance(op, ls.ArbitrationLost):
             _count(self._arbitration_lost_by_id, op.id)
-            self._not_sent(op.id)
+            self._retransmit(op.id)
         elif isinstance(op, ls.BusError):
             _count(self._bus_errors_by_id, op.id)
             _count(self._bus_errors_by_code, op.error_code)
             if op.is_sender:
                 self._not_sent(op.id)
-        elif isinstance(op, ls.Status):
-            self.last_status = op.status
-        elif isinstance(op, ls.BaudRateConfiguration):
-            attr = {ls.CONFIG_CAN_BAUDRATE: "baud_rate_bps", ls.CONFIG_CANFD_BAUDRATE: "fd_baud_rate_bps",
-                    ls.CONFIG_CANXL_BAUDRATE: "xl_baud_rate_bps"}[op.parameter_type]
-            setattr(self, attr, op.baud_rate_bps)
-        elif isinstance(op, ls.ArbitrationLostConfiguration):
-            self.arbitration_lost_behavior = op.behavior
         elif isinstance(op, ls.FormatError):
             # the peer could not read something this node sent
             self._format_errors_received += 1
             self._problem(t_s, f"the bus reported a Format Error ({len(op.data)} bytes of it)")
         elif isinstance(op, ls.Wakeup):
+            # no sleep state here: a node without wake-up may ignore it
             self._wakeups += 1
+        else:
+            # Configuration, Status: the bus simulation consumes them, a node "shall ignore" them
+            _count(self._ignored_ops, type(op).__name__)
+
+    def _oldest(self, frame_id: int) -> int | None:
+        """The index of the oldest frame of frame_id awaiting an answer, None: none."""
+        return next((i for i, (fid, _) in enumerate(self._awaiting) if fid == frame_id), None)
 
     def _settle(self, frame_id: int) -> bool:
         """Remove the oldest frame of frame_id awaiting an answer; whether there was one."""
-        for i, msg in enumerate(self._awaiting):
-            if msg.arbitration_id == frame_id:
-                del self._awaiting[i]
-                return True
-        return False
+        i = self._oldest(frame_id)
+        if i is None:
+            return False
+        del self._awaiting[i]
+        return True
+
+    def _retransmit(self, frame_id: int) -> None:
+        """The bus discarded the oldest awaiting frame of frame_id: it goes into the pending
+        Tx buffer again, as sent, and still awaits its answer."""
+        i = self._oldest(frame_id)
+        if i is None or self._is_shutdown:
+            self._unmatched_notifications += 1
+            return
+        self._tx += self._awaiting[i][1]
+        self._tx_frames += 1
+        self._retransmitted += 1
 
     def _not_sent(self, frame_id: int) -> None:
         if self._settle(frame_id):
@@ -348,13 +431,13 @@ class LsBusCanBus(BusABC):
     def awaiting(self) -> dict[int, int]:
         """id -> frames of it awaiting an answer, ids in the order their oldest was sent."""
         out: dict[int, int] = {}
-        for msg in self._awaiting:
-            _count(out, msg.arbitration_id)
+        for fid, _ in self._awaiting:
+            _count(out, fid)
         return out
 
     def configuration(self) -> dict:
-        """What the importer's Configuration operations set (None: not set): rates [bit/s]
-        and lsbus_can.ARBITRATION_LOST_* behaviour."""
+        """This node's configuration as configure() sent it (None: not set): rates
+        [bit/s] and lsbus_can.ARBITRATION_LOST_* behaviour."""
         return {"baud_rate_bps": self.baud_rate_bps, "fd_baud_rate_bps": self.fd_baud_rate_bps,
                 "xl_baud_rate_bps": self.xl_baud_rate_bps,
                 "arbitration_lost_behavior": self.arbitration_lost_behavior}
@@ -362,7 +445,8 @@ class LsBusCanBus(BusABC):
     def stats(self) -> dict:
         """Counters since the bus was built (frames unless named otherwise); copies."""
         return {
-            "frames_sent": self._sent,
+            "frames_sent": self._sent,                    # send() calls taken
+            "retransmitted": self._retransmitted,         # again after ArbitrationLost
             "tx_frames_pending": self._tx_frames,
             "buffers_delivered": self._buffers,
             "frames_delivered": self._delivered,          # queued for recv()
@@ -371,17 +455,19 @@ class LsBusCanBus(BusABC):
             "confirmed": self._confirmed,
             "awaiting": len(self._awaiting),
             "awaiting_by_id": self.awaiting(),
-            "not_delivered": self._not_delivered,         # ArbitrationLost / sender BusError
+            "not_delivered": self._not_delivered,         # sender BusError
             "unexpected_confirms": self._unexpected_confirms,
             "unmatched_notifications": self._unmatched_notifications,
+            "notifications_ignored": self._notifications_ignored,   # bus_notifications off
             "arbitration_lost_by_id": dict(self._arbitration_lost_by_id),
             "bus_errors_by_id": dict(self._bus_errors_by_id),
             "bus_errors_by_code": dict(self._bus_errors_by_code),
             "decode_errors": self._decode_errors,
             "skipped_ops": self._skipped_ops,
             "format_errors_received": self._format_errors_received,
+            "format_errors_sent": self._format_errors_sent,
             "wakeups": self._wakeups,
-            "last_status": self.last_status,
+            "ignored_ops": dict(self._ignored_ops),      # Configuration, Status received
             "last_delivery_s": self._last_t_s,
             "configuration": self.configuration(),
             "recent_problems": tuple(self._problems),

@@ -10,30 +10,39 @@ actuator gateway (nodes.gateway.Gateway, the scenario's command timeout and safe
 its end-to-end or SecOC check), a listener on the bus hosted by this master as the FMI 2.0
 bus FMU hosts it: it takes every frame the bus delivers and sets the plants' forces.
 
-The macro step h is the scenario's step_s. The cycle reproduces the FMI 2.0 master's
-Gauss-Seidel order (ECUs, plants, bus) and its times, frame for frame:
+The macro step h is the scenario's step_s. The ECUs never return early: each samples at
+the full return of a DoStep that ends on its grid, with the inputs set before it, and
+ticks its Tx clock there (FMI-LS-BUS, triggered Tx clocks). The cycle is the FMI 2.0
+master's Gauss-Seidel step (ECUs, plants, bus) re-ordered plants first, and it keeps its
+times, frame for frame:
 
-    at T (every FMU at T):
-      1. the plants' outputs at T: recorded, the ECUs' sensors and radar;
-      2. ECUs: DoStep(T, h), instantiated with earlyReturnAllowed: each samples at T and
-         returns early at T; one that sent has eventHandlingNeeded: Event Mode,
-         Tx_Clock / Tx_Data, UpdateDiscreteStates, Step Mode;
-      3. plants: the gateway's forces (the commands it accepted by T), DoStep(T, h);
-      4. the bus (Event Mode at T): Rx_Clock / Rx_Data of each sender: its frames queue
-         at T; UpdateDiscreteStates, GetIntervalDecimal (the Tx clocks), Step Mode; then
-         to each delivery it announces in (T, T + h] (a countdown clock; stepped 1e-12 s
-         past it, so no rounding leaves the frame on the wire; logged at the announced
-         time): Event Mode, the due Tx clocks set, every node's Tx_Data read; each node
-         with a buffer (the frame, or the sender's Confirm) is stepped to that instant
-         and takes it there: Event Mode, Rx_Clock / Rx_Data, UpdateDiscreteStates, Step
-         Mode, so the ECU stamps each frame with its own delivery time, as the FMI 2.0 ECU
-         sees it; a delivery at T + h leaves the bus in Event Mode for the next instant;
-      5. ECUs: on to T + h (a DoStep off their grid only advances);
-      6. the gateway takes the frames delivered in (T, T + h] at T + h, in delivery order,
-         and checks its timeouts at T + h, with the plants' outputs at T + h as the
-         actuators' own sensors.
+    at 0: every FMU initialised; the ECUs' sensors and radar set in Initialization Mode
+      from the plants' outputs at 0; each ECU samples as it leaves it, and in the Event
+      Mode after it its Tx buffer (Configuration, then its first frames) is read and
+      queued on the bus at 0 (bus Event Mode: Rx_Clock / Rx_Data of each sender,
+      UpdateDiscreteStates, GetIntervalDecimal, Step Mode).
+    per macro step [T, T1 = T + h]:
+      1. the plants: the gateway's forces (the commands it accepted by T), DoStep(T, h);
+      2. the ECUs' sensors and radar: the plants' outputs at T1;
+      3. the bus to each delivery it announces in (T, T1) (a countdown clock; stepped
+         1e-12 s past it, so no rounding leaves the frame on the wire; logged at the
+         announced time): Event Mode, the due Tx clocks set, every node's Tx_Data read;
+         each node with a buffer (the frame, or the sender's Confirm) is stepped to that
+         instant (a full return off its grid) and takes it there: Event Mode, Rx_Clock /
+         Rx_Data, UpdateDiscreteStates, Step Mode, so the ECU stamps each frame with its
+         own delivery time, as the FMI 2.0 ECU sees it; a node whose return there ticks
+         its Tx clock hands its buffer to the bus at that instant;
+      4. every ECU on to T1 (it samples there); those whose Tx clock ticked are read in
+         Event Mode; the bus at T1: first the deliveries announced at T1 (taken by the
+         ECUs in that same Event Mode, after their sample), then the ECUs' buffers
+         (Rx_Clock / Rx_Data), UpdateDiscreteStates, GetIntervalDecimal, Step Mode;
+      5. the gateway takes the frames delivered in (T, T1] at T1, in delivery order, and
+         checks its timeouts at T1, with the plants' outputs at T1 as the actuators' own
+         sensors; its forces go to the plants in the next step.
 
-Only the bus and the ECUs' Rx events are off the macro grid; the ECUs sample on it.
+Only the bus and the ECUs' Rx events are off the macro grid; the ECUs sample on it. A
+frame delivered exactly on a grid point reaches the ECU after that point's sample (the
+FMI 2.0 ECU reads it there); the exported scenarios have no such delivery.
 """
 
 from __future__ import annotations
@@ -68,7 +77,7 @@ def _fmi3(stack, path: Path, tmp: Path, instance: str):
     unzipped = extract(str(path), str(tmp / instance))
     s = FMU3Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
                   instanceName=instance)
-    s.instantiate(eventModeUsed=True, earlyReturnAllowed=True, logMessage=lambda *a: None)
+    s.instantiate(eventModeUsed=True, earlyReturnAllowed=False, logMessage=lambda *a: None)
 
     def close():
         try:
@@ -230,24 +239,44 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
             return out
 
         # ---- the bus and the ECUs (FMI 3.0, fmpy) ----------------------------------------
+        plant_values = read_plants()
+        slots = [[j for j in neighbour_slots(sc, i)] for i in range(n_veh)]
         try:
             bus, bvr = _fmi3(stack, root / "CAN.fmu", tmp, "CAN")
             bus.enterInitializationMode(startTime=0.0, stopTime=stop)
             bus.exitInitializationMode()
             ecus = []
+            evr = None
             for k in range(1, n_veh + 1):
                 e, evr = _fmi3(stack, root / f"{fmi3_ecu_name(k)}.fmu", tmp, fmi3_ecu_name(k))
-                e.enterInitializationMode(startTime=0.0, stopTime=stop)
-                e.exitInitializationMode()
                 ecus.append(e)
+            sensor_vrs = [evr[s] for s in SENSOR_NAMES]
+            radar_vrs = [[evr[f"radar{k}_{q}"] for q in RADAR] for k in range(1, len(slots[0]) + 1)]
+            valid_vr = [evr["sensors_valid"]]
+
+            def set_inputs(i, e):
+                """ECU i's sensors and radar: the plants' outputs as they are now."""
+                own = plant_values[i]
+                e.setFloat64(sensor_vrs, [float(own[s]) for s in SENSOR_NAMES])
+                e.setBoolean(valid_vr, [bool(own["sensors_valid"])])
+                for k, j in enumerate(slots[i]):
+                    e.setFloat64(radar_vrs[k], [float(plant_values[j][q]) for q in RADAR])
+
+            first = []
+            for i, e in enumerate(ecus):
+                e.enterInitializationMode(startTime=0.0, stopTime=stop)
+                set_inputs(i, e)
+                e.exitInitializationMode()      # the first sample, into Event Mode at 0
+                first.append(e.getBinary([evr["CAN.Tx_Data"]])[0] if e.getClock([evr["CAN.Tx_Clock"]])[0]
+                             else None)
+                e.updateDiscreteStates()
+                e.enterStepMode()
         except Exception as err:   # fmpy's FMICallException and friends
             if isinstance(err, (InputError, SimulationError)):
                 raise
             raise SimulationError("FMI 3.0 system", f"initialisation failed: {err}") from None
-        slots = [[j for j in neighbour_slots(sc, i)] for i in range(n_veh)]
-        sensor_vrs = [evr[s] for s in SENSOR_NAMES]
-        radar_vrs = [[evr[f"radar{k}_{q}"] for q in RADAR] for k in range(1, len(slots[0]) + 1)]
-        force_vrs = [evr["force_x_cmd_n"], evr["force_y_cmd_n"]]
+        tx_clock_vr, tx_data_vr = [evr["CAN.Tx_Clock"]], [evr["CAN.Tx_Data"]]
+        rx_clock_vr, rx_data_vr = [evr["CAN.Rx_Clock"]], [evr["CAN.Rx_Data"]]
         count_vrs = [evr[name] for name in ECU_OUTPUTS]
         tx_clocks = [bvr[f"Node{k}.Tx_Clock"] for k in range(1, n_veh + 1)]
         tx_data = [bvr[f"Node{k}.Tx_Data"] for k in range(1, n_veh + 1)]
@@ -295,7 +324,34 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
                     monitor.on_frame(msg, time_s)
             return buffers
 
-        def record(rows, t_s, plant_values):
+        def bus_takes(sent):
+            """The bus (in Event Mode) takes the nodes' buffers, settles and announces."""
+            for k, buffer in enumerate(sent, start=1):
+                if buffer is not None:
+                    bus.setClock([bvr[f"Node{k}.Rx_Clock"]], [True])
+                    bus.setBinary([bvr[f"Node{k}.Rx_Data"]], [buffer])
+            bus.updateDiscreteStates()
+            intervals(t_bus)
+            bus.enterStepMode()
+
+        def step_ecu(idx, to_s):
+            """ECU idx on to to_s (a full return); in Event Mode after it, its Tx buffer or
+            None (it ticked no clock)."""
+            e = ecus[idx]
+            event = False
+            if to_s > ecu_t[idx]:
+                event = e.doStep(ecu_t[idx], to_s - ecu_t[idx])[0]
+                ecu_t[idx] = to_s
+            e.enterEventMode()
+            if event and e.getClock(tx_clock_vr)[0]:
+                return e.getBinary(tx_data_vr)[0]
+            return None
+
+        def rx(e, buffer):
+            e.setClock(rx_clock_vr, [True])
+            e.setBinary(rx_data_vr, [buffer])
+
+        def record(rows, t_s):
             row = {"t_s": t_s}
             for p, values in zip(plants, plant_values):
                 for name, v in values.items():
@@ -308,60 +364,28 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
             rows.append(row)
 
         rows: list[dict] = []
-        bus_in_event = True        # after initialisation, in Event Mode at 0
         t_bus = 0.0
         ecu_t = [0.0] * n_veh
-        for e in ecus:   # out of initialisation into Event Mode at 0: nothing to take there
-            e.updateDiscreteStates()
-            e.enterStepMode()
         delivered: list = []       # can.Message of the step, for the gateway at its end
-        plant_values = read_plants()
         T = 0.0
         try:
+            # the bus, in Event Mode at 0 after its initialisation, takes the first buffers
+            bus_takes(first)
             for step in range(n_steps + 1):
                 T = step * h
-                record(rows, T, plant_values)
+                record(rows, T)
                 if step == n_steps:
                     break
                 T1 = (step + 1) * h
-                # 1.-2. the ECUs sample at T with the plants' outputs at T
-                sent = []
-                for i, e in enumerate(ecus):
-                    own = plant_values[i]
-                    e.setFloat64(sensor_vrs, [float(own[s]) for s in SENSOR_NAMES])
-                    e.setBoolean([evr["sensors_valid"]], [bool(own["sensors_valid"])])
-                    for k, j in enumerate(slots[i]):
-                        e.setFloat64(radar_vrs[k], [float(plant_values[j][q]) for q in RADAR])
-                    event, _, early, last = e.doStep(T, h)
-                    if not early or abs(last - T) > _EPS_S:
-                        raise SimulationError(f"{fmi3_ecu_name(i + 1)} at t = {T:g} s",
-                                              "did not return at its sample instant (earlyReturn): "
-                                              "not an ECU FMU of this package's export --fmi 3")
-                    buffer = None
-                    if event:
-                        e.enterEventMode()
-                        if e.getClock([evr["CAN.Tx_Clock"]])[0]:
-                            buffer = e.getBinary([evr["CAN.Tx_Data"]])[0]
-                        e.updateDiscreteStates()
-                        e.enterStepMode()
-                    sent.append(buffer)
-                    ecu_t[i] = T
-                # 3. the plants, with the commands the gateway accepted by T
+                # 1.-2. the plants to T1, the ECUs' inputs from their outputs there
                 for i, p in enumerate(plants):
                     p["force"](forces[i])
                     p["step"](T, h)
-                # 4. the bus queues the frames at T, then delivers to T + h
-                if not bus_in_event:
-                    bus.enterEventMode()
-                for k, buffer in enumerate(sent, start=1):
-                    if buffer is not None:
-                        bus.setClock([bvr[f"Node{k}.Rx_Clock"]], [True])
-                        bus.setBinary([bvr[f"Node{k}.Rx_Data"]], [buffer])
-                bus.updateDiscreteStates()
-                intervals(t_bus)
-                bus.enterStepMode()
-                bus_in_event = False
-                while state["next"] is not None and state["next"] <= T1 + _EPS_S:
+                plant_values = read_plants()
+                for i, e in enumerate(ecus):
+                    set_inputs(i, e)
+                # 3. the deliveries in (T, T1), each at its own time
+                while state["next"] is not None and state["next"] < T1 - _EPS_S:
                     announced = state["next"]
                     # a hair past the end of frame: the bus FMU delivers a frame whose end
                     # is <= its time, and t_bus + (announced - t_bus) can round below it
@@ -370,34 +394,37 @@ def simulate_fmi3_system(fmi3_dir, stop_time_s: float | None = None, *, log_path
                         bus.doStep(t_bus, t_ev - t_bus)
                         t_bus = t_ev
                     bus.enterEventMode()
-                    at = min(announced, T1)
+                    sent = [None] * n_veh
                     for idx, buffer in enumerate(deliver(announced, delivered)):
                         if buffer:
                             e = ecus[idx]
-                            if at > ecu_t[idx]:
-                                e.doStep(ecu_t[idx], at - ecu_t[idx])
-                                ecu_t[idx] = at
-                            e.enterEventMode()
-                            e.setClock([evr["CAN.Rx_Clock"]], [True])
-                            e.setBinary([evr["CAN.Rx_Data"]], [buffer])
+                            sent[idx] = step_ecu(idx, announced)
+                            rx(e, buffer)
                             e.updateDiscreteStates()
                             e.enterStepMode()
-                    if announced >= T1 - _EPS_S:
-                        bus_in_event = True   # step 4 of the next instant goes on from here
-                        break
-                    bus.updateDiscreteStates()
-                    intervals(t_bus)
-                    bus.enterStepMode()
-                if not bus_in_event and T1 > t_bus:
-                    bus.doStep(t_bus, T1 - t_bus)
-                    t_bus = T1
-                # 5. the ECUs on to T + h
-                for idx, e in enumerate(ecus):
-                    if T1 > ecu_t[idx]:
-                        e.doStep(ecu_t[idx], T1 - ecu_t[idx])
-                    ecu_t[idx] = T1
-                # 6. the gateway at T + h
-                plant_values = read_plants()
+                    bus_takes(sent)
+                # 4. every ECU to T1 (its sample), then the bus at T1
+                sent = [step_ecu(idx, T1) for idx in range(n_veh)]
+                if state["next"] is not None and state["next"] <= T1 + _EPS_S:
+                    announced = state["next"]
+                    t_ev = max(announced + _PAST_S, t_bus)
+                    if t_ev > t_bus:
+                        bus.doStep(t_bus, t_ev - t_bus)
+                        t_bus = t_ev
+                    bus.enterEventMode()
+                    for idx, buffer in enumerate(deliver(announced, delivered)):
+                        if buffer:
+                            rx(ecus[idx], buffer)
+                else:
+                    if T1 > t_bus:
+                        bus.doStep(t_bus, T1 - t_bus)
+                        t_bus = T1
+                    bus.enterEventMode()
+                for e in ecus:
+                    e.updateDiscreteStates()
+                    e.enterStepMode()
+                bus_takes(sent)
+                # 5. the gateway at T1
                 sensed[:] = [[float(v[name]) for name in OUTPUT_NAMES] for v in plant_values]
                 for msg in delivered:
                     gateway.on_frame(msg, T1)

@@ -7,29 +7,45 @@ of each neighbour slot, `distrusted`; the command and diagnostics out. The ECU l
 the same Ecu object, unchanged; only its bus differs: an LsBusCanBus
 (can_bus.interfaces.lsbus) instead of the Integer-word frame slots.
 
-    DoStep(t, h): at a grid point of the scenario's step (t = k step_s, the first DoStep
-                  from it) the ECU reads the frames delivered by t (recv), evaluates its
-                  trigger at t with the sensors as they are at t, and sends (send -> Tx
-                  buffer); with a Tx buffer pending, CAN.Tx_Clock ticks and DoStep
-                  returns eventHandlingNeeded. Instantiated with earlyReturnAllowed, that
-                  DoStep returns early at t itself (earlyReturn, lastSuccessfulTime = t):
-                  the frames are sent at the sample instant, and the importer steps the
-                  ECU on through the frames' delivery times (Event Mode at each, Rx) to
-                  the next grid point. A DoStep that starts off the grid only advances.
+The ECU is a periodic task of the scenario's step (step_s) and never returns early
+(mightReturnEarlyFromDoStep="false"): FMI-LS-BUS lets a triggered Tx_Clock tick only at
+a DoStep's full return (4____network_abstraction.adoc, "Triggered Tx Clocks").
+
+    ExitInitializationMode: the first sample, at the start time, with the inputs as
+                  set in Initialization Mode. Its Tx buffer opens with the node's
+                  Configuration (CAN_BAUDRATE = [bus] bitrate_bps; on the CAN FD
+                  terminal of SecOC also CAN_FD_BAUDRATE = [bus] data_bitrate_bps;
+                  ARBITRATION_LOST_BEHAVIOR = BUFFER_AND_RETRANSMIT), then the frames of
+                  that sample: CAN.Tx_Clock is active in the Event Mode that follows.
+    DoStep(t, h): ends at t + h (full return). Ending on a grid point k step_s it has
+                  not sampled, the ECU samples there: it reads the frames delivered so
+                  far (recv), evaluates its trigger with the inputs set before this
+                  DoStep, and sends (send -> Tx buffer). A DoStep that passes grid points
+                  without ending on one, or passes more than one (an importer stepping
+                  coarser than step_s), samples once, at its end, and a warning says so
+                  (once). Otherwise it only advances. Whenever a Tx buffer is pending at
+                  the return (frames, or Format Error answers, or a frame sent again),
+                  CAN.Tx_Clock ticks and DoStep returns eventHandlingNeeded.
     Event Mode:   GetClock(CAN.Tx_Clock) true once, GetBinary(CAN.Tx_Data) the buffer
-                  (taken from the bus at the first read of the event);
-                  SetClock(CAN.Rx_Clock) then SetBinary(CAN.Rx_Data): the buffer is
-                  delivered at UpdateDiscreteStates, stamped with the FMU's current
-                  time (the event time), and read by the ECU in its next step.
+                  (taken from the bus at the first read of the event; a buffer not
+                  read in its Event Mode stays pending and ticks again at the next
+                  return); SetClock(CAN.Rx_Clock) then SetBinary(CAN.Rx_Data): the
+                  buffer is delivered at UpdateDiscreteStates, stamped with the FMU's
+                  current time (the event time), and read by the ECU at its next sample.
 
 With CAN.BusNotifications false (its start value; the nested Configuration terminal's
-structural parameter) a frame counts as confirmed once taken. Set true in
-Initialization Mode, every frame sent awaits the bus simulation's Confirm (or
-ArbitrationLost / sender BusError), which clears it; `frames_awaiting` counts those
-still waiting.
+structural parameter) a frame counts as confirmed once taken, and notifications
+received are ignored without a word, as the standard asks. Set true in Initialization
+Mode, every frame sent awaits the bus simulation's Confirm or sender BusError, which
+clears it; after an ArbitrationLost (a bus that discards and notifies, whatever the ECU
+configured) the ECU sends the frame again itself (`frames_retransmitted`);
+`frames_awaiting` counts those still waiting.
 A malformed Rx buffer never fails a call: its faults are counted in
-`lsbus_decode_errors` (and logged with logging on). Reading CAN.Tx_Data outside Event
-Mode, and setting CAN.Rx_Data while CAN.Rx_Clock is not active, are fmi3Error.
+`lsbus_decode_errors` (and logged with logging on), and every corrupt operation (a
+fault, or an unknown opCode) is answered with a Format Error carrying its bytes in the
+next Tx buffer (`format_errors_sent`). Configuration, Status and Wakeup received are
+ignored (a node consumes none of them). Reading CAN.Tx_Data outside Event Mode, and
+setting CAN.Rx_Data while CAN.Rx_Clock is not active, are fmi3Error.
 
 The variables depend on the scenario's shape (neighbour slots, receiver alarm outputs):
 `model_class(n_slots, n_alarm_slots)` makes the Model class; the FMU's model.py
@@ -39,8 +55,10 @@ read at instantiation from the resources, as the FMI 2.0 ECU reads it.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
+from fmu_setm.can_bus import lsbus_can
 from fmu_setm.can_bus.codec import FrameCodec
 from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
 from fmu_setm.can_bus.interfaces.lsbus import LsBusCanBus
@@ -123,6 +141,11 @@ def variables(n_slots: int, n_alarm_slots: int, vehicle: int = 1) -> tuple[Varia
         description="CAN frames the terminal delivered to the ECU so far (Transmit operations received)")
     add("lsbus_decode_errors", "Int32", "output",
         description="faults in received Rx buffers so far (malformed operations: dropped, never fatal)")
+    add("format_errors_sent", "Int32", "output",
+        description="Format Error operations sent so far: one per corrupt operation received "
+                    "(a fault or an unknown opCode)")
+    add("frames_retransmitted", "Int32", "output",
+        description="frames sent again after the bus reported ArbitrationLost (CAN.BusNotifications only)")
     add("frames_awaiting", "Int32", "output",
         description="frames sent and not yet answered by the bus (0 unless CAN.BusNotifications)")
     add("last_rx_time_s", "Float64", "output", start=-1.0, initial="exact",
@@ -138,7 +161,8 @@ def variables(n_slots: int, n_alarm_slots: int, vehicle: int = 1) -> tuple[Varia
 class EcuFmi3(Fmi3Slave):
     """One vehicle's ECU with an FMI-LS-BUS CAN terminal. Subclassed by model_class."""
 
-    MIGHT_RETURN_EARLY = True   # at a sample instant, with earlyReturnAllowed (do_step)
+    # a triggered Tx_Clock may tick only at a full return (FMI-LS-BUS)
+    MIGHT_RETURN_EARLY = False
 
     DESCRIPTION = ("Vehicle ECU: state-constrained formation control with a switched event-triggered "
                    "mechanism; CAN through one FMI-LS-BUS terminal")
@@ -165,6 +189,7 @@ class EcuFmi3(Fmi3Slave):
         self.step_s = float(sc.step_s)
         self.start_time_s = 0.0
         self.sampled_k = -1
+        self.warned_coarse = False
 
     # ---- helpers ---------------------------------------------------------------------
 
@@ -185,6 +210,7 @@ class EcuFmi3(Fmi3Slave):
     def enter_initialization_mode(self, tolerance, start_time_s, stop_time_s):
         self.start_time_s = float(start_time_s)
         self.sampled_k = -1
+        self.warned_coarse = False
 
     def exit_initialization_mode(self):
         from fmu_setm.faults import FaultPlan
@@ -199,8 +225,13 @@ class EcuFmi3(Fmi3Slave):
         self.vehicle = vehicle
         self.codec = codec = FrameCodec()
         # SecOC's frames are 16-byte CAN FD frames (can_bus.secoc): the terminal must carry them
-        self.bus = bus = _EcuBus(TERMINAL, fd=sc.security.mode == "secoc",
+        fd = sc.security.mode == "secoc"
+        self.bus = bus = _EcuBus(TERMINAL, fd=fd,
                                  bus_notifications=bool(self._get(member_name(BUS_NOTIFICATIONS))))
+        # the nodes configure the bus simulation, before their first frame; the medium
+        # keeps a frame that lost arbitration and sends it when it can (as simbus does)
+        bus.configure(int(sc.bus.bitrate_bps), fd_baud_rate_bps=int(sc.bus.data_bitrate_bps) if fd else None,
+                      arbitration_lost_behavior=lsbus_can.ARBITRATION_LOST_BUFFER_AND_RETRANSMIT)
         keyed = self._keyed_scenario(sc)
         try:
             self.ecu = Ecu.from_scenario(keyed, vehicle, bus, codec=codec, bus_time_is_simulation=True)
@@ -217,30 +248,43 @@ class EcuFmi3(Fmi3Slave):
         self.state_id = state_frame_id(vehicle)
         self.warned_invalid = False
         self._outputs_from_ecu(with_errors=False)
+        # the first sample, at the start, with the inputs of Initialization Mode; its
+        # buffer (Configuration first) goes in the Event Mode that follows
+        self.sampled_k = 0
+        self._ecu_step(self.start_time_s)
+        self._tx_outputs()
 
     def do_step(self, current_time_s, step_size_s):
         if self.bus is None:
             raise Fmi3Error("fmi3DoStep: the ECU is not initialised (fmi3ExitInitializationMode first)")
-        t_s = current_time_s
-        # the ECU is a periodic task of the scenario's step: it samples at the first
-        # DoStep that starts on a grid point it has not sampled; a DoStep that starts
-        # between two (after an Rx event at a frame's own delivery time) only advances
-        k, on_grid = grid_step(t_s, self.start_time_s, self.step_s)
-        sample = k > self.sampled_k and abs(t_s - on_grid) <= GRID_TOLERANCE_S
-        if sample:
-            self.sampled_k = k
+        end_s = current_time_s + step_size_s
+        k, on_grid = grid_step(end_s, self.start_time_s, self.step_s)
+        if abs(end_s - on_grid) <= GRID_TOLERANCE_S:
             # at the grid point as the in-process run computes it (fmu_setm.fmi.system.grid_step)
-            self._ecu_step(on_grid)
-            if self.bus.tx_clock_due():
-                self.activate_clock(self.tx_clock_vr)
+            t_sample = on_grid
+        else:
+            k = math.floor((end_s - self.start_time_s) / self.step_s)
+            t_sample = end_s
+        if k > self.sampled_k:
+            if (k > self.sampled_k + 1 or t_sample != on_grid) and not self.warned_coarse:
+                self.warned_coarse = True
+                self.log(f"DoStep({current_time_s!r} s, {step_size_s!r} s) passes grid points of the "
+                         f"ECU's step {self.step_s!r} s without stopping on each: it samples once, at "
+                         f"{t_sample!r} s; an importer step of at most {self.step_s!r} s that ends on "
+                         "the grid samples every step (said once)", "logStatusWarning", 1)
+            self.sampled_k = k
+            self._ecu_step(t_sample)
+        self._tx_outputs()
+        return False, False, False, end_s
+
+    def _tx_outputs(self):
+        """After a sample or at a return: the Tx clock ticks for a pending buffer."""
+        if self.bus.tx_clock_due():
+            self.activate_clock(self.tx_clock_vr)
         stats = self.bus.stats()
         self._put("frames_sent", int32(stats["frames_sent"]))
         self._put("frames_awaiting", int32(stats["awaiting"]))
-        if sample and self.early_return_allowed:
-            # back at the sample instant: its frames are sent at t, and the importer can
-            # hand over frames delivered before the next sample at their own times
-            return False, False, True, t_s
-        return False, False, False, current_time_s + step_size_s
+        self._put("frames_retransmitted", int32(stats["retransmitted"]))
 
     def update_discrete_states(self):
         if self.values[self.rx_clock_vr]:
@@ -252,6 +296,9 @@ class EcuFmi3(Fmi3Slave):
 
     def enter_step_mode(self):
         self.values[self.tx_data_vr] = b""
+        # a tick not read in its Event Mode is over; the buffer stays pending and ticks
+        # again at the next return
+        self.values[self.tx_clock_vr] = False
         self._tx_taken = False
 
     def terminate(self):
@@ -303,18 +350,22 @@ class EcuFmi3(Fmi3Slave):
         if bus is None:
             self.log("an Rx buffer before initialization is done: ignored", "logStatusWarning", 1)
             return
-        before = bus.stats()["decode_errors"]
+        before = bus.stats()
         bus.deliver(buffer, self.time_s)
         stats = bus.stats()
         self._put("frames_received", int32(stats["frames_delivered"]))
         self._put("lsbus_decode_errors", int32(stats["decode_errors"]))
+        self._put("format_errors_sent", int32(stats["format_errors_sent"]))
         self._put("frames_awaiting", int32(stats["awaiting"]))
+        self._put("frames_retransmitted", int32(stats["retransmitted"]))
         self._put("last_rx_time_s", float(self.time_s))
-        new = stats["decode_errors"] - before
-        if new:
-            problems = stats["recent_problems"][-min(new, LOG_FIRST):]
-            self.log(f"t={self.time_s!r}: {new} fault(s) in the Rx buffer ({len(buffer)} bytes), "
-                     f"its other operations are taken: " + "; ".join(problems), "logStatusWarning", 1)
+        new = stats["decode_errors"] - before["decode_errors"]
+        skipped = stats["skipped_ops"] - before["skipped_ops"]
+        if new or skipped:
+            problems = stats["recent_problems"][-min(new + skipped, LOG_FIRST):]
+            self.log(f"t={self.time_s!r}: {new} fault(s) and {skipped} unknown operation(s) in the Rx "
+                     f"buffer ({len(buffer)} bytes), its other operations are taken: " + "; ".join(problems),
+                     "logStatusWarning", 1)
 
     def _refused(self) -> int:
         stats = self.ecu.rx.stats()
