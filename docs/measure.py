@@ -12,7 +12,10 @@ row read out of the page, each number measured again.
     python3 docs/measure.py memory    # docs/sweeps.md: a worker's growth per run, 30 runs
     python3 docs/measure.py safestop  # README: the safe stop's margin, every ECU dying at 1, 4, 24 s
     python3 docs/measure.py platoon64 # "Platoons to 64": fmu-setm run platoon64, its sentence
-    python3 docs/measure.py           # all nine
+    python3 docs/measure.py platoon64-500k   # "Platoons to 64": platoon64 at 500 kbit/s, 10 s
+    python3 docs/measure.py platoon16 # platoon16 at 500, 125 and 20 kbit/s, 10 s each
+    python3 docs/measure.py k1-updates       # the gain condition: K1 sets the update count
+    python3 docs/measure.py           # all twelve
 
 Prints each row as the page has it and as measured, and exits 1 if any differs (0 if
 none does). The shorter runs' numbers are checked by the test suite
@@ -305,9 +308,96 @@ def platoon64_rows(work: Path) -> list[tuple[str, str]]:
     return [(page, measured)]
 
 
+def _with_bus(scenario, duration_s: float, bitrate_bps: int):
+    """scenario for duration_s on a simbus at bitrate_bps."""
+    return dataclasses.replace(scenario, duration_s=duration_s,
+                               bus=dataclasses.replace(scenario.bus, bitrate_bps=bitrate_bps))
+
+
+def _state_wait(s, digits: int) -> str:
+    """The longest a carried VehicleState frame waited between its queue and the end of
+    its transmission, s to digits decimals ("none carried" if the bus carried none)."""
+    from fmu_setm.can_bus.dbc import state_frame_id
+    ids = {f"0x{state_frame_id(k):03X}" for k in range(1, len(s["vehicles"]) + 1)}
+    waits = [v["max"] for key, v in s["bus"]["latency_by_id"].items() if key in ids]
+    return f"{max(waits):.{digits}f}" if waits else "none carried"
+
+
+def platoon64_500k_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's sentence, the measured one) of "Platoons to 64"'s 500 kbit/s: platoon64
+    with its bus at 500 kbit/s for the duration the sentence states: the busiest second's
+    carried load, drops, the longest wait of a state frame, the followers that reported
+    their predecessor silent (bus.neighbour_silences), settling, violations."""
+    from fmu_setm.scenario import load_scenario
+    text = " ".join(METHOD.read_text(encoding="utf-8").split())
+    page = re.search(r"At 500 kbit/s its start-up burst .*?hence 1 Mbit/s\.", text).group(0)
+    duration_s = float(re.search(r"\(([\d.]+) s run, `python3 docs/measure\.py platoon64-500k`", page).group(1))
+    s, _ = _run(_with_bus(load_scenario("platoon64"), duration_s, 500_000), work / "platoon64-500k")
+    f, b = s["formation"], s["bus"]
+    dead = len({x["vehicle"] for x in b["neighbour_silences"]})
+    settling = "never settled" if f["settling_time_s"] == float("inf") else f"settled at {f['settling_time_s']:.2f} s"
+    measured = (f"At 500 kbit/s its start-up burst fills the bus for a second ({duration_s:g} s run, "
+                f"`python3 docs/measure.py platoon64-500k`, 2026-12-24): {b['carried_pct_peak_1s']:.0f} % carried "
+                f"in its busiest second, {b['drops']} frames dropped, states up to {_state_wait(s, 2)} s late, "
+                f"{dead} followers took their predecessor for dead (`bus.neighbour_silences`), {settling}, "
+                f"{s['constraints']['violations']} violating steps; hence 1 Mbit/s.")
+    return [(page, measured)]
+
+
+def platoon16_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's row, the measured row) per bit rate of the table of platoon16 for
+    10 s: mean and offered load, the busiest 10 ms carried, the longest wait of a state
+    frame, drops, commands carried (all vehicles), settling, violations; and the sentence
+    under it on the states that never reach the bus at the slowest rate."""
+    from fmu_setm.scenario import load_scenario
+    text = METHOD.read_text(encoding="utf-8")
+    start = text.index("| bit rate kbit/s | mean load % | offered load % |")
+    rows = re.findall(r"^\| (\d+) \| (.*) \|$", text[start:text.index("### Platoons to 64")], re.M)
+    base = load_scenario("platoon16")
+    out, slowest = [], None
+    for kbps, cells in rows:
+        s, _ = _run(_with_bus(base, 10.0, 1000 * int(kbps)), work / f"{kbps}k")
+        b, f = s["bus"], s["formation"]
+        page_cells = [c.strip() for c in cells.split("|")]
+        measured = [f"{b['load_pct_mean']:.0f}", f"{b['offered_load_pct']:.0f}", f"{b['carried_pct_peak_10ms']:.0f}",
+                    _state_wait(s, 3), f"{b['drops']:,}",
+                    f"{sum(v['control_updates'] for v in s['vehicles']):,}",
+                    _cell(page_cells[6], f["settling_time_s"]), f"{s['constraints']['violations']:,}"]
+        out.append((f"| {kbps} | {' | '.join(page_cells)} |", f"| {kbps} | {' | '.join(measured)} |"))
+        slowest = (kbps, s)
+    flat = " ".join(text[start:].split())
+    page = re.search(r"at \d+ kbit/s the states of \d+ of the \d+ vehicles never reach the bus", flat).group(0)
+    kbps, s = slowest
+    silent = sum(v["state_broadcasts"] == 0 for v in s["vehicles"])
+    out.append((page, f"at {kbps} kbit/s the states of {silent} of the {len(s['vehicles'])} vehicles "
+                      f"never reach the bus"))
+    return out
+
+
+def k1_updates_rows(work: Path) -> list[tuple[str, str]]:
+    """(the page's parenthesis, the measured one) of the gain condition's row: K1 sets the
+    update count: paper-published for 20 s at K2 = 1 with K1 = 1 and 10, the updates of
+    each vehicle."""
+    from fmu_setm.scenario import load_scenario
+    text = " ".join(METHOD.read_text(encoding="utf-8").split())
+    page = re.search(r"which sets the update count \(K2 = 1, 20 s: .*?\)", text).group(0)
+    base = load_scenario("paper-published")
+    spans = []
+    for k1 in (1.0, 10.0):
+        sc = dataclasses.replace(base, duration_s=20.0,
+                                 controller=dataclasses.replace(base.controller, k1_per_s=k1, k2_per_s=1.0))
+        s, _ = _run(sc, work / f"k1-{k1:g}")
+        updates = [v["control_updates"] for v in s["vehicles"]]
+        spans.append(f"{min(updates)} to {max(updates)}")
+    measured = (f"which sets the update count (K2 = 1, 20 s: {spans[0]} updates per vehicle at K1 = 1, "
+                f"{spans[1]} at K1 = 10)")
+    return [(page, measured)]
+
+
 MEASURES = {"seeds": seeds_rows, "stress": stress_rows, "compare": compare_rows, "gains": gains_rows,
             "topology": topology_rows, "counterexample": counterexample_rows, "memory": memory_rows,
-            "safestop": safestop_rows, "platoon64": platoon64_rows}
+            "safestop": safestop_rows, "platoon64": platoon64_rows, "platoon64-500k": platoon64_500k_rows,
+            "platoon16": platoon16_rows, "k1-updates": k1_updates_rows}
 
 
 def main(argv: list[str]) -> int:
