@@ -1,0 +1,446 @@
+"""FMI-LS-BUS 1.0 with FMUs this package did not build (tests/lsbus_foreign.py: a C CAN node
+and a strict C bus simulation written from the standard's text), run by a small importer
+written here on fmpy's FMU3Slave.
+
+The importer's order per event instant is the one that runs the standard's own demos
+(set the bus's due countdown Tx clocks -> nodes GetClock/GetBinary(Tx) -> bus SetClock/
+SetBinary(Rx) -> bus GetBinary(Tx) -> nodes SetClock/SetBinary(Rx) -> UpdateDiscreteStates
+on all -> the bus's GetIntervalDecimal -> EnterStepMode); between instants every FMU steps
+to the next grid point (STEP_S) or the bus's next announced tick, whichever comes first.
+
+Delivery times are checked against a frame's bit time computed here (eof_bits: the bits
+from SOF to the end of EOF, stuff bits over SOF..CRC), independently of the bus's C and
+of fmu_setm.can_bus.timing, and the three are held to agree."""
+
+import random
+import shutil
+import xml.etree.ElementTree as ET
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is needed to build the test FMUs"),
+              pytest.mark.xdist_group("lsbus_foreign")]
+
+fmpy = pytest.importorskip("fmpy")
+from fmpy.fmi3 import (FMU3Slave, fmi3Float64, fmi3IntervalChanged, fmi3IntervalNotYetKnown,  # noqa: E402
+                       fmi3IntervalQualifier, fmi3IntervalUnchanged, fmi3ValueReference)
+from fmpy.validation import validate_fmu  # noqa: E402
+
+import lsbus_foreign as foreign  # noqa: E402
+from fmu_setm.can_bus import lsbus_can as ls  # noqa: E402
+from fmu_setm.can_bus.timing import frame_bits  # noqa: E402
+from fmu_setm.fmi.fmi3.build import known_fmpy_false_positive  # noqa: E402
+
+RATE_BPS = 100_000
+STEP_S = 0.001
+T_EPS_S = 1e-12
+
+
+# ---- a frame's bit time, written out here ------------------------------------------------
+
+def _bits(value, width):
+    return [(value >> k) & 1 for k in range(width - 1, -1, -1)]
+
+
+def eof_bits(frame_id, data, extended=False):
+    """Bits of a classic data frame from SOF to the end of EOF (ISO 11898-1): SOF, the
+    arbitration and control fields, data, CRC-15 (stuffed: a complementary bit after five
+    equal bits, counting towards the next run), then CRC delimiter, ACK slot, ACK
+    delimiter and 7 EOF bits."""
+    if extended:
+        head = [0] + _bits(frame_id >> 18, 11) + [1, 1] + _bits(frame_id & 0x3FFFF, 18) + [0, 0, 0]
+    else:
+        head = [0] + _bits(frame_id, 11) + [0, 0, 0]
+    bits = head + _bits(len(data), 4) + [b for byte in data for b in _bits(byte, 8)]
+    crc = 0
+    for b in bits:
+        feedback = ((crc >> 14) & 1) ^ b
+        crc = (crc << 1) & 0x7FFF
+        if feedback:
+            crc ^= 0x4599
+    bits += _bits(crc, 15)
+    stuffed, run, last = 0, 0, None
+    for b in bits:
+        run = run + 1 if b == last else 1
+        last = b
+        if run == 5:
+            stuffed += 1
+            last, run = 1 - b, 1
+    return len(bits) + stuffed + 3 + 7
+
+
+def eof_s(frame_id, data, rate_bps=RATE_BPS):
+    return eof_bits(frame_id, data) / rate_bps
+
+
+def test_bit_time_written_here_agrees_with_the_package_timing():
+    # frames with few and with many stuff bits; the package counts the 3-bit IFS in too
+    for fid, data in [(0x123, bytes([0, 0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77])), (0x000, b"\x00" * 8),
+                      (0x7FF, b"\xff" * 8), (0x100, b""), (0x555, b"\xaa\x55")]:
+        assert eof_bits(fid, data) == frame_bits(fid, data) - 3
+    # 0 bytes of id 0: SOF + 11 zeros already forces stuff bits
+    assert eof_bits(0, b"") > 44
+
+
+# ---- the importer ---------------------------------------------------------------------------
+
+class Log(list):
+    def __call__(self, env, status, category, message):
+        self.append((status, message.decode()))
+
+    def text(self):
+        return "\n".join(m for _, m in self)
+
+
+_unzipped = {}
+
+
+def unzip(path, folder):
+    key = (str(path), str(folder))
+    if key not in _unzipped:
+        target = Path(folder) / f"{Path(path).stem}-unzipped"
+        _unzipped[key] = (fmpy.extract(str(path), str(target)), fmpy.read_model_description(str(path)))
+    return _unzipped[key]
+
+
+class Instance:
+    """One FMU instance: instantiated with Event Mode, parameters set, initialised (it is
+    then in Event Mode at t = 0)."""
+
+    def __init__(self, path, folder, name, **params):
+        unzipped, md = unzip(path, folder)
+        self.name = name
+        self.vars = {v.name: v for v in md.modelVariables}
+        self.vr = {n: v.valueReference for n, v in self.vars.items()}
+        self.log = Log()
+        self.slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipped,
+                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        self.slave.instantiate(eventModeUsed=True, logMessage=self.log)
+        self.slave.enterInitializationMode(startTime=0.0)
+        for key, value in params.items():
+            self.set(key, value)
+        self.slave.exitInitializationMode()
+
+    def set(self, name, value):
+        kind = self.vars[name].type
+        setter = {"Float64": self.slave.setFloat64, "Int32": self.slave.setInt32,
+                  "Boolean": self.slave.setBoolean, "String": self.slave.setString}[kind]
+        setter([self.vr[name]], [value])
+
+    def get(self, name):
+        kind = self.vars[name].type
+        getter = {"Float64": self.slave.getFloat64, "Int32": self.slave.getInt32,
+                  "Boolean": self.slave.getBoolean, "String": self.slave.getString}[kind]
+        return getter([self.vr[name]])[0]
+
+    def close(self):
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+@dataclass
+class Node:
+    """A network FMU and the bus terminal it is wired to."""
+    fmu: Instance
+    port: int             # k of NodeK on the bus
+    terminal: str = "CAN"
+    sent: list = field(default_factory=list)        # (t_s, operations)
+    received: list = field(default_factory=list)    # (t_s, operations)
+
+
+class System:
+    """The bus simulation and its nodes, stepped by the test. shuffle: a random.Random that
+    reorders the FMUs within every phase of every instant (data flow stays: Tx before the
+    bus, the bus before Rx)."""
+
+    def __init__(self, bus: Instance, nodes: list[Node], step_s=STEP_S, shuffle=None):
+        self.bus, self.nodes, self.step_s, self.rng = bus, nodes, step_s, shuffle
+        self.t = 0.0
+        self.k = 0
+        self.announced = {n.port: None for n in nodes}
+        # initialisation ended in Event Mode: the first instant is t = 0
+        self._instant(due=[])
+
+    def order(self, items):
+        items = list(items)
+        if self.rng is not None:
+            self.rng.shuffle(items)
+        return items
+
+    def all_fmus(self):
+        return [self.bus] + [n.fmu for n in self.nodes]
+
+    def _instant(self, due):
+        bus, t = self.bus, self.t
+        if due:
+            bus.slave.setClock([bus.vr[f"Node{p}.Tx_Clock"] for p in due], [True] * len(due))
+        sent = {}
+        for node in self.order(self.nodes):
+            f = node.fmu
+            if f.slave.getClock([f.vr[f"{node.terminal}.Tx_Clock"]])[0]:
+                data = f.slave.getBinary([f.vr[f"{node.terminal}.Tx_Data"]])[0] or b""
+                if data:
+                    sent[node.port] = data
+                    node.sent.append((t, ls.decode(data).operations))
+        for port in self.order(sent):
+            bus.slave.setClock([bus.vr[f"Node{port}.Rx_Clock"]], [True])
+            bus.slave.setBinary([bus.vr[f"Node{port}.Rx_Data"]], [sent[port]])
+        got = {}
+        for port in self.order(due):
+            data = bus.slave.getBinary([bus.vr[f"Node{port}.Tx_Data"]])[0] or b""
+            if data:
+                got[port] = data
+        for node in self.order(self.nodes):
+            if node.port in got:
+                f = node.fmu
+                f.slave.setClock([f.vr[f"{node.terminal}.Rx_Clock"]], [True])
+                f.slave.setBinary([f.vr[f"{node.terminal}.Rx_Data"]], [got[node.port]])
+                node.received.append((t, ls.decode(got[node.port]).operations))
+        for f in self.order(self.all_fmus()):
+            f.slave.updateDiscreteStates()
+        ports = list(self.announced)
+        n = len(ports)
+        intervals, qualifiers = (fmi3Float64 * n)(), (fmi3IntervalQualifier * n)()
+        bus.slave.getIntervalDecimal((fmi3ValueReference * n)(*[bus.vr[f"Node{p}.Tx_Clock"] for p in ports]),
+                                     intervals, qualifiers)
+        for p, interval, q in zip(ports, intervals, qualifiers):
+            if q == fmi3IntervalChanged:
+                self.announced[p] = t + interval
+            elif q == fmi3IntervalNotYetKnown:
+                self.announced[p] = None
+            else:
+                assert q == fmi3IntervalUnchanged and self.announced[p] is not None
+        for f in self.order(self.all_fmus()):
+            f.slave.enterStepMode()
+
+    def run(self, stop_s):
+        while True:
+            grid = (self.k + 1) * self.step_s
+            ticks = [a for a in self.announced.values() if a is not None]
+            target = min([grid] + ticks)
+            if target > stop_s + T_EPS_S:
+                return
+            events = []
+            for f in self.order(self.all_fmus()):
+                event, terminate, early, _ = f.slave.doStep(self.t, target - self.t)
+                assert not terminate and not early, f"{f.name} returned early or asked to terminate"
+                events.append(event)
+            self.t = target
+            if abs(target - grid) <= T_EPS_S:
+                self.k += 1
+            due = [p for p, a in self.announced.items() if a is not None and abs(a - target) <= T_EPS_S]
+            if due or any(events):
+                for f in self.order(self.all_fmus()):
+                    f.slave.enterEventMode()
+                self._instant(due)
+
+    def close(self):
+        for f in self.all_fmus():
+            f.close()
+
+
+# ---- the C node's log -----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Line:
+    direction: str     # rx / tx
+    t_s: float
+    op: str
+    args: dict
+
+
+def read_log(path):
+    out = []
+    for text in Path(path).read_text().splitlines():
+        direction, t, op, *rest = text.split()
+        out.append(Line(direction, float(t), op, dict(kv.split("=", 1) for kv in rest)))
+    return out
+
+
+def frames(lines, direction, op="transmit"):
+    """(t_s, id, data bytes) of the log's frames."""
+    return [(x.t_s, int(x.args["id"]), bytes.fromhex(x.args["data"])) for x in lines
+            if x.direction == direction and x.op == op]
+
+
+def ids(lines, op):
+    return [(x.t_s, int(x.args["id"])) for x in lines if x.direction == "rx" and x.op == op]
+
+
+# ---- fixtures ---------------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory):
+    return foreign.ForeignFmus(tmp_path_factory.mktemp("lsbus_foreign"))
+
+
+@pytest.fixture
+def c_system(fmus, tmp_path):
+    """Two C nodes on the strict C bus: make(node1={params}, node2={params}, shuffle=rng)."""
+    made = []
+
+    def make(node1=None, node2=None, shuffle=None, n_nodes=2):
+        bus = Instance(fmus.bus(n_nodes), tmp_path, "bus")
+        nodes = []
+        for k, params in enumerate([node1 or {}, node2 or {}], start=1):
+            params = {"log_path": str(tmp_path / f"node{k}-{len(made)}.log"), **params}
+            nodes.append(Node(Instance(fmus.node(), tmp_path, f"node{k}", **params), port=k))
+        system = System(bus, nodes, shuffle=shuffle)
+        made.append(system)
+        return system
+
+    yield make
+    for system in made:
+        system.close()
+
+
+def logs(system):
+    return [read_log(n.fmu.get("log_path")) for n in system.nodes]
+
+
+# ---- the FMUs themselves ------------------------------------------------------------------------
+
+def test_both_foreign_fmus_validate_and_declare_ls_bus(fmus):
+    node_problems = [p for p in validate_fmu(str(fmus.node()))
+                     if not known_fmpy_false_positive(p, frozenset({"CAN.Tx_Clock"}))]
+    assert node_problems == []
+    assert validate_fmu(str(fmus.bus(2))) == []
+    assert validate_fmu(str(fmus.bus(3))) == []
+    from lxml import etree
+    schema = etree.XMLSchema(etree.parse(str(Path(fmpy.__file__).parent / "schema" / "fmi3" /
+                                             "fmi3TerminalsAndIcons.xsd")))
+    for path, bus_sim, terminals in [(fmus.node(), "false", ["CAN"]), (fmus.bus(3), "true", ["Node1", "Node2", "Node3"])]:
+        with zipfile.ZipFile(path) as z:
+            tree = etree.fromstring(z.read(foreign.TERMINALS_PATH))
+            manifest = ET.fromstring(z.read(foreign.MANIFEST_PATH))
+            md = ET.fromstring(z.read("modelDescription.xml"))
+        schema.assertValid(tree)
+        found = tree.findall("Terminals/Terminal")
+        assert [t.get("name") for t in found] == terminals
+        for t in found:
+            (config,) = t.findall("Terminal")
+            assert (config.get("name"), config.get("terminalKind"), config.get("matchingRule")) == \
+                ("Configuration", "org.fmi-ls-bus.network-terminal.configuration", "bus")
+        ns = "{http://fmi-standard.org/fmi-ls-manifest}"
+        assert manifest.get(f"{ns}fmi-ls-description") == foreign.LS_DESCRIPTION
+        assert manifest.get("isBusSimulationFMU") == bus_sim
+        assert md.find("CoSimulation").get("mightReturnEarlyFromDoStep") == "false"
+
+
+def test_the_node_sends_its_configuration_then_its_frame_in_the_initial_event_mode(fmus, tmp_path):
+    node = Instance(fmus.node(), tmp_path, "alone")
+    s, vr = node.slave, node.vr
+    assert s.getClock([vr["CAN.Tx_Clock"]]) == [True]
+    assert s.getClock([vr["CAN.Tx_Clock"]]) == [False]   # an output clock reads active once
+    data = s.getBinary([vr["CAN.Tx_Data"]])[0]
+    # the golden bytes of a 100 kbit/s CAN_BAUDRATE Configuration, then the frame 0x123
+    assert data.hex().upper().startswith("400000000D00000001A0860100")
+    frame = bytes([0, 0x11, 0x22, 0x33, 0x44, 0x55, 0x66, 0x77])
+    # the package's codec reads the C packing the same
+    assert ls.decode(data).operations == (ls.BaudRateConfiguration(ls.CONFIG_CAN_BAUDRATE, 100000),
+                                          ls.CanTransmit(0x123, False, False, frame))
+    s.updateDiscreteStates()
+    s.enterStepMode()
+    # off its period: a full return with nothing to send asks for no event
+    for i in range(9):
+        event, _, early, _ = s.doStep(i * STEP_S, STEP_S)
+        assert not event and not early
+    event, _, early, _ = s.doStep(9 * STEP_S, STEP_S)
+    assert event and not early
+    s.enterEventMode()
+    assert s.getClock([vr["CAN.Tx_Clock"]]) == [True]
+    second = ls.decode(s.getBinary([vr["CAN.Tx_Data"]])[0]).operations
+    assert [(op.id, op.data[0]) for op in second] == [(0x123, 1)]
+    node.close()
+
+
+# ---- two C nodes on the strict C bus ----------------------------------------------------------
+
+def test_strict_bus_is_silent_until_every_node_has_configured(c_system):
+    system = c_system(node1={}, node2={"config_time_s": 0.025, "first_frame_s": -1.0})
+    system.run(0.062)
+    log1, log2 = logs(system)
+    sent = frames(log1, "tx")
+    assert [t for t, _, _ in sent] == pytest.approx([0.0, 0.01, 0.02, 0.03, 0.04, 0.05, 0.06], abs=T_EPS_S)
+    got = frames(log2, "rx")
+    # the frames of 0, 10 and 20 ms met a bus that node 2 had not configured: dropped
+    assert system.bus.get("frames_dropped") == 3
+    assert "Not all nodes have configured a baud rate (Node2 has not)" in system.bus.log.text()
+    assert [d for _, _, d in got] == [d for _, _, d in sent[3:]]
+    for (t_rx, fid, data), (t_tx, _, _) in zip(got, sent[3:]):
+        assert fid == 0x123
+        assert t_rx == pytest.approx(t_tx + eof_s(fid, data), abs=T_EPS_S)
+    # each delivered frame confirmed to its sender at its end of frame, nothing else
+    assert ids(log1, "confirm") == pytest.approx([(t, 0x123) for t, _, _ in got], abs=T_EPS_S)
+    assert system.bus.get("frames_delivered") == 4 and system.bus.get("baud_rate_bps") == RATE_BPS
+    assert system.nodes[1].fmu.get("rx_count") == 4
+    assert system.nodes[1].fmu.get("last_rx_time_s") == pytest.approx(got[-1][0], abs=T_EPS_S)
+
+
+def test_a_node_that_never_configures_keeps_the_strict_bus_silent(c_system):
+    system = c_system(node1={"frame_id": 0x321}, node2={"baud_rate_bps": 0, "frame_id": 0x100})
+    system.run(0.045)
+    log1, log2 = logs(system)
+    assert len(frames(log1, "tx")) == len(frames(log2, "tx")) == 5
+    assert frames(log1, "rx") == frames(log2, "rx") == []
+    assert ids(log1, "confirm") == ids(log2, "confirm") == []
+    assert system.bus.get("frames_delivered") == 0 and system.bus.get("frames_dropped") == 10
+    assert system.bus.get("baud_rate_bps") == 0
+    assert system.bus.log.text().count("Not all nodes have configured a baud rate (Node2 has not)") == 10
+
+
+@pytest.mark.parametrize("behaviour", ["DISCARD_AND_NOTIFY", "BUFFER_AND_RETRANSMIT"])
+def test_same_instant_sends_arbitration(c_system, behaviour):
+    code = {"BUFFER_AND_RETRANSMIT": 1, "DISCARD_AND_NOTIFY": 2}[behaviour]
+    one = {"first_frame_s": 0.01, "frame_period_s": 0.0, "arbitration_lost_behavior": code}
+    system = c_system(node1={**one, "frame_id": 0x100}, node2={**one, "frame_id": 0x200})
+    system.run(0.02)
+    log1, log2 = logs(system)
+    (t1, _, d1), = frames(log1, "tx")
+    (t2, _, d2), = frames(log2, "tx")
+    assert t1 == t2 == pytest.approx(0.01, abs=T_EPS_S)
+    winner_eof = t1 + eof_s(0x100, d1)
+    assert frames(log2, "rx") == [(pytest.approx(winner_eof, abs=T_EPS_S), 0x100, d1)]
+    assert ids(log1, "confirm") == [(pytest.approx(winner_eof, abs=T_EPS_S), 0x100)]
+    if behaviour == "DISCARD_AND_NOTIFY":
+        (t_lost, lost), = ids(log2, "arbitration_lost")
+        assert lost == 0x200 and t1 < t_lost <= winner_eof
+        assert frames(log1, "rx") == [] and ids(log2, "confirm") == []
+        assert system.bus.get("arbitration_lost_sent") == 1 and system.bus.get("frames_delivered") == 1
+    else:
+        # the loser goes on the wire 3 bits (interframe space) after the winner's end of frame
+        loser_eof = winner_eof + 3 / RATE_BPS + eof_s(0x200, d2)
+        assert frames(log1, "rx") == [(pytest.approx(loser_eof, abs=T_EPS_S), 0x200, d2)]
+        assert ids(log2, "confirm") == [(pytest.approx(loser_eof, abs=T_EPS_S), 0x200)]
+        assert ids(log2, "arbitration_lost") == []
+        assert system.bus.get("arbitration_lost_sent") == 0 and system.bus.get("frames_delivered") == 2
+
+
+def _rx_lines(system):
+    return [[(x.t_s, x.op, tuple(sorted(x.args.items()))) for x in log if x.direction == "rx"]
+            for log in logs(system)]
+
+
+def test_an_importer_may_step_and_serve_the_fmus_in_any_order(c_system):
+    # both nodes send at the same instants: arbitration every period, the order in which
+    # their buffers reach the bus must not matter
+    params = {"frame_period_s": 0.005, "arbitration_lost_behavior": 1}
+    runs = []
+    for seed in (None, 1, 2, 3):
+        system = c_system(node1={**params, "frame_id": 0x2A0}, node2={**params, "frame_id": 0x0A0},
+                          shuffle=None if seed is None else random.Random(seed))
+        system.run(0.034)
+        runs.append(_rx_lines(system))
+    assert all(r == runs[0] for r in runs[1:])
+    log1, log2 = logs(system)
+    # every period: 0x0A0 wins, 0x2A0 follows 3 bits after its end of frame
+    sent1, sent2 = frames(log1, "tx"), frames(log2, "tx")
+    assert len(sent1) == len(sent2) == 7
+    for (t, _, d1), (_, _, d2), (t_a, id_a, _), (t_b, id_b, _) in zip(sent1, sent2, frames(log1, "rx"),
+                                                                      frames(log2, "rx"), strict=True):
+        assert (id_a, id_b) == (0x0A0, 0x2A0)
+        assert t_a == pytest.approx(t + eof_s(0x0A0, d2), abs=T_EPS_S)
+        assert t_b == pytest.approx(t_a + 3 / RATE_BPS + eof_s(0x2A0, d1), abs=T_EPS_S)
