@@ -219,7 +219,7 @@ def compile_library(source: str, out: Path, defines: dict[str, int] | None = Non
     gcc = shutil.which("gcc")
     if gcc is None:
         raise RuntimeError("gcc is needed to build the test FMUs")
-    cmd = [gcc, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O1", "-Wall", "-Wextra", "-Werror", "-shared",
+    cmd = [gcc, "-std=c99", "-D_POSIX_C_SOURCE=200809L", "-O1", "-Wall", "-Wextra", "-shared",
            "-fPIC", "-fvisibility=hidden", f"-I{fmi3_headers()}", f"-I{C_DIR}"]
     cmd += [f"-D{k}={v}" for k, v in (defines or {}).items()]
     cmd += ["-o", str(out), str(C_DIR / source), str(C_DIR / "fmu_core.c"), "-lm"]

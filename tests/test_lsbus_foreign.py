@@ -37,6 +37,7 @@ from fmu_setm.fmi.fmi3.build import known_fmpy_false_positive  # noqa: E402
 RATE_BPS = 100_000
 STEP_S = 0.001
 T_EPS_S = 1e-12
+MAX_ROUNDS = 10
 
 
 # ---- a frame's bit time, written out here ------------------------------------------------
@@ -156,8 +157,11 @@ class System:
     reorders the FMUs within every phase of every instant (data flow stays: Tx before the
     bus, the bus before Rx)."""
 
-    def __init__(self, bus: Instance, nodes: list[Node], step_s=STEP_S, shuffle=None):
+    def __init__(self, bus: Instance, nodes: list[Node], step_s=STEP_S, shuffle=None, inputs=None):
         self.bus, self.nodes, self.step_s, self.rng = bus, nodes, step_s, shuffle
+        # inputs(t1_s): at each grid point, before the steps to the next one t1_s, set the
+        # inputs as of t1_s (what plants stepped first give their network FMUs)
+        self.inputs = inputs
         self.t = 0.0
         self.k = 0
         self.announced = {n.port: None for n in nodes}
@@ -174,6 +178,19 @@ class System:
         return [self.bus] + [n.fmu for n in self.nodes]
 
     def _instant(self, due):
+        # a bus may announce a tick at this very instant (interval 0): served in the same
+        # Event Mode, as super-dense time
+        for _ in range(MAX_ROUNDS):
+            self._round(due)
+            due = [p for p, a in self.announced.items() if a is not None and abs(a - self.t) <= T_EPS_S]
+            if not due:
+                break
+        else:
+            raise AssertionError(f"t={self.t}: the bus keeps announcing ticks at this instant")
+        for f in self.order(self.all_fmus()):
+            f.slave.enterStepMode()
+
+    def _round(self, due):
         bus, t = self.bus, self.t
         if due:
             bus.slave.setClock([bus.vr[f"Node{p}.Tx_Clock"] for p in due], [True] * len(due))
@@ -213,12 +230,12 @@ class System:
                 self.announced[p] = None
             else:
                 assert q == fmi3IntervalUnchanged and self.announced[p] is not None
-        for f in self.order(self.all_fmus()):
-            f.slave.enterStepMode()
 
     def run(self, stop_s):
         while True:
             grid = (self.k + 1) * self.step_s
+            if self.inputs is not None and abs(self.t - self.k * self.step_s) <= T_EPS_S:
+                self.inputs(grid)
             ticks = [a for a in self.announced.values() if a is not None]
             target = min([grid] + ticks)
             if target > stop_s + T_EPS_S:
@@ -277,24 +294,47 @@ def fmus(tmp_path_factory):
     return foreign.ForeignFmus(tmp_path_factory.mktemp("lsbus_foreign"))
 
 
+@pytest.fixture(scope="session")
+def package_bus(tmp_path_factory):
+    """The package's bus simulation FMU of n nodes, built once per n."""
+    from fmu_setm.fmi.lsbus.bus import build_bus_fmu3
+
+    folder, built = tmp_path_factory.mktemp("package_bus"), {}
+
+    def get(n_nodes):
+        if n_nodes not in built:
+            built[n_nodes] = build_bus_fmu3(folder / str(n_nodes), n_nodes)
+        return built[n_nodes]
+    return get
+
+
 @pytest.fixture
-def c_system(fmus, tmp_path):
-    """Two C nodes on the strict C bus: make(node1={params}, node2={params}, shuffle=rng)."""
+def make_system(fmus, package_bus, tmp_path):
+    """C nodes on a bus: make_system([{params of node 1}, ...], bus="strict" (the C bus) or
+    "package" (fmu_setm's), shuffle=rng). Every node logs to a file of its own."""
     made = []
 
-    def make(node1=None, node2=None, shuffle=None, n_nodes=2):
-        bus = Instance(fmus.bus(n_nodes), tmp_path, "bus")
+    def make(node_params, bus="strict", shuffle=None):
+        n = len(node_params)
+        path = fmus.bus(n) if bus == "strict" else package_bus(n)
+        bus_fmu = Instance(path, tmp_path, "bus")
         nodes = []
-        for k, params in enumerate([node1 or {}, node2 or {}], start=1):
+        for k, params in enumerate(node_params, start=1):
             params = {"log_path": str(tmp_path / f"node{k}-{len(made)}.log"), **params}
             nodes.append(Node(Instance(fmus.node(), tmp_path, f"node{k}", **params), port=k))
-        system = System(bus, nodes, shuffle=shuffle)
+        system = System(bus_fmu, nodes, shuffle=shuffle)
         made.append(system)
         return system
 
     yield make
     for system in made:
         system.close()
+
+
+@pytest.fixture
+def c_system(make_system):
+    """Two C nodes on the strict C bus."""
+    return lambda node1=None, node2=None, shuffle=None: make_system([node1 or {}, node2 or {}], shuffle=shuffle)
 
 
 def logs(system):
@@ -444,3 +484,170 @@ def test_an_importer_may_step_and_serve_the_fmus_in_any_order(c_system):
         assert (id_a, id_b) == (0x0A0, 0x2A0)
         assert t_a == pytest.approx(t + eof_s(0x0A0, d2), abs=T_EPS_S)
         assert t_b == pytest.approx(t_a + 3 / RATE_BPS + eof_s(0x2A0, d1), abs=T_EPS_S)
+
+
+# ---- Format Error, Status, Wakeup on the strict C bus ----------------------------------------
+
+BUSES = ["strict"]
+# the corrupt operations of node 1 (kind 1) and node 2 (kind 2, its frame id 0x124), byte for
+# byte as node.c writes them
+CORRUPT = {1: bytes.fromhex("99000000" "0c000000" "efbeadde"),
+           2: bytes.fromhex("10000000" "14000000" "24010000" "00" "00" "0600" "eeeeeeee")}
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_a_corrupt_operation_is_answered_with_a_format_error(make_system, bus):
+    at = {"corrupt_time_s": 0.005, "frame_period_s": 0.0}
+    system = make_system([{**at, "corrupt_kind": 1}, {**at, "corrupt_kind": 2, "frame_id": 0x124}], bus=bus)
+    system.run(0.012)
+    for log, kind in zip(logs(system), (1, 2)):
+        (answer,) = [x for x in log if x.direction == "rx" and x.op == "format_error"]
+        assert bytes.fromhex(answer.args["data"]) == CORRUPT[kind]
+        assert 0.005 <= answer.t_s <= 0.005 + 1e-5
+    # the nodes' good frames of t = 0 went through all the same
+    assert [n.fmu.get("rx_count") for n in system.nodes] == [1, 1]
+    assert [n.fmu.get("format_errors") for n in system.nodes] == [1, 1]
+
+
+@pytest.mark.parametrize("bus", BUSES)
+@pytest.mark.parametrize("n_nodes", [2, 3])
+def test_no_confirm_when_every_other_node_is_bus_off(make_system, bus, n_nodes):
+    quiet = {"first_frame_s": -1.0}
+    # node 2 reports BUS_OFF at 15 ms; with 3 nodes node 3 stays ERROR_ACTIVE
+    params = [{}, {**quiet, "bus_off_time_s": 0.015}] + [quiet] * (n_nodes - 2)
+    system = make_system(params, bus=bus)
+    system.run(0.035)
+    log1 = logs(system)[0]
+    sent = frames(log1, "tx")
+    assert len(sent) == 4
+    confirmed = [t for t, _ in ids(log1, "confirm")]
+    ends = [t + eof_s(fid, data) for t, fid, data in sent]
+    expect = ends if n_nodes == 3 else ends[:2]
+    assert confirmed == pytest.approx(expect, abs=T_EPS_S)
+    if n_nodes == 3:
+        assert system.nodes[2].fmu.get("rx_count") == 4
+
+
+@pytest.mark.parametrize("bus", BUSES)
+def test_a_wakeup_reaches_every_other_node(make_system, bus):
+    quiet = {"first_frame_s": -1.0}
+    system = make_system([{**quiet, "wakeup_time_s": 0.004}, quiet, quiet], bus=bus)
+    system.run(0.01)
+    assert [n.fmu.get("wakeups") for n in system.nodes] == [0, 1, 1]
+    for log in logs(system)[1:]:
+        (w,) = [x for x in log if x.direction == "rx" and x.op == "wakeup"]
+        assert 0.004 <= w.t_s <= 0.004 + 1e-5
+
+
+# ---- the package's ECUs on the strict C bus -------------------------------------------------
+
+def reference_deliveries(sent, rate_bps):
+    """What one CAN wire does with `sent` [(t_s, sender, id, data)]: per sender a FIFO; when
+    the wire is free, the head of lowest id among those that have arrived goes (buffered
+    losers contend again), ends its EOF eof_bits later, and the wire is free again 3 bits
+    (the interframe space) after. Returns [(t_eof_s, sender, id, data)]."""
+    queues = {}
+    for t, sender, fid, data in sorted(sent, key=lambda e: e[0]):
+        queues.setdefault(sender, []).append((t, fid, data))
+    free_s, out = -1.0, []
+    while any(queues.values()):
+        heads = {s: q[0] for s, q in queues.items() if q}
+        start = max(free_s, min(h[0] for h in heads.values()))
+        _, sender = min((h[1], s) for s, h in heads.items() if h[0] <= start + T_EPS_S)
+        _, fid, data = queues[sender].pop(0)
+        end = start + eof_bits(fid, data) / rate_bps
+        out.append((end, sender, fid, data))
+        free_s = end + 3 / rate_bps
+    return out
+
+
+@pytest.fixture(scope="module")
+def paper_ecu(tmp_path_factory):
+    from fmu_setm.fmi.lsbus.terminal import build_ecu_fmu3
+    from fmu_setm.scenario import parse_scenario, scenario_text
+
+    text, source = scenario_text("paper-published")
+    return build_ecu_fmu3(tmp_path_factory.mktemp("paper_ecu"), text), parse_scenario(text, source)
+
+
+@pytest.fixture
+def ecu_system(fmus, paper_ecu, tmp_path):
+    """The paper scenario's ECUs on the strict C bus, their sensors moving at their initial
+    velocities (no plant: the position each grid point is x0 + v0 t)."""
+    from fmu_setm.scenario import initial_position, initial_velocity
+
+    made = []
+
+    def make(shuffle=None):
+        path, sc = paper_ecu
+        n = len(sc.vehicles)
+        start = [(initial_position(sc, i), initial_velocity(sc, i)) for i in range(n)]
+        bus = Instance(fmus.bus(n), tmp_path, "bus")
+        nodes = []
+        for v, ((x, y), (vx, vy)) in enumerate(start, start=1):
+            ecu = Instance(path, tmp_path, f"ECU_{v}", vehicle=v, x_m=x, y_m=y, vx_mps=vx, vy_mps=vy)
+            nodes.append(Node(ecu, port=v))
+
+        def inputs(t1_s):
+            for node, ((x, y), (vx, vy)) in zip(nodes, start):
+                node.fmu.slave.setFloat64([node.fmu.vr["x_m"], node.fmu.vr["y_m"]], [x + vx * t1_s, y + vy * t1_s])
+
+        system = System(bus, nodes, step_s=sc.step_s, shuffle=shuffle, inputs=inputs)
+        system.start = start
+        made.append(system)
+        return system
+
+    yield make
+    for system in made:
+        system.close()
+
+
+def _transmits(records):
+    return [(t, op) for t, ops in records for op in ops if isinstance(op, ls.CanTransmit)]
+
+
+def _ecu_outcome(system):
+    return [(_approx_times(n.received), n.fmu.get("frames_received"), n.fmu.get("estimate1_x_m"),
+             n.fmu.get("estimate1_time_s")) for n in system.nodes]
+
+
+def _approx_times(records):
+    return [(round(t, 12), ops) for t, ops in records]
+
+
+def test_the_package_ecus_on_the_strict_c_bus(ecu_system):
+    from fmu_setm.can_bus.dbc import POSX_SCALE_M, state_frame_id
+
+    system = ecu_system()
+    stop_s = 1.6
+    system.run(stop_s)
+    bus = system.bus
+    # every ECU configured the scenario's 500 kbit/s: the strict bus talks
+    assert bus.get("baud_rate_bps") == 500_000 and bus.get("frames_dropped") == 0
+    sent = [(t, n.port, op.id, op.data) for n in system.nodes for t, op in _transmits(n.sent)]
+    expected = [d for d in reference_deliveries(sent, 500_000) if d[0] <= stop_s]
+    assert len(expected) >= 16
+    for node in system.nodes:
+        got = [(t, op.id, op.data) for t, op in _transmits(node.received)]
+        want = [(t, fid, data) for t, sender, fid, data in expected if sender != node.port]
+        assert got == [(pytest.approx(t, abs=T_EPS_S), fid, data) for t, fid, data in want]
+        confirms = [(t, op.id) for t, ops in node.received for op in ops if isinstance(op, ls.Confirm)]
+        assert confirms == [(pytest.approx(t, abs=T_EPS_S), fid) for t, s, fid, _ in expected if s == node.port]
+        assert node.fmu.get("frames_received") == len(want)
+    # ECU_2's estimate of vehicle 1: the state frame vehicle 1 sent at 1.5 s, read at its
+    # delivery, where x1 = x0 + v0 1.5 s
+    (x0, _), (vx0, _) = system.start[0]
+    (t_eof, _, _, _), = [d for d in expected if d[1] == 1 and d[2] == state_frame_id(1) and 1.5 <= d[0] < 1.6]
+    ecu2 = system.nodes[1].fmu
+    assert ecu2.get("estimate1_x_m") == pytest.approx(x0 + vx0 * 1.5, abs=POSX_SCALE_M / 2)
+    assert ecu2.get("estimate1_time_s") == pytest.approx(t_eof, abs=T_EPS_S)
+
+
+def test_the_package_ecus_on_the_strict_bus_under_an_importer_of_any_order(ecu_system):
+    runs = []
+    for seed in (None, 7):
+        system = ecu_system(shuffle=None if seed is None else random.Random(seed))
+        system.run(0.6)
+        runs.append(_ecu_outcome(system))
+    assert runs[0] == runs[1]
+    assert all(frames_received == 9 for _, frames_received, _, _ in runs[0])

@@ -585,6 +585,8 @@ fmi3Status model_set_clock(Core *c, fmi3ValueReference vr, fmi3Clock value)
     if (value && (isnan(b->announced_s) || fabs(c->time_s - b->announced_s) > TIME_EPS_S))
         core_log(c, fmi3Warning, "logStatusWarning", "Node%d.Tx_Clock set at t=%.17g, not at its announced tick "
                  "(%.17g)", i + 1, c->time_s, b->announced_s);
+    if (value)
+        b->port[i].given.len = 0;   /* a new tick hands over what is new */
     b->port[i].tx_clock = value ? 1 : 0;
     return fmi3OK;
 }
