@@ -27,7 +27,9 @@ from fmu_setm.scenario import load_scenario  # noqa: E402
 from cli_text import one_message  # noqa: E402
 
 N_VEHICLES = 4
-FMI3 = [f"fmi3/ECU_{k}.fmu" for k in range(1, N_VEHICLES + 1)] + ["fmi3/CAN.fmu", "fmi3/FmuSetmVehiclePlant.fmu"]
+# the FMUs (FMI 3.0 ones, then the FMI 2.0 plant) and the wiring file of the system
+FMI3 = [f"fmi3/ECU_{k}.fmu" for k in range(1, N_VEHICLES + 1)] + ["fmi3/Gateway.fmu", "fmi3/CAN.fmu",
+                                                                   "fmi3/FmuSetmVehiclePlant.fmu", "fmi3/system.toml"]
 
 
 def files(root):
@@ -55,11 +57,11 @@ def test_fmi3_beside_the_fmi2_system(exported):
 
 def test_every_fmi3_fmu_validates(exported):
     _, both, _ = exported
-    for name in FMI3[:-1]:
+    for name in FMI3[:-2]:
         problems = [p for p in validate_fmu(str(both / name)) if not known_fmpy_false_positive(p)]
         assert problems == [], name
         assert fmpy.read_model_description(str(both / name)).fmiVersion == "3.0"
-    assert fmpy.read_model_description(str(both / FMI3[-1])).fmiVersion == "2.0"
+    assert fmpy.read_model_description(str(both / FMI3[-2])).fmiVersion == "2.0"
 
 
 def test_each_ecu_starts_as_its_vehicle_with_the_configuration_terminal(exported):
@@ -93,7 +95,8 @@ def test_the_bus_fmu_has_a_terminal_per_vehicle_at_the_scenario_rates(exported):
     assert int(by_name["data_bitrate_bps"].start) == sc.bus.data_bitrate_bps
     with zipfile.ZipFile(both / "fmi3/CAN.fmu") as z:
         terminals = ET.fromstring(z.read(lsbus_fmu.TERMINALS_PATH))
-    assert [t.get("name") for t in terminals.find("Terminals")] == [f"Node{k}" for k in range(1, N_VEHICLES + 1)]
+    # one per ECU, and the gateway's
+    assert [t.get("name") for t in terminals.find("Terminals")] == [f"Node{k}" for k in range(1, N_VEHICLES + 2)]
 
 
 # ---- BusNotifications: the ECU FMUs of the export on its bus FMU ----------------------------
@@ -125,7 +128,8 @@ def _run(both, tmp, notifications, steps=8):
         e.setBoolean([evr["CAN.BusNotifications"]], [notifications])   # vehicle: the FMU's own start
         e.exitInitializationMode()
         ecus[k] = e
-    tx_clocks = [bvr[f"Node{k}.Tx_Clock"] for k in ecus]
+    # every terminal's clock ticks when due, the gateway's (Node5, nothing on it here) too
+    tx_clocks = [bvr[f"Node{k}.Tx_Clock"] for k in [*ecus, N_VEHICLES + 1]]
     n = len(tx_clocks)
     events = {k: [] for k in ecus}
     after_step = {k: [] for k in ecus}
@@ -224,7 +228,8 @@ def test_cli_fmi3(tmp_path):
     for name in FMI3:
         assert (out / name).is_file(), name
         assert str(out / name) in proc.stdout
-    assert proc.stdout.count("(FMI 3.0, fmpy validate: no problems)") == N_VEHICLES + 1
+    # the ECUs, the gateway, the bus
+    assert proc.stdout.count("(FMI 3.0, fmpy validate: no problems)") == N_VEHICLES + 2
 
 
 @pytest.mark.parametrize("value", ["4", "x"])

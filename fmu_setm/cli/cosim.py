@@ -1,11 +1,13 @@
-"""fmu-setm cosim SYSTEM.ssp | DIR/fmi3: run an exported system with this package's master
-(the FMI 2.0 system of its .ssp, or the FMI 3.0 / FMI-LS-BUS system of export --fmi 3)."""
+"""fmu-setm cosim SYSTEM.ssp | DIR/fmi3 | SYSTEM.toml: run a system with this package's master
+(the FMI 2.0 system of an .ssp; an FMI 3.0 / FMI-LS-BUS system: the fmi3 folder of export
+--fmi 3, or any wiring file of fmu_setm.fmi.fmi3.wiring, run by fmu_setm.fmi.fmi3.cosim)."""
 
 from __future__ import annotations
 
 import argparse
 import math
 import os
+import sys
 from pathlib import Path
 
 from fmu_setm import signals
@@ -20,21 +22,23 @@ examples:
   fmu-setm export paper --out export && fmu-setm cosim export/paper.ssp
   fmu-setm cosim export/paper.ssp --stop-time 5 --order jacobi   # as fmpy's SSP master steps
   fmu-setm export paper --out export --fmi 3 && fmu-setm cosim export/fmi3
+  fmu-setm cosim my-system.toml --stop-time 0.5   # any FMI-LS-BUS system: its wiring file
 """
 
 
 def add_parser(sub):
-    p = sub.add_parser("cosim", help="run an exported system (.ssp, or the fmi3 folder of --fmi 3) "
-                                     "with this package's FMI master", epilog=EPILOG)
+    p = sub.add_parser("cosim", help="run a system (.ssp, the fmi3 folder of --fmi 3, or an FMI-LS-BUS "
+                                     "wiring file .toml) with this package's FMI master", epilog=EPILOG)
     p.add_argument("ssp", type=Path, help="the .ssp that `fmu-setm export` wrote, or its fmi3 folder "
-                                          "(export --fmi 3: FMI 3.0 ECUs on the FMI-LS-BUS bus FMU)")
+                                          "(export --fmi 3: FMI 3.0 ECUs on the FMI-LS-BUS bus FMU), or "
+                                          "the wiring file (.toml) of an FMI 3.0 / FMI-LS-BUS system")
     p.add_argument("--stop-time", type=float, metavar="S", help="stop time in s (default: the SSD's)")
     p.add_argument("--order", type=order, default=None, metavar="{gauss-seidel,jacobi}",
                    help="gauss-seidel (default): the in-process master's step; jacobi: as fmpy's SSP master "
                         "and libcosim (.ssp only)")
     p.add_argument("--log", type=Path, metavar="FILE",
                    help="the bus FMU's candump log (default: bus.log beside the system: DIR/bus.log for "
-                        "DIR/x.ssp, DIR/fmi3/bus.log for DIR/fmi3)")
+                        "DIR/x.ssp and DIR/x.toml, DIR/fmi3/bus.log for DIR/fmi3)")
     p.set_defaults(func=main)
 
 
@@ -74,7 +78,7 @@ def _read(ssp: Path):
 
 
 def main(args) -> int:
-    if args.ssp.is_dir():
+    if args.ssp.is_dir() or args.ssp.suffix == ".toml":
         return _fmi3_main(args)
     from fmu_setm.cli.progress import ProgressBar
     from fmu_setm.fmi.fmi2.master import MAX_STEPS, ORDERS, simulate_system
@@ -110,28 +114,47 @@ def main(args) -> int:
 
 
 def _fmi3_main(args) -> int:
-    """The FMI 3.0 system: the ECUs' frames through the LS-BUS bus FMU, bus.log as the FMI
-    2.0 bus FMU writes it."""
+    """An FMI 3.0 system: the fmi3 folder of an export (its system.toml, with the
+    export's own checks), or a wiring file; the frames through the LS-BUS bus FMU,
+    bus.log as the FMI 2.0 bus FMU writes it."""
     from fmu_setm.cli.progress import ProgressBar
+    from fmu_setm.fmi.fmi3.cosim import SYSTEM_FILE, load_system, simulate_lsbus_system
     from fmu_setm.fmi.fmi3.master import simulate_fmi3_system
-    if not (args.ssp / "CAN.fmu").is_file() and not (args.ssp / "ECU_1.fmu").is_file():
-        raise InputError(str(args.ssp), "a folder, but not the fmi3 folder of `fmu-setm export --fmi 3` "
-                                        "(no ECU_1.fmu, no CAN.fmu in it): give DIR/<scenario>.ssp or DIR/fmi3")
+    folder = args.ssp.is_dir()
+    exported = folder and (args.ssp / "ECU_1.fmu").is_file()
+    if folder and not exported and not (args.ssp / SYSTEM_FILE).is_file():
+        if not (args.ssp / "CAN.fmu").is_file():
+            raise InputError(str(args.ssp), "a folder, but not the fmi3 folder of `fmu-setm export --fmi 3` "
+                                            f"(no ECU_1.fmu, no CAN.fmu, no {SYSTEM_FILE} in it): give "
+                                            "DIR/<scenario>.ssp, DIR/fmi3 or a wiring file")
+    if not folder and not args.ssp.is_file():
+        raise InputError(str(args.ssp), "no such wiring file")
     if args.order is not None:
         raise InputError("--order", "the FMI 3.0 system has one order (the LS-BUS event order of "
-                                    "fmi.fmi3.master); leave --order out, or give the .ssp")
+                                    "fmi.fmi3.cosim); leave --order out, or give the .ssp")
     if args.stop_time is not None and not (math.isfinite(args.stop_time) and args.stop_time > 0):
         raise InputError("--stop-time", f"must be a number of seconds > 0 (got {args.stop_time})")
-    log = args.log or args.ssp / "bus.log"
+    log = args.log or (args.ssp / "bus.log" if folder else args.ssp.with_name("bus.log"))
     check_log(log)
-    res = simulate_fmi3_system(args.ssp, args.stop_time, log_path=log,
-                               progress=signals.checked(ProgressBar("cosim fmi3")))
+    bar = signals.checked(ProgressBar("cosim fmi3"))
+    if exported:
+        system = None
+        res = simulate_fmi3_system(args.ssp, args.stop_time, log_path=log, progress=bar)
+    else:
+        system = load_system(args.ssp)
+        for line in system.warnings:
+            print(wrap(f"fmu-setm: warning: {line}"), file=sys.stderr)
+        res = simulate_lsbus_system(system, args.stop_time, log_path=log, progress=bar)
+    for line in res.get("warnings", [])[len(system.warnings) if system else 0:]:
+        print(wrap(f"fmu-setm: warning: {line}"), file=sys.stderr)
     t = res["t_s"]
     steps = len(t) - 1
-    ecus = sorted({k.split(".")[0] for k in res if k.startswith("ECU_")}, key=lambda n: int(n.split("_")[1]))
     print(headed(f"{args.ssp}:", f"{steps} steps to t = {t[-1]:g} s (FMI 3.0, FMI-LS-BUS CAN)"))
-    print(wrap("frames sent per ECU: " + ", ".join(str(int(res[f"{e}.frames_sent"][-1])) for e in ecus)))
-    safe = [k.split(".")[1].split("_")[0] for k in res if k.startswith("gateway.") and res[k][-1]]
+    sent = [(k.split(".")[0], int(v[-1])) for k, v in res.items() if k.endswith(".frames_sent")]
+    if sent:
+        print(wrap("frames sent per node: " + ", ".join(f"{name} {n}" for name, n in sent)))
+    safe = [k.split(".", 1)[1].removesuffix("_safe_state") for k, v in res.items()
+            if k.endswith("_safe_state") and len(v) and v[-1]]
     print(wrap(f"frames on the bus: {len(res['frames'])}, logged in {log}"
                + (f"; actuators in their safe state: {', '.join(safe)}" if safe else "")))
     return 0

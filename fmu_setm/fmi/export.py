@@ -10,10 +10,15 @@
 With fmi=3, beside that FMI 2.0 system (unchanged), an FMI 3.0 one with FMI-LS-BUS:
 
     DIR/fmi3/ECU_<n>.fmu                  per vehicle, the FMI 3.0 ECU FMU (lsbus.terminal), vehicle n
-    DIR/fmi3/CAN.fmu                      the bus simulation FMU (lsbus.bus), Node1..NodeN
+    DIR/fmi3/Gateway.fmu                  the actuator gateway FMU (lsbus.gateway)
+    DIR/fmi3/CAN.fmu                      the bus simulation FMU (lsbus.bus): Node1..NodeN the
+                                          ECUs, Node<N+1> the gateway
     DIR/fmi3/FmuSetmVehiclePlant.fmu      the FMI 2.0 plant FMU, copied (the plant stays FMI 2.0)
+    DIR/fmi3/system.toml                  the wiring file of that system (fmi3.wiring), for
+                                          fmi3.cosim / `fmu-setm cosim DIR/fmi3`
 
-The system itself (components, connections) is fmi.system's.
+The system itself (components, connections) is fmi.system's; in the FMI 3.0 one the
+gateway is an FMU of its own on the bus (fmi3_wiring).
 
 A SecOC scenario with a [security].key_file: the ECU and bus FMUs carry a copy of the
 key file in their resources (fmi.build.KEY_RESOURCE), read from there at run time, so
@@ -44,6 +49,8 @@ from .system import system_structure
 OSP_NAME = "OspSystemStructure.xml"
 FMI3_DIR = "fmi3"
 FMI3_BUS_NAME = "CAN"
+FMI3_GATEWAY_NAME = "Gateway"
+FMI3_SYSTEM_FILE = "system.toml"
 FMI_VERSIONS = (2, 3)
 
 def fmi3_ecu_name(vehicle: int) -> str:
@@ -111,18 +118,62 @@ def export(scenario="paper", out_dir="export", *, cross_check: bool = True, prog
                   [out / FMI3_DIR / p.name for p in fmi3])
 
 
+def fmi3_wiring(sc, plant_fmu: str = PLANT_FMU):
+    """The wiring (fmi3.wiring.Wiring, paths relative to the fmi3 folder) of the FMI 3.0
+    system: fmi.system's connections, the gateway's in place of the FMI 2.0 bus FMU's
+    (each plant's outputs into its AV<i>_* inputs, its forces into the plant), the ECUs on
+    Node1..NodeN of the bus and the gateway on Node<N+1>; `distrusted` unconnected (no
+    detector in this system)."""
+    from ..nodes.sensors import SENSOR_NAMES
+    from ..models.plant import OUTPUT_NAMES
+    from ..scenario import neighbour_slots, plant_start_values
+    from .fmi3.wiring import Connection, FmuEntry, Network, Wiring
+    from .lsbus.bus import node_terminal
+    from .lsbus.gateway import force_outputs, sense_input
+    from .lsbus.terminal import TERMINAL
+    from .system import RADAR, plant_component
+
+    n = len(sc.vehicles)
+    g = FMI3_GATEWAY_NAME
+    fmus, connections, networks = {}, [], []
+    for i in range(1, n + 1):
+        fmus[plant_component(i, n)] = FmuEntry(plant_component(i, n), Path(plant_fmu),
+                                               dict(plant_start_values(sc, i - 1)))
+    for i in range(1, n + 1):
+        ecu, plant = fmi3_ecu_name(i), plant_component(i, n)
+        fmus[ecu] = FmuEntry(ecu, Path(f"{ecu}.fmu"), {"vehicle": i})
+        connections += [Connection(plant, s, ecu, s) for s in (*SENSOR_NAMES, "sensors_valid")]
+        for k, j in enumerate(neighbour_slots(sc, i - 1), start=1):
+            connections += [Connection(plant_component(j + 1, n), q, ecu, f"radar{k}_{q}") for q in RADAR]
+        networks.append(Network(((ecu, TERMINAL), (FMI3_BUS_NAME, node_terminal(i)))))
+    fmus[g] = FmuEntry(g, Path(f"{g}.fmu"))
+    fmus[FMI3_BUS_NAME] = FmuEntry(FMI3_BUS_NAME, Path(f"{FMI3_BUS_NAME}.fmu"))
+    for i in range(1, n + 1):
+        plant = plant_component(i, n)
+        connections += [Connection(plant, s, g, sense_input(i, s)) for s in OUTPUT_NAMES]
+        fx, fy = force_outputs(i)
+        connections += [Connection(g, fx, plant, "force_x_cmd_n"), Connection(g, fy, plant, "force_y_cmd_n")]
+    networks.append(Network(((g, TERMINAL), (FMI3_BUS_NAME, node_terminal(n + 1)))))
+    return Wiring(float(sc.step_s), fmus, connections, networks, float(sc.duration_s))
+
+
 def _build_fmi3(sc, text: str, keys: bytes | None, plant: Path, dest: Path) -> list[Path]:
-    """The FMI 3.0 FMUs into dest: ECU_<n>.fmu per vehicle, CAN.fmu, the plant (copied)."""
+    """The FMI 3.0 FMUs into dest: ECU_<n>.fmu per vehicle, Gateway.fmu, CAN.fmu, the
+    plant (copied), and the wiring file system.toml."""
     from fmpy.validation import validate_fmu
 
+    from .fmi3.wiring import dumps_wiring
     from .lsbus.bus import build_bus_fmu3
+    from .lsbus.gateway import build_gateway_fmu3
     from .lsbus.terminal import build_ecu_fmu3
 
     dest.mkdir()
     n = len(sc.vehicles)
     built = [build_ecu_fmu3(dest, text, keys, model_name=fmi3_ecu_name(k), vehicle=k) for k in range(1, n + 1)]
-    # the FMI 2.0 bus FMU's rates: the nominal one, and the data phase of CAN FD frames
-    built.append(build_bus_fmu3(dest, n, bitrate_bps=int(sc.bus.bitrate_bps),
+    built.append(build_gateway_fmu3(dest, text, keys, model_name=FMI3_GATEWAY_NAME))
+    # the FMI 2.0 bus FMU's rates: the nominal one, and the data phase of CAN FD frames;
+    # a terminal per ECU and one for the gateway
+    built.append(build_bus_fmu3(dest, n + 1, bitrate_bps=int(sc.bus.bitrate_bps),
                                 data_bitrate_bps=int(sc.bus.data_bitrate_bps), model_name=FMI3_BUS_NAME))
     for path in built:
         problems = [p for p in validate_fmu(str(path)) if not known_fmpy_false_positive(p)]
@@ -130,7 +181,11 @@ def _build_fmi3(sc, text: str, keys: bytes | None, plant: Path, dest: Path) -> l
             raise ExportError(f"{FMI3_DIR}/{path.name}", "the built FMU does not validate: " + "; ".join(problems))
     plant_copy = dest / plant.name
     shutil.copy2(plant, plant_copy)
-    return built + [plant_copy]
+    wiring = dest / FMI3_SYSTEM_FILE
+    wiring.write_text(dumps_wiring(fmi3_wiring(sc, plant.name), header=(
+        f"The FMI 3.0 / FMI-LS-BUS system of scenario {sc.name}: fmu-setm cosim on this file or its folder\n"
+        "(the wiring file: fmu_setm.fmi.fmi3.wiring)")), encoding="utf-8")
+    return built + [plant_copy, wiring]
 
 
 def key_file_bytes(sc) -> bytes | None:
