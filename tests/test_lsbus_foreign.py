@@ -175,7 +175,7 @@ class System:
         return items
 
     def all_fmus(self):
-        return [self.bus] + [n.fmu for n in self.nodes]
+        return ([self.bus] if self.bus is not None else []) + [n.fmu for n in self.nodes]
 
     def _instant(self, due):
         # a bus may announce a tick at this very instant (interval 0): served in the same
@@ -202,14 +202,17 @@ class System:
                 if data:
                     sent[node.port] = data
                     node.sent.append((t, ls.decode(data).operations))
-        for port in self.order(sent):
-            bus.slave.setClock([bus.vr[f"Node{port}.Rx_Clock"]], [True])
-            bus.slave.setBinary([bus.vr[f"Node{port}.Rx_Data"]], [sent[port]])
-        got = {}
-        for port in self.order(due):
-            data = bus.slave.getBinary([bus.vr[f"Node{port}.Tx_Data"]])[0] or b""
-            if data:
-                got[port] = data
+        if bus is None:
+            got = self._direct(sent)
+        else:
+            for port in self.order(sent):
+                bus.slave.setClock([bus.vr[f"Node{port}.Rx_Clock"]], [True])
+                bus.slave.setBinary([bus.vr[f"Node{port}.Rx_Data"]], [sent[port]])
+            got = {}
+            for port in self.order(due):
+                data = bus.slave.getBinary([bus.vr[f"Node{port}.Tx_Data"]])[0] or b""
+                if data:
+                    got[port] = data
         for node in self.order(self.nodes):
             if node.port in got:
                 f = node.fmu
@@ -218,6 +221,8 @@ class System:
                 node.received.append((t, ls.decode(got[node.port]).operations))
         for f in self.order(self.all_fmus()):
             f.slave.updateDiscreteStates()
+        if bus is None:
+            return
         ports = list(self.announced)
         n = len(ports)
         intervals, qualifiers = (fmi3Float64 * n)(), (fmi3IntervalQualifier * n)()
@@ -230,6 +235,18 @@ class System:
                 self.announced[p] = None
             else:
                 assert q == fmi3IntervalUnchanged and self.announced[p] is not None
+
+    def _direct(self, sent):
+        """Nodes coupled directly (bus None): each buffer goes at once to every other node,
+        without its Configuration operations (they address a bus simulation)."""
+        got = {}
+        for port, data in sent.items():
+            ops = [op for op in ls.decode(data).operations
+                   if not isinstance(op, (ls.BaudRateConfiguration, ls.ArbitrationLostConfiguration))]
+            for node in self.nodes:
+                if node.port != port and ops:
+                    got[node.port] = got.get(node.port, b"") + ls.encode_all(ops)
+        return got
 
     def run(self, stop_s):
         while True:
@@ -578,21 +595,26 @@ def ecu_system(fmus, paper_ecu, tmp_path):
 
     made = []
 
-    def make(shuffle=None):
+    def make(shuffle=None, c_node=None):
+        """c_node: also a C node (these parameters) on the last terminal of the bus."""
         path, sc = paper_ecu
         n = len(sc.vehicles)
         start = [(initial_position(sc, i), initial_velocity(sc, i)) for i in range(n)]
-        bus = Instance(fmus.bus(n), tmp_path, "bus")
+        bus = Instance(fmus.bus(n + (c_node is not None)), tmp_path, "bus")
         nodes = []
         for v, ((x, y), (vx, vy)) in enumerate(start, start=1):
             ecu = Instance(path, tmp_path, f"ECU_{v}", vehicle=v, x_m=x, y_m=y, vx_mps=vx, vy_mps=vy)
             nodes.append(Node(ecu, port=v))
+        if c_node is not None:
+            params = {"log_path": str(tmp_path / f"c_node-{len(made)}.log"), **c_node}
+            extra = Node(Instance(fmus.node(), tmp_path, "c_node", **params), port=n + 1)
 
         def inputs(t1_s):
             for node, ((x, y), (vx, vy)) in zip(nodes, start):
                 node.fmu.slave.setFloat64([node.fmu.vr["x_m"], node.fmu.vr["y_m"]], [x + vx * t1_s, y + vy * t1_s])
 
-        system = System(bus, nodes, step_s=sc.step_s, shuffle=shuffle, inputs=inputs)
+        system = System(bus, nodes + ([extra] if c_node is not None else []), step_s=sc.step_s, shuffle=shuffle,
+                        inputs=inputs)
         system.start = start
         made.append(system)
         return system
@@ -641,6 +663,60 @@ def test_the_package_ecus_on_the_strict_c_bus(ecu_system):
     ecu2 = system.nodes[1].fmu
     assert ecu2.get("estimate1_x_m") == pytest.approx(x0 + vx0 * 1.5, abs=POSX_SCALE_M / 2)
     assert ecu2.get("estimate1_time_s") == pytest.approx(t_eof, abs=T_EPS_S)
+
+
+def test_a_mixed_system_the_c_node_and_the_package_ecus_on_the_strict_bus(ecu_system):
+    system = ecu_system(c_node={"baud_rate_bps": 500_000, "frame_period_s": 0.05})
+    stop_s = 0.6
+    system.run(stop_s)
+    assert system.bus.get("baud_rate_bps") == 500_000 and system.bus.get("frames_dropped") == 0
+    *ecus, c_node = system.nodes
+    sent = [(t, n.port, op.id, op.data) for n in system.nodes for t, op in _transmits(n.sent)]
+    expected = [d for d in reference_deliveries(sent, 500_000) if d[0] <= stop_s]
+    from_c = [d for d in expected if d[1] == c_node.port]
+    assert len(from_c) == 12
+    # the C node hears every ECU frame at its end of frame; the ECUs take its frames too
+    got = frames(read_log(c_node.fmu.get("log_path")), "rx")
+    assert got == [(pytest.approx(t, abs=T_EPS_S), fid, data) for t, s, fid, data in expected if s != c_node.port]
+    for ecu in ecus:
+        want = [(t, fid, data) for t, s, fid, data in expected if s != ecu.port]
+        assert [(t, op.id, op.data) for t, op in _transmits(ecu.received)] == \
+            [(pytest.approx(t, abs=T_EPS_S), fid, data) for t, fid, data in want]
+        assert ecu.fmu.get("frames_received") == len(want)
+    assert c_node.fmu.get("confirms") == len(from_c)
+
+
+def test_a_c_node_at_another_rate_than_the_ecus_keeps_the_strict_bus_silent(ecu_system):
+    system = ecu_system(c_node={"baud_rate_bps": 100_000})
+    system.run(0.01)
+    assert system.bus.get("frames_delivered") == 0 and system.bus.get("frames_dropped") == 8 + 2
+    assert "Nodes configured differing baud rates (500000 and 100000 bit/s)" in system.bus.log.text()
+    assert all(n.fmu.get("frames_received") == 0 for n in system.nodes[:-1])
+
+
+def test_a_c_node_coupled_directly_to_a_package_ecu(fmus, paper_ecu, tmp_path):
+    from fmu_setm.scenario import initial_position, initial_velocity
+
+    path, sc = paper_ecu
+    (x, y), (vx, vy) = initial_position(sc, 1), initial_velocity(sc, 1)
+    ecu = Node(Instance(path, tmp_path, "ECU_2", vehicle=2, x_m=x, y_m=y, vx_mps=vx, vy_mps=vy), port=1)
+    c_node = Node(Instance(fmus.node(), tmp_path, "c_node", log_path=str(tmp_path / "direct.log"),
+                           frame_period_s=0.05), port=2)
+    system = System(None, [ecu, c_node], step_s=sc.step_s)
+    try:
+        system.run(0.59)
+        log = read_log(tmp_path / "direct.log")
+        # the ECU's frames reach the C node at the instant it sent them; no Confirm, no
+        # Configuration on a direct wire
+        sent = [(t, op.id, op.data) for t, op in _transmits(ecu.sent)]
+        assert len(sent) > 2 and all(abs(t / sc.step_s - round(t / sc.step_s)) < 1e-6 for t, _, _ in sent)
+        assert frames(log, "rx") == sent
+        assert [x.op for x in log if x.direction == "rx"] == ["transmit"] * len(sent)
+        assert c_node.fmu.get("confirms") == 0
+        assert ecu.fmu.get("frames_received") == c_node.fmu.get("tx_count") == 12
+        assert ecu.fmu.get("lsbus_decode_errors") == 0
+    finally:
+        system.close()
 
 
 def test_the_package_ecus_on_the_strict_bus_under_an_importer_of_any_order(ecu_system):
