@@ -19,6 +19,7 @@ import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 pytestmark = [pytest.mark.skipif(shutil.which("gcc") is None, reason="gcc is needed to build the test FMUs"),
@@ -727,3 +728,71 @@ def test_the_package_ecus_on_the_strict_bus_under_an_importer_of_any_order(ecu_s
         runs.append(_ecu_outcome(system))
     assert runs[0] == runs[1]
     assert all(frames_received == 9 for _, frames_received, _, _ in runs[0])
+
+
+# ---- the exported paper system under the package's master, on the strict C bus -------------
+
+EXPORT_STOP_S = 0.5
+
+
+@pytest.fixture(scope="module")
+def paper_runs(tmp_path_factory):
+    """The paper scenario exported as an FMI 3.0 system, run by fmu_setm's master for
+    EXPORT_STOP_S twice: on its own bus simulation FMU and with that FMU replaced by the
+    strict C bus (the same terminals Node1..NodeN)."""
+    from fmu_setm.fmi.export import export
+    from fmu_setm.fmi.fmi3.cosim import simulate_lsbus_system
+    from fmu_setm.fmi.fmi3.wiring import FmuEntry, dumps_wiring, load_wiring
+
+    out = tmp_path_factory.mktemp("paper_fmi3")
+    export("paper", out / "exp", fmi=3, cross_check=False)
+    fmi3 = out / "exp" / "fmi3"
+    wiring = load_wiring(fmi3 / "system.toml")
+    (bus_name,) = {f for net in wiring.networks for f, terminal in net.terminals if terminal.startswith("Node")}
+    n = sum(1 for net in wiring.networks for f, _ in net.terminals if f == bus_name)
+    strict = foreign.build_bus_fmu(fmi3, n)
+    wiring.fmus[bus_name] = FmuEntry(bus_name, Path(strict.name), {})
+    (fmi3 / "strict.toml").write_text(dumps_wiring(wiring), encoding="utf-8")
+    return dict(package=simulate_lsbus_system(fmi3 / "system.toml", EXPORT_STOP_S),
+                strict=simulate_lsbus_system(fmi3 / "strict.toml", EXPORT_STOP_S), bus=bus_name,
+                ecus=sorted(f for f in wiring.fmus if f.startswith("ECU_")))
+
+
+def _sent_from_run(r, ecus):
+    """[(t_s, ecu index, id, data)]: what each ECU sent, at the grid point where its
+    frames_sent grew, matched in order with its frames among the deliveries (per node FIFO)."""
+    from fmu_setm.can_bus.dbc import actuator_frame_id, state_frame_id
+
+    sent = []
+    for name in ecus:
+        k = int(name.split("_")[1])
+        mine = [(fid, data) for _, fid, data in r["frames"] if fid in (state_frame_id(k), actuator_frame_id(k))]
+        counts = np.diff(np.concatenate([[0], r[f"{name}.frames_sent"]])).astype(int)
+        times = [t for t, c in zip(r["t_s"], counts) for _ in range(c)]
+        sent += [(t, k, fid, data) for t, (fid, data) in zip(times, mine)]
+    return sent
+
+
+def test_the_exported_system_on_the_strict_c_bus(paper_runs):
+    from fmu_setm.can_bus.dbc import POSX_SCALE_M, state_frame_id
+
+    strict, package, bus = paper_runs["strict"], paper_runs["package"], paper_runs["bus"]
+    # every network FMU (the four ECUs and the gateway) configured 500 kbit/s: the strict bus talks
+    assert strict[f"{bus}.baud_rate_bps"][-1] == 500_000 and strict[f"{bus}.frames_dropped"][-1] == 0
+    assert strict["warnings"] == []
+    frames = strict["frames"]
+    assert len(frames) > 20
+    # each frame at the end of frame a one-wire reference gives for what the ECUs sent when
+    expected = [d for d in reference_deliveries(_sent_from_run(strict, paper_runs["ecus"]), 500_000)
+                if d[0] <= EXPORT_STOP_S + T_EPS_S]
+    assert [(pytest.approx(t, abs=1e-9), fid, data) for t, _, fid, data in expected] == frames
+    # frame for frame what the package's own bus simulation delivers, the same trajectories
+    assert [(pytest.approx(t, abs=1e-12), fid, data) for t, fid, data in package["frames"]] == frames
+    for k in range(1, 5):
+        assert np.array_equal(strict[f"AV{k}.x_m"], package[f"AV{k}.x_m"])
+    # ECU_2's estimate of vehicle 1: AV1's position at the grid point its last state frame left
+    t_last, _, data = [f for f in frames if f[1] == state_frame_id(1)][-1]
+    h = strict["t_s"][1] - strict["t_s"][0]
+    i_sent = int((t_last + T_EPS_S) // h)
+    assert strict["ECU_2.estimate1_time_s"][-1] == pytest.approx(t_last, abs=1e-12)
+    assert strict["ECU_2.estimate1_x_m"][-1] == pytest.approx(strict["AV1.x_m"][i_sent], abs=POSX_SCALE_M / 2)
