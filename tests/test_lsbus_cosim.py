@@ -318,3 +318,71 @@ def test_load_system_sorts_plants_from_network_fmus(exp):
     (bus_side,) = [e for e in s.endpoints["CAN"] if e.terminal == "Node5"]
     assert [p.fmu for p in bus_side.peers] == ["Gateway"] and bus_side.countdown
     assert all(not e.countdown and e.to_bus for e in s.endpoints["ECU_1"])
+
+
+# ---- a node that returns early -------------------------------------------------------------
+
+_EARLY = '''
+from fmu_setm.can_bus import lsbus_can as ls
+from fmu_setm.fmi.fmi3.slave import Fmi3Slave, Variable
+from fmu_setm.fmi.lsbus.terminal import terminal_variables
+
+PERIOD_S, OFFSET_S = 0.01, 0.0004
+
+
+class Model(Fmi3Slave):
+    """Sends frame 0x123 (its count) at m PERIOD_S + OFFSET_S, returning early there."""
+    VARIABLES = ((Variable("time", 0, "Float64", causality="independent"),) + terminal_variables(1)
+                 + (Variable("sent", 5, "Int32", causality="output"),))
+    MIGHT_RETURN_EARLY = True
+
+    def exit_initialization_mode(self):
+        self.m = 0
+        self.values[3] = ls.encode(ls.BaudRateConfiguration(ls.CONFIG_CAN_BAUDRATE, 500000))
+        self.activate_clock(4)
+
+    def do_step(self, t, h):
+        due = self.m * PERIOD_S + OFFSET_S
+        if t < due < t + h - 1e-12 and self.early_return_allowed:
+            self.values[3] = ls.encode(ls.CanTransmit(0x123, False, False, self.m.to_bytes(2, "little")))
+            self.activate_clock(4)
+            self.m += 1
+            self.values[5] = self.m
+            return True, False, True, due
+        return False, False, False, t + h
+
+    def enter_step_mode(self):
+        self.values[3] = b""
+'''
+
+
+def test_a_node_returning_early_sends_at_its_early_instant_with_one_warning(exp, tmp_path):
+    """A foreign node that returns early to send (FMI-LS-BUS forbids it): its frames go on
+    the bus at the early instant (0.4 ms after each 10 ms), the bus delivers each at its
+    end of frame at 500 kbit/s, the gateway takes all ten, one warning says so."""
+    from fmu_setm.can_bus.timing import frame_duration_s
+    from fmu_setm.fmi.fmi3.build import build_fmu3
+    from fmu_setm.fmi.lsbus.bus import build_bus_fmu3
+    from fmu_setm.fmi.lsbus.terminal import MANIFEST_PATH, TERMINALS_PATH, ls_manifest_xml, terminals_and_icons_xml
+
+    (tmp_path / "early.py").write_text(_EARLY)
+    build_fmu3(tmp_path / "early.py", tmp_path / "Early.fmu", model_name="Early",
+               instantiation_token="{9a3b1c52-0000-4000-8000-000000000002}",
+               extra_files={TERMINALS_PATH: terminals_and_icons_xml(), MANIFEST_PATH: ls_manifest_xml()})
+    build_bus_fmu3(tmp_path, 2, model_name="Wire")
+    shutil.copy(exp["fmi3"] / "Gateway.fmu", tmp_path / "Gateway.fmu")
+    (tmp_path / "early.toml").write_text(
+        'step_s = 0.001\nstop_time_s = 0.1\n'
+        '[fmus.Early]\npath = "Early.fmu"\n[fmus.Wire]\npath = "Wire.fmu"\n[fmus.Gateway]\npath = "Gateway.fmu"\n'
+        '[[networks]]\nterminals = ["Early.CAN", "Wire.Node1"]\n'
+        '[[networks]]\nterminals = ["Wire.Node2", "Gateway.CAN"]\n')
+    r = simulate_lsbus_system(tmp_path / "early.toml")
+    times = [t for t, fid, _ in r["frames"] if fid == 0x123]
+    assert [int.from_bytes(d, "little") for _, fid, d in r["frames"] if fid == 0x123] == list(range(10))
+    for m, t in enumerate(times):
+        # delivered at its end of frame: its bits less the 3-bit interframe space
+        eof_s = frame_duration_s(0x123, m.to_bytes(2, "little"), bitrate_bps=500_000) - 3 / 500_000
+        assert t == pytest.approx(m * 0.01 + 0.0004 + eof_s, abs=1e-9), m
+    assert r["Gateway.frames_received"][-1] == 10
+    (warned,) = r["warnings"]
+    assert warned.startswith("Early: its Tx clock CAN.Tx_Clock ticked at an early return (t = 0.0004 s)")

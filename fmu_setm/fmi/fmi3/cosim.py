@@ -277,6 +277,9 @@ class _Unit:
         self.next_s = {id(e): None for e in self.countdown}
         self.t = 0.0
         self.in_event = False
+        self.event_pending = False    # its last DoStep asked for Event Mode at its time
+        self.stalls = 0
+        self.early = info.might_return_early
         self.errors: list[str] = []
         self.outputs: list[tuple[str, list[int], list[str]]] = []   # (type, vrs, names)
         self.values: dict[str, object] = {}
@@ -461,11 +464,7 @@ class _Run:
                     for e in u.triggered:
                         if self.call(u, "getClock", [e.tx_clock])[0]:
                             buf = bytes(self.call(u, "getBinary", [e.tx_data])[0] or b"")
-                            if u.name not in self.warned_early:
-                                self.warned_early.add(u.name)
-                                self.warnings.append(
-                                    f"{u.name}: its Tx clock {e.terminal}.Tx_Clock ticked at an early return "
-                                    f"(t = {u.t:g} s), which FMI-LS-BUS forbids; its buffer is taken there")
+                            self._warn_early(u, e)
                             if buf:
                                 self.late.append((e, buf))
                     self._update(u)
@@ -473,6 +472,33 @@ class _Run:
                 continue
             u.t = target
         return bool(event)
+
+    def step_early(self, u: _Unit, limit: float) -> bool:
+        """One DoStep towards limit of an FMU that may return early. True when it did: the
+        instant of its return handled there (its Tx clock read, one warning, its buffer on
+        the wire at that instant); False at the full return (eventHandlingNeeded kept for
+        the instant at limit)."""
+        t0 = u.t
+        event, _, early, last = self.call(u, "doStep", u.t, limit - u.t)
+        if early and last < limit - _TINY_S:
+            u.stalls = u.stalls + 1 if last <= t0 else 0
+            if u.stalls > MAX_ITERATIONS:
+                raise SimulationError(f"{u.name} at t = {u.t:g} s", "returns early again and again without "
+                                                                      "advancing (fmi3DoStep)")
+            u.t = max(t0, float(last))
+            if event:
+                self.instant(u.t, [u], early=u)
+            return True
+        u.t = limit
+        u.event_pending = bool(event)
+        return False
+
+    def _warn_early(self, u: _Unit, e: Endpoint):
+        if u.name not in self.warned_early:
+            self.warned_early.add(u.name)
+            self.warnings.append(f"{u.name}: its Tx clock {e.terminal}.Tx_Clock ticked at an early return "
+                                 f"(t = {u.t:g} s), which FMI-LS-BUS forbids (a triggered Tx clock only at a "
+                                 "full return); its buffer is taken there")
 
     def _update(self, u: _Unit):
         for _ in range(MAX_ITERATIONS):
@@ -490,10 +516,11 @@ class _Run:
                     best = t
         return best
 
-    def instant(self, t: float, evented=(), *, in_event_mode=False):
+    def instant(self, t: float, evented=(), *, in_event_mode=False, early=None):
         """Every buffer due at t moved (the module docstring's order); every FMU that took
         part left in Step Mode. evented: FMUs at t whose DoStep asked for Event Mode
-        (in_event_mode: they are in it, as after initialisation)."""
+        (in_event_mode: they are in it, as after initialisation; early: the one that
+        returned early at t)."""
         touched: list[_Unit] = []
         inbox: dict[int, tuple] = {}
 
@@ -523,11 +550,18 @@ class _Run:
             for u in units:
                 for e in u.triggered:
                     if self.call(u, "getClock", [e.tx_clock])[0]:
+                        if u is early:
+                            self._warn_early(u, e)
                         buf = bytes(self.call(u, "getBinary", [e.tx_data])[0] or b"")
                         if buf:
                             route(e, buf)
 
+        evented = list(evented)
+        for u in self.net_units:
+            if u.event_pending and abs(u.t - t) <= _TINY_S and u not in evented:
+                evented.append(u)
         for u in evented:
+            u.event_pending = False
             if not in_event_mode:
                 self.call(u, "enterEventMode")
             u.in_event = True
@@ -674,6 +708,7 @@ class _Run:
             self.read_outputs(u)
         rows = [self._row(0.0)]
         order = [u for u in net if not u.countdown] + [u for u in net if u.countdown]
+        early = [u for u in net if u.early and not u.countdown]
         for step in range(n_steps):
             T, T1 = step * h, (step + 1) * h
             for u in plants:   # 1.
@@ -691,12 +726,21 @@ class _Run:
                 self.set_inputs(u)
             while True:        # 3.
                 t_next = self.next_delivery()
-                if t_next is None or t_next >= T1 - _EPS_S:
+                last = t_next is None or t_next >= T1 - _EPS_S
+                limit = T1 if last else t_next
+                # a node that may return early gets there first: what it sends on the way
+                # goes out at its own instant, before the bus moves past it
+                if any(self.step_early(u, limit) for u in early if limit - u.t > _TINY_S):
+                    continue
+                if last:
                     break
                 self.instant(t_next)
             evented = []       # 4.
             for u in order:
-                if self.advance(u, T1) and not u.countdown:
+                if u.early:
+                    while T1 - u.t > _TINY_S:
+                        self.step_early(u, T1)
+                elif self.advance(u, T1) and not u.countdown:
                     evented.append(u)
             self.instant(T1, evented)
             for u in net:      # 5.
