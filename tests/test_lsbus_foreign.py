@@ -370,7 +370,8 @@ def test_both_foreign_fmus_validate_and_declare_ls_bus(fmus):
     from lxml import etree
     schema = etree.XMLSchema(etree.parse(str(Path(fmpy.__file__).parent / "schema" / "fmi3" /
                                              "fmi3TerminalsAndIcons.xsd")))
-    for path, bus_sim, terminals in [(fmus.node(), "false", ["CAN"]), (fmus.bus(3), "true", ["Node1", "Node2", "Node3"])]:
+    for path, bus_sim, terminals in [(fmus.node(), "false", ["CAN"]),
+                                     (fmus.bus(3), "true", ["Node1", "Node2", "Node3"])]:
         with zipfile.ZipFile(path) as z:
             tree = etree.fromstring(z.read(foreign.TERMINALS_PATH))
             manifest = ET.fromstring(z.read(foreign.MANIFEST_PATH))
@@ -796,3 +797,56 @@ def test_the_exported_system_on_the_strict_c_bus(paper_runs):
     i_sent = int((t_last + T_EPS_S) // h)
     assert strict["ECU_2.estimate1_time_s"][-1] == pytest.approx(t_last, abs=1e-12)
     assert strict["ECU_2.estimate1_x_m"][-1] == pytest.approx(strict["AV1.x_m"][i_sent], abs=POSX_SCALE_M / 2)
+
+
+def test_the_package_master_hosts_fmus_it_did_not_build(fmus, tmp_path):
+    """Two C nodes and the strict C bus wired by a wiring file of fmu-setm cosim: the
+    master's frames are the reference's for what the nodes sent, nothing before the
+    second node's Configuration."""
+    import json
+
+    from fmu_setm.fmi.fmi3.cosim import simulate_lsbus_system
+
+    folder = tmp_path / "system"
+    folder.mkdir()
+    shutil.copy(fmus.node(), folder / "node.fmu")
+    shutil.copy(fmus.bus(2), folder / "wire.fmu")
+    logs_ = {name: folder / f"{name}.log" for name in ("Left", "Right")}
+    (folder / "wiring.toml").write_text(f"""
+step_s = 0.001
+
+[fmus.Left]
+path = "node.fmu"
+parameters = {{ frame_id = 256, log_path = {json.dumps(str(logs_["Left"]))} }}
+
+[fmus.Right]
+path = "node.fmu"
+
+[fmus.Right.parameters]
+frame_id = 512
+config_time_s = 0.025
+first_frame_s = 0.005
+log_path = {json.dumps(str(logs_["Right"]))}
+
+[fmus.Wire]
+path = "wire.fmu"
+
+[[networks]]
+terminals = ["Left.CAN", "Wire.Node1"]
+
+[[networks]]
+terminals = ["Right.CAN", "Wire.Node2"]
+""", encoding="utf-8")
+    stop_s = 0.062
+    r = simulate_lsbus_system(folder / "wiring.toml", stop_s)
+    sent = [(t, port, fid, data) for port, name in ((1, "Left"), (2, "Right"))
+            for t, fid, data in frames(read_log(logs_[name]), "tx")]
+    assert len(sent) == 7 + 6
+    # Right configures at 25 ms: the frames sent before that were dropped
+    live = [s for s in sent if s[0] >= 0.025 - T_EPS_S]
+    expected = [d for d in reference_deliveries(live, RATE_BPS) if d[0] <= stop_s]
+    assert r["frames"] == [(pytest.approx(t, abs=1e-9), fid, data) for t, _, fid, data in expected]
+    assert r["Wire.frames_dropped"][-1] == len(sent) - len(live) == 5
+    assert r["Left.confirms"][-1] == sum(1 for d in expected if d[1] == 1)
+    assert r["Right.rx_count"][-1] == sum(1 for d in expected if d[1] == 1)
+    assert r["warnings"] == []
