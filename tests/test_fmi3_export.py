@@ -27,9 +27,10 @@ from fmu_setm.scenario import load_scenario  # noqa: E402
 from cli_text import one_message  # noqa: E402
 
 N_VEHICLES = 4
-# the FMUs (FMI 3.0 ones, then the FMI 2.0 plant) and the wiring file of the system
-FMI3 = [f"fmi3/ECU_{k}.fmu" for k in range(1, N_VEHICLES + 1)] + ["fmi3/Gateway.fmu", "fmi3/CAN.fmu",
-                                                                   "fmi3/FmuSetmVehiclePlant.fmu", "fmi3/system.toml"]
+# the FMUs (FMI 3.0 ones, then the FMI 2.0 plant), the wiring file of the system and its SSP
+FMI3_FMUS = [f"fmi3/ECU_{k}.fmu" for k in range(1, N_VEHICLES + 1)] + ["fmi3/Gateway.fmu", "fmi3/CAN.fmu",
+                                                                       "fmi3/FmuSetmVehiclePlant.fmu"]
+FMI3 = FMI3_FMUS + ["fmi3/system.toml", "fmi3/paper.ssp"]
 
 
 def files(root):
@@ -57,11 +58,11 @@ def test_fmi3_beside_the_fmi2_system(exported):
 
 def test_every_fmi3_fmu_validates(exported):
     _, both, _ = exported
-    for name in FMI3[:-2]:
+    for name in FMI3_FMUS[:-1]:
         problems = [p for p in validate_fmu(str(both / name)) if not known_fmpy_false_positive(p)]
         assert problems == [], name
         assert fmpy.read_model_description(str(both / name)).fmiVersion == "3.0"
-    assert fmpy.read_model_description(str(both / FMI3[-2])).fmiVersion == "2.0"
+    assert fmpy.read_model_description(str(both / FMI3_FMUS[-1])).fmiVersion == "2.0"
 
 
 def test_each_ecu_starts_as_its_vehicle_with_the_configuration_terminal(exported):

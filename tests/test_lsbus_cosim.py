@@ -386,3 +386,32 @@ def test_a_node_returning_early_sends_at_its_early_instant_with_one_warning(exp,
     assert r["Gateway.frames_received"][-1] == 10
     (warned,) = r["warnings"]
     assert warned.startswith("Early: its Tx clock CAN.Tx_Clock ticked at an early return (t = 0.0004 s)")
+
+
+# ---- the SSP -------------------------------------------------------------------------------
+
+def test_the_exports_ssp_is_its_system(exp, runs):
+    """DIR/fmi3/paper.ssp (networks as Binary connections): the same system, the same
+    frames; the FMI 2.0 system's .ssp stays the FMI 2.0 master's."""
+    from fmu_setm.fmi.fmi3.cosim import is_fmi3_ssp
+    ssp = exp["fmi3"] / "paper.ssp"
+    assert is_fmi3_ssp(ssp) and not is_fmi3_ssp(exp["ssp"])
+    s, w = load_system(ssp), load_wiring(exp["fmi3"] / "system.toml")
+    assert (s.wiring.networks, s.wiring.connections, s.wiring.step_s) == (w.networks, w.connections, w.step_s)
+    assert {k: e.parameters for k, e in s.wiring.fmus.items()} == {k: e.parameters for k, e in w.fmus.items()}
+    r = simulate_lsbus_system(s, STOP_S)
+    assert r["frames"] == runs["r3"]["frames"] and np.array_equal(r["AV2.y_m"], runs["r3"]["AV2.y_m"])
+
+
+def test_a_directly_coupled_system_as_ssp(exp, tmp_path):
+    from fmu_setm.fmi.fmi3.cosim import write_lsbus_ssp
+    system = load_system(exp["fmi3"] / "direct.toml") if (exp["fmi3"] / "direct.toml").exists() else None
+    if system is None:
+        w = load_wiring(exp["fmi3"] / "system.toml")
+        w.fmus = {k: v for k, v in w.fmus.items() if k in ("ECU_1", "ECU_2", "ECU_3")}
+        w.connections = []
+        w.networks = [Network((("ECU_1", "CAN"), ("ECU_2", "CAN"), ("ECU_3", "CAN")))]
+        system = load_system(_write(exp["fmi3"], w, "three.toml"))
+    again = load_system(write_lsbus_ssp(system, tmp_path / "direct.ssp"))
+    assert again.wiring.networks == system.wiring.networks
+    assert again.network_fmus == system.network_fmus and again.plants == system.plants

@@ -80,6 +80,9 @@ def _read(ssp: Path):
 def main(args) -> int:
     if args.ssp.is_dir() or args.ssp.suffix == ".toml":
         return _fmi3_main(args)
+    from fmu_setm.fmi.fmi3.cosim import is_fmi3_ssp
+    if args.ssp.suffix == ".ssp" and args.ssp.is_file() and is_fmi3_ssp(args.ssp):
+        return _fmi3_main(args)
     from fmu_setm.cli.progress import ProgressBar
     from fmu_setm.fmi.fmi2.master import MAX_STEPS, ORDERS, simulate_system
     args.order = args.order or ORDERS[0]
@@ -129,6 +132,7 @@ def _fmi3_main(args) -> int:
                                             "DIR/<scenario>.ssp, DIR/fmi3 or a wiring file")
     if not folder and not args.ssp.is_file():
         raise InputError(str(args.ssp), "no such wiring file")
+    # an .ssp of FMI 3.0 FMUs comes here too (fmi3.cosim reads it as a wiring file)
     if args.order is not None:
         raise InputError("--order", "the FMI 3.0 system has one order (the LS-BUS event order of "
                                     "fmi.fmi3.cosim); leave --order out, or give the .ssp")

@@ -64,6 +64,7 @@ def main(args) -> int:
     for path in res.fmi3:
         what = ("FMI 2.0 plant of the FMI 3.0 system" if path.name == PLANT_FMU
                 else "the FMI 3.0 system's wiring file: fmu-setm cosim it" if path.suffix == ".toml"
+                else "the FMI 3.0 system as an SSP (networks as Binary connections)" if path.suffix == ".ssp"
                 else "FMI 3.0, fmpy validate: no problems")
         print(path_note(path, what))
     for model, paths in res.cross_check.items():

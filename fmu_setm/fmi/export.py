@@ -16,6 +16,8 @@ With fmi=3, beside that FMI 2.0 system (unchanged), an FMI 3.0 one with FMI-LS-B
     DIR/fmi3/FmuSetmVehiclePlant.fmu      the FMI 2.0 plant FMU, copied (the plant stays FMI 2.0)
     DIR/fmi3/system.toml                  the wiring file of that system (fmi3.wiring), for
                                           fmi3.cosim / `fmu-setm cosim DIR/fmi3`
+    DIR/fmi3/<scenario>.ssp               the same system as an SSP (fmi3.cosim.write_lsbus_ssp:
+                                          its networks as Binary connections)
 
 The system itself (components, connections) is fmi.system's; in the FMI 3.0 one the
 gateway is an FMU of its own on the bus (fmi3_wiring).
@@ -159,9 +161,10 @@ def fmi3_wiring(sc, plant_fmu: str = PLANT_FMU):
 
 def _build_fmi3(sc, text: str, keys: bytes | None, plant: Path, dest: Path) -> list[Path]:
     """The FMI 3.0 FMUs into dest: ECU_<n>.fmu per vehicle, Gateway.fmu, CAN.fmu, the
-    plant (copied), and the wiring file system.toml."""
+    plant (copied), the wiring file system.toml and the same system as <scenario>.ssp."""
     from fmpy.validation import validate_fmu
 
+    from .fmi3.cosim import load_system, write_lsbus_ssp
     from .fmi3.wiring import dumps_wiring
     from .lsbus.bus import build_bus_fmu3
     from .lsbus.gateway import build_gateway_fmu3
@@ -185,7 +188,10 @@ def _build_fmi3(sc, text: str, keys: bytes | None, plant: Path, dest: Path) -> l
     wiring.write_text(dumps_wiring(fmi3_wiring(sc, plant.name), header=(
         f"The FMI 3.0 / FMI-LS-BUS system of scenario {sc.name}: fmu-setm cosim on this file or its folder\n"
         "(the wiring file: fmu_setm.fmi.fmi3.wiring)")), encoding="utf-8")
-    return built + [plant_copy, wiring]
+    ssp = write_lsbus_ssp(load_system(wiring), dest / f"{sc.name}.ssp")
+    if keys is not None:
+        ssp.chmod(KEY_RESOURCE_MODE)   # it holds the FMUs, and so the keys
+    return built + [plant_copy, wiring, ssp]
 
 
 def key_file_bytes(sc) -> bytes | None:

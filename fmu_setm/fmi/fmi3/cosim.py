@@ -3,8 +3,19 @@ simulations) and plants (FMI 3.0 or FMI 2.0 FMUs without a network terminal), wi
 wiring file (fmu_setm.fmi.fmi3.wiring documents it) or the fmi3 folder of
 `fmu-setm export --fmi 3` (its system.toml).
 
-    load_system(path) -> LsBusSystem          a wiring file, or a folder holding system.toml
+    load_system(path) -> LsBusSystem          a wiring file, a folder holding system.toml, or an .ssp
     simulate_lsbus_system(system_or_path, stop_time_s=None, *, log_path=None, progress=None) -> dict
+    write_lsbus_ssp(system, path) -> Path      the system as an SSP 1.0 archive (.ssp)
+    is_fmi3_ssp(path) -> bool                 an .ssp with an FMI 3.0 component
+
+An SSP (SystemStructure.ssd, SSP 1.0, the FMUs under resources/) is read as a wiring
+file: its components are the FMUs (parameter bindings their parameters), its connections
+of Real, Integer and Boolean connectors the connections, its step the OSP annotation's
+baseStepSize, its stop time the DefaultExperiment's. SSP 1.0 has no terminals and no
+clocks: a network is written and read as Binary connections, A.<terminal>.Tx_Data to
+B.<terminal>.Rx_Data (both ways on a wire with a bus simulation; every pair for directly
+coupled nodes); the terminals joined that way are one network, each clock goes with its
+Binary variable.
 
 The macro step h is the wiring file's step_s; per step [T, T1 = T + h]:
 
@@ -111,6 +122,8 @@ class LsBusSystem:
     network_fmus: list[str]
     endpoints: dict[str, list[Endpoint]]
     warnings: list[str] = field(default_factory=list)
+    # the folder an .ssp was unpacked into, kept as long as the system
+    keep: object = None
 
     @property
     def step_s(self) -> float:
@@ -126,14 +139,18 @@ def load_system(path) -> LsBusSystem:
     """The system of a wiring file (or of DIR/system.toml for a folder DIR), every name in
     it checked against the FMUs (InputError naming it and what exists)."""
     path = Path(path)
-    if path.is_dir():
+    keep = None
+    if path.suffix == ".ssp" and path.is_file():
+        w, keep = _ssp_wiring(path)
+    elif path.is_dir():
         if not (path / SYSTEM_FILE).is_file():
             raise InputError(str(path), f"a folder without {SYSTEM_FILE}: give a wiring file, or the fmi3 folder "
                                         "of fmu-setm export --fmi 3")
         path = path / SYSTEM_FILE
     elif not path.is_file():
         raise InputError(str(path), "no such wiring file")
-    w = load_wiring(path)
+    if keep is None:
+        w = load_wiring(path)
     where = str(path)
     infos = {name: read_fmu(e.path) for name, e in w.fmus.items()}
 
@@ -233,7 +250,105 @@ def load_system(path) -> LsBusSystem:
     plants = [name for name in w.fmus if name not in endpoints]
     warns = [f"{name}: the mime type of its terminal carries the pre-release version {v} of FMI-LS-BUS CAN; "
              "run as 1.x" for name, v in pre.items()]
-    return LsBusSystem(w, infos, plants, network, endpoints, warns)
+    return LsBusSystem(w, infos, plants, network, endpoints, warns, keep)
+
+
+_TX, _RX = ".Tx_Data", ".Rx_Data"
+
+
+def is_fmi3_ssp(path) -> bool:
+    """An .ssp with at least one FMI 3.0 FMU among its resources (the FMI-LS-BUS master's)."""
+    import xml.etree.ElementTree as ET
+    try:
+        with zipfile.ZipFile(path) as z:
+            for name in z.namelist():
+                if name.startswith("resources/") and name.endswith(".fmu"):
+                    with zipfile.ZipFile(z.open(name)) as fmu:
+                        if ET.fromstring(fmu.read("modelDescription.xml")).get("fmiVersion", "").startswith("3"):
+                            return True
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return False
+    return False
+
+
+def _ssp_wiring(path: Path):
+    """The wiring of an .ssp (the module docstring), its FMUs unpacked into a temporary
+    folder (returned, to keep)."""
+    from ..ssp import read_ssp
+    from .wiring import Connection, FmuEntry, Network
+
+    ssd = read_ssp(path)
+    keep = tempfile.TemporaryDirectory(prefix="fmu_setm_ssp_")
+    root = Path(keep.name)
+    with zipfile.ZipFile(path) as z:
+        for name in z.namelist():
+            if name.startswith("resources/") and ".." not in name.split("/"):
+                z.extract(name, root)
+    fmus = {c.name: FmuEntry(c.name, root / "resources" / c.fmu, {n: v for n, _, v in c.parameters})
+            for c in ssd.components}
+    connections, groups = [], []
+    for k in ssd.connections:
+        a, b = k.start_connector, k.end_connector
+        if a.endswith(_TX) and b.endswith(_RX):
+            ends = {(k.start_element, a[:-len(_TX)]), (k.end_element, b[:-len(_RX)])}
+            joined = [g for g in groups if g & ends]
+            for g in joined:
+                groups.remove(g)
+                ends |= g
+            groups.append(ends)
+        else:
+            connections.append(Connection(k.start_element, a, k.end_element, b))
+    order = {name: i for i, name in enumerate(fmus)}
+    networks = [Network(tuple(sorted(g, key=lambda e: (order.get(e[0], len(order)), e[1])))) for g in groups]
+    return Wiring(ssd.step_s, fmus, connections, networks, ssd.stop_s, path), keep
+
+
+_SSP_KIND = {"Float32": "Real", "Float64": "Real", "Real": "Real", "Boolean": "Boolean", "String": "String"}
+
+
+def write_lsbus_ssp(system: LsBusSystem, path) -> Path:
+    """The system as an .ssp (the module docstring's convention), its FMUs under resources/;
+    load_system of it gives the same system."""
+    from .. import ssp
+
+    w = system.wiring
+    kind = lambda v: _SSP_KIND.get(v.type, "Integer")  # noqa: E731
+    files = {}
+    comps = []
+    for name, e in w.fmus.items():
+        info = system.infos[name]
+        files.setdefault(e.path.name, e.path)
+        if files[e.path.name] != e.path:
+            raise InputError(str(e.path), f"two FMU files named {e.path.name}: an .ssp holds one per name")
+        params = [(p, kind(info.variables[p]), v) for p, v in e.parameters.items()]
+        comps.append(ssp.Component(name, e.path.name, params, []))
+    by_name = {c.name: c for c in comps}
+
+    def connector(fmu, var, causality, k=None):
+        entry = (var, causality, k or kind(system.infos[fmu].variables[var]))
+        if entry not in by_name[fmu].connectors:
+            by_name[fmu].connectors.append(entry)
+
+    links = []
+    for c in w.connections:
+        connector(c.from_fmu, c.from_var, "output")
+        connector(c.to_fmu, c.to_var, "input")
+        links.append(ssp.Connection(c.from_fmu, c.from_var, c.to_fmu, c.to_var))
+    for net in w.networks:
+        for a, ta in net.terminals:
+            for b, tb in net.terminals:
+                if (a, ta) == (b, tb):
+                    continue
+                if system.infos[a].is_bus_simulation and system.infos[b].is_bus_simulation:
+                    continue
+                connector(a, f"{ta}{_TX}", "output", "Binary")
+                connector(b, f"{tb}{_RX}", "input", "Binary")
+                links.append(ssp.Connection(a, f"{ta}{_TX}", b, f"{tb}{_RX}"))
+    structure = ssp.SystemStructure(Path(path).stem, comps, links, 0.0, float(w.stop_time_s or 1.0), w.step_s)
+    with tempfile.TemporaryDirectory(prefix="fmu_setm_ssp_") as tmp:
+        for fname, src in files.items():
+            (Path(tmp) / fname).symlink_to(Path(src).resolve())
+        return ssp.write_ssp(structure, Path(path), Path(tmp))
 
 
 def _value_of(w: Wiring, infos, fmu: str, name: str):
