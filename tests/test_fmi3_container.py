@@ -108,7 +108,8 @@ def _analyse(calls):
                         a["ticks"][BUS_TX_CLOCK[vr]].append(t)
             elif name == "_fmi3_get_interval_decimal":
                 for vr, (interval_s, qualifier) in zip(args[0], result):
-                    if qualifier == INTERVAL_CHANGED:
+                    # the ECUs' terminals (the gateway's Node5 is none of them)
+                    if qualifier == INTERVAL_CHANGED and vr in BUS_TX_CLOCK:
                         a["announced"][BUS_TX_CLOCK[vr]].append(t + interval_s)
         elif name == "_fmi3_set":
             # the ECU's CAN.Rx_Data is vr 1, its CAN.Rx_Clock vr 2

@@ -404,14 +404,18 @@ def test_the_exports_ssp_is_its_system(exp, runs):
 
 
 def test_a_directly_coupled_system_as_ssp(exp, tmp_path):
+    """Three nodes on one wire, no bus simulation: every pair's Binary connections in the
+    .ssp, one network again when read back."""
     from fmu_setm.fmi.fmi3.cosim import write_lsbus_ssp
-    system = load_system(exp["fmi3"] / "direct.toml") if (exp["fmi3"] / "direct.toml").exists() else None
-    if system is None:
-        w = load_wiring(exp["fmi3"] / "system.toml")
-        w.fmus = {k: v for k, v in w.fmus.items() if k in ("ECU_1", "ECU_2", "ECU_3")}
-        w.connections = []
-        w.networks = [Network((("ECU_1", "CAN"), ("ECU_2", "CAN"), ("ECU_3", "CAN")))]
-        system = load_system(_write(exp["fmi3"], w, "three.toml"))
-    again = load_system(write_lsbus_ssp(system, tmp_path / "direct.ssp"))
-    assert again.wiring.networks == system.wiring.networks
-    assert again.network_fmus == system.network_fmus and again.plants == system.plants
+    w = load_wiring(exp["fmi3"] / "system.toml")
+    w.fmus = {k: v for k, v in w.fmus.items() if k in ("AV1", "ECU_1", "ECU_2", "ECU_3")}
+    w.connections = [c for c in w.connections if c.from_fmu == "AV1" and c.to_fmu == "ECU_1"]
+    w.networks = [Network((("ECU_1", "CAN"), ("ECU_2", "CAN"), ("ECU_3", "CAN")))]
+    system = load_system(_write(exp["fmi3"], w, "three.toml"))
+    ssp = write_lsbus_ssp(system, tmp_path / "three.ssp")
+    with zipfile.ZipFile(ssp) as z:
+        ssd = z.read("SystemStructure.ssd").decode()
+    assert ssd.count('endConnector="CAN.Rx_Data"') == 6      # 3 x 2 directions
+    again = load_system(ssp)
+    assert again.wiring.networks == system.wiring.networks and again.wiring.connections == system.wiring.connections
+    assert again.network_fmus == ["ECU_1", "ECU_2", "ECU_3"] and again.plants == ["AV1"]

@@ -9,9 +9,11 @@ keep their start values (every vehicle at rest at the origin), so the ECUs only 
 the bus. With plants=True the container also embeds one plant instance per vehicle (AV1.fmu
 .. AVN.fmu, the FMI 2.0 FMU in the FMI 3.0 container), wired as fmi.system wires them
 (sensors, radar of the neighbour slots, the scenario's plant parameters), except the
-actuation: the actuator gateway of fmi.fmi3.master is no FMU, so each plant takes its ECU's own
-last actuator command (force_x_cmd_n / force_y_cmd_n, the frame it sent, as decoded), not
-what crossed the bus: no end-to-end or SecOC check, no command timeout, no bus delay.
+actuation: the actuator gateway (Gateway.fmu, on the bus's last terminal Node<N+1>) is in the
+container, linked to the bus, but the container hands it no Rx_Data (the defect below), so
+each plant takes its ECU's own last actuator command (force_x_cmd_n / force_y_cmd_n, the
+frame it sent, as decoded), not what crossed the bus: no end-to-end or SecOC check, no
+command timeout, no bus delay.
 See the README ("FMI 3.0 and FMI-LS-BUS") for what the container shows and its Rx defect
 (the nodes never receive Rx_Data).
 """
@@ -27,6 +29,7 @@ from pathlib import Path
 from ...errors import InputError
 
 BUS_FMU = "CAN.fmu"
+GATEWAY_FMU = "Gateway.fmu"
 #: the container's outputs of each ECU_k.fmu, named "ECU_k.<output>"
 ECU_OUTPUTS = ("frames_sent", "frames_received", "frames_awaiting", "last_rx_time_s", "updates")
 #: the container's outputs of the bus, named "CAN.<output>"
@@ -85,6 +88,12 @@ def build_container(fmi3_dir: str | Path, out_fmu: str | Path, *, step_size_s: f
         node.add_start_value(ecu, "CAN.BusNotifications", "true" if bus_notifications else "false")
         for name in ECU_OUTPUTS:
             node.add_output(ecu, name, f"{ecu[:-4]}.{name}")
+    # the gateway's terminal (a bus terminal left unlinked has a countdown clock nobody
+    # ticks); its own first: it has no Configuration sub-terminal, the bus's has one
+    gateway = (fmi3_dir / GATEWAY_FMU).is_file()
+    if gateway:
+        node.add_fmu(GATEWAY_FMU)
+        node.add_link(GATEWAY_FMU, "CAN", BUS_FMU, f"Node{len(ecus) + 1}")
     for name in BUS_OUTPUTS:
         node.add_output(BUS_FMU, name, f"CAN.{name}")
     if plants:
@@ -93,7 +102,7 @@ def build_container(fmi3_dir: str | Path, out_fmu: str | Path, *, step_size_s: f
     # the toolbox builds in (and writes to) one directory holding the FMUs: a copy
     with tempfile.TemporaryDirectory(prefix="fmu_setm_container_") as tmp:
         tmp = Path(tmp)
-        for name in [BUS_FMU, *ecus] + ([PLANT_FMU] if plants else []):
+        for name in [BUS_FMU, *ecus] + ([GATEWAY_FMU] if gateway else []) + ([PLANT_FMU] if plants else []):
             shutil.copy2(fmi3_dir / name, tmp / name)
         toolbox_log = logging.getLogger("fmu_manipulation_toolbox")
         level = toolbox_log.level

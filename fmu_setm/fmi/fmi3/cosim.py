@@ -17,6 +17,11 @@ B.<terminal>.Rx_Data (both ways on a wire with a bus simulation; every pair for 
 coupled nodes); the terminals joined that way are one network, each clock goes with its
 Binary variable.
 
+At the start time 0 the plants are initialised first (their parameters set); then each
+network FMU, instantiated with eventModeUsed and earlyReturnAllowed, gets its parameters,
+enters Initialization Mode, has its connected inputs set from the plants' outputs at 0,
+and leaves it into Event Mode (a plant of FMI 3.0 runs without Event Mode).
+
 The macro step h is the wiring file's step_s; per step [T, T1 = T + h]:
 
   1. the plants step T -> T1, their inputs set from the connected outputs at T;

@@ -21,17 +21,41 @@ The wiring file is TOML (read with tomllib)::
     [[networks]]                           # one wire: a bus simulation terminal and a node terminal,
     terminals = ["ECU_1.CAN", "CAN.Node1"] # or two or more node terminals coupled directly
 
-Names: a component is any TOML key (letters, digits, "_", "-"); "Component.rest" splits at
-the first dot, so variables (CAN.Tx_Data) and terminals keep theirs. Every FMU is FMI 3.0
-or FMI 2.0 (Co-Simulation); only FMI 3.0 FMUs have terminals. An FMU named in a network is a
-network FMU; the others are plants. A bus simulation FMU is one whose LS-BUS manifest says
-isBusSimulationFMU="true"; a network holds at most one of its terminals, and then exactly
-one node terminal; a network without a bus simulation joins two or more node terminals
-(the standard's direct communication, which it limits to two FMUs). A terminal in a
-network must be an FMI-LS-BUS network terminal (terminalKind org.fmi-ls-bus.network-terminal)
-with the members Tx_Data, Tx_Clock, Rx_Data, Rx_Clock, and its Binary variables must carry
-the CAN mime type (check_mime). Unknown names, a terminal in two networks, an input driven
-twice: InputError naming it and what exists.
+Keys: step_s (required) and stop_time_s (optional) in seconds, > 0; the run covers
+round(stop_time_s / step_s) macro steps. Any other top-level key, or a key other than
+path and parameters in an [fmus.NAME] table, is refused.
+
+[fmus.NAME]: NAME is the component's name (any TOML key without a dot: letters, digits,
+"_", "-"; quoted, anything else but a dot); it names the columns of the result
+("NAME.variable") and the FMU in every message. path: the FMU file (FMI 3.0 or FMI 2.0
+Co-Simulation), relative to the wiring file; two components may share one file.
+parameters: variable name -> value, a TOML integer for an Int / Integer variable, a float
+(or integer) for a Float / Real, true / false for a Boolean, a string for a String;
+causality parameter or input; set before Initialization Mode (FMI 3.0) or in it (FMI 2.0).
+
+[[connections]]: from names an output, to an input, each "Component.variable" split at
+the first dot (the variable keeps its own dots: CAN.BusNotifications); Float, Int and
+Boolean variables, not clocked ones; an input is driven by one connection at most; an
+unconnected input keeps its start value. The value crosses as a number, converted to the
+input's type.
+
+[[networks]]: terminals "Component.terminal", the names of terminalsAndIcons.xml. An FMU
+named in a network is a network FMU; the others are plants. A bus simulation FMU is one
+whose LS-BUS manifest says isBusSimulationFMU="true": a network with one of its terminals
+holds exactly that one and one node terminal. A network without a bus simulation joins
+two or more node terminals (the standard's direct communication, which it limits to two
+FMUs). Each terminal is on one network at most, must be an FMI-LS-BUS network terminal
+(terminalKind org.fmi-ls-bus.network-terminal with the members Tx_Data, Tx_Clock,
+Rx_Data, Rx_Clock), and its Tx_Data and Rx_Data must carry the CAN mime type (check_mime).
+Its Tx_Clock is a triggered output clock (read when the FMU asks for Event Mode) or an
+input clock with an interval (a countdown clock, the bus simulation's: ticked when the
+FMU announces). The FMUs on one network must agree on every fixed parameter whose name
+ends in bitrate_bps (bitrate_bps, data_bitrate_bps: their start values, or the values the
+wiring file gives).
+
+Any name that is not there (an FMU, a variable, a parameter, a terminal), a terminal on
+two networks, an input driven twice, a terminal that is not FMI-LS-BUS CAN, rates that
+differ on one wire: InputError naming it and what exists.
 """
 
 from __future__ import annotations
@@ -165,6 +189,9 @@ def load_wiring(path) -> Wiring:
         raise InputError(f"{path}: fmus", "needs at least one [fmus.NAME] table with a path")
     for name, t in tables.items():
         where = f"{path}: fmus.{name}"
+        if "." in name or not name:
+            raise InputError(where, "a component's name holds no dot (connections and networks split "
+                                    "\"Component.variable\" at the first one)")
         if not isinstance(t, dict) or not isinstance(t.get("path"), str):
             raise InputError(where, "needs path = \"FILE.fmu\" (relative to the wiring file)")
         extra = sorted(set(t) - {"path", "parameters"})
