@@ -1,6 +1,8 @@
 """The FMI 3.0 ECU FMU with one FMI-LS-BUS CAN terminal (fmu_setm.fmi.lsbus.terminal,
 fmu_setm/fmi/fmi3/fmus/fmu_setm_ecu3.py): built for vehicle 1 of the paper scenario and
-driven through fmpy's FMU3Slave as an importer would."""
+driven through fmpy's FMU3Slave as an importer would. The ECU samples as it leaves
+Initialization Mode and at the full return of each DoStep that ends on its grid
+(tests/test_lsbus_node.py: the node side of FMI-LS-BUS in detail)."""
 
 import shutil
 import xml.etree.ElementTree as ET
@@ -45,32 +47,52 @@ def fmu(tmp_path_factory, scenario):
     return path, unzipped, md, vr
 
 
-def started(fmu, scenario, name="ECU_1"):
-    """An instance in Step Mode at t=0 with vehicle 1's initial sensors set."""
+def initialised(fmu, scenario, name="ECU_1", **instantiate):
+    """An instance in the Event Mode after initialisation at t=0 (vehicle 1's initial
+    sensors set in Initialization Mode: its first sample is there)."""
     path, unzipped, md, vr = fmu
     _, sc = scenario
     slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipped,
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
     log = Log()
-    slave.instantiate(eventModeUsed=True, logMessage=log)
+    slave.instantiate(eventModeUsed=True, logMessage=log, **instantiate)
     slave.enterInitializationMode(startTime=0.0)
     slave.setInt32([vr["vehicle"]], [VEHICLE])
-    slave.exitInitializationMode()
-    slave.updateDiscreteStates()
-    slave.enterStepMode()
     (x, y), (vx, vy) = initial_position(sc, VEHICLE - 1), initial_velocity(sc, VEHICLE - 1)
     slave.setFloat64([vr[n] for n in ("x_m", "y_m", "vx_mps", "vy_mps")], [x, y, vx, vy])
+    slave.exitInitializationMode()
     return slave, log, vr
 
 
-def take_tx(slave, vr):
-    """Event Mode after a step that asked for it: (clock reads, Tx buffer); back to Step Mode."""
-    slave.enterEventMode()
+def started(fmu, scenario, name="ECU_1", **instantiate):
+    """An instance in Step Mode at t=0, its first Tx buffer taken in the initial Event
+    Mode (kept as log.first_tx)."""
+    slave, log, vr = initialised(fmu, scenario, name, **instantiate)
+    log.first_clocks, log.first_tx = in_event_mode_take_tx(slave, vr)
+    return slave, log, vr
+
+
+def in_event_mode_take_tx(slave, vr):
+    """In Event Mode: (clock reads, Tx buffer); then back to Step Mode."""
     clocks = [slave.getClock([vr["CAN.Tx_Clock"]])[0] for _ in range(2)]
     buffer = slave.getBinary([vr["CAN.Tx_Data"]])[0] if clocks[0] else b""
     slave.updateDiscreteStates()
     slave.enterStepMode()
     return clocks, buffer
+
+
+def take_tx(slave, vr):
+    """Event Mode after a step that asked for it: (clock reads, Tx buffer); back to Step Mode."""
+    slave.enterEventMode()
+    return in_event_mode_take_tx(slave, vr)
+
+
+def frames_of(buffer):
+    """The Transmit operations of a Tx buffer (its Configuration left out)."""
+    decoded = lsbus_can.decode(buffer)
+    assert decoded.errors == () and decoded.skipped == ()
+    return [op for op in decoded.operations
+            if not isinstance(op, (lsbus_can.BaudRateConfiguration, lsbus_can.ArbitrationLostConfiguration))]
 
 
 def rx_event(slave, vr, buffer):
@@ -120,20 +142,17 @@ def test_validates_and_carries_terminal_and_manifest(fmu):
     assert manifest.tag == "fmiLayeredStandardManifest"
     assert manifest.get(f"{ns}fmi-ls-name") == "org.fmi-standard.fmi-ls-bus"
     assert manifest.get(f"{ns}fmi-ls-version") == "1.0.0"
-    assert manifest.get(f"{ns}fmi-ls-description")
+    assert manifest.get(f"{ns}fmi-ls-description") == lsbus_fmu.LS_DESCRIPTION
     assert manifest.get("isBusSimulationFMU") == "false"
 
 
-def test_tx_after_the_first_step(fmu, scenario):
+def test_tx_in_the_initial_event_mode(fmu, scenario):
+    """The first sample is at t=0, with the sensors set in Initialization Mode: its frames
+    (after the Configuration) are read in the Event Mode that follows initialisation."""
     slave, log, vr = started(fmu, scenario)
     _, sc = scenario
-    event, terminate, early, last_s = slave.doStep(0.0, sc.step_s)
-    assert (event, terminate, early) == (True, False, False)
-    clocks, buffer = take_tx(slave, vr)
-    assert clocks == [True, False]   # an output clock ticks once
-    decoded = lsbus_can.decode(buffer)
-    assert decoded.errors == () and decoded.skipped == ()
-    ops = decoded.operations
+    assert log.first_clocks == [True, False]   # an output clock ticks once
+    ops = frames_of(log.first_tx)
     assert ops and all(isinstance(op, lsbus_can.CanTransmit) for op in ops)
     assert {op.id for op in ops} == {actuator_frame_id(VEHICLE), state_frame_id(VEHICLE)}
     codec = FrameCodec()
@@ -151,7 +170,7 @@ def test_tx_after_the_first_step(fmu, scenario):
     assert slave.getInt32([vr["frames_sent"]]) == [len(ops)]
     assert slave.getInt32([vr["updates"]]) == [1]
     # nothing pending now: the Tx clock stays quiet until the ECU sends again
-    event, *_ = slave.doStep(sc.step_s, sc.step_s)
+    event, *_ = slave.doStep(0.0, 0.5 * sc.step_s)   # off the grid: no sample
     if not event:
         slave.enterEventMode()
         assert slave.getClock([vr["CAN.Tx_Clock"]]) == [False]
@@ -204,28 +223,30 @@ def test_malformed_rx_buffer_is_counted_not_fatal(fmu, scenario):
 
 
 def test_misuse_is_fmi3_error_and_the_instance_survives(fmu, scenario):
-    slave, log, vr = started(fmu, scenario)
+    slave, log, vr = initialised(fmu, scenario)
     _, sc = scenario
     dt = sc.step_s
-    event, *_ = slave.doStep(0.0, dt)
-    assert event
+    slave.updateDiscreteStates()   # the initial Event Mode left without reading Tx_Data
+    slave.enterStepMode()
     with pytest.raises(FMICallException):
         slave.getBinary([vr["CAN.Tx_Data"]])   # Step Mode
     assert "CAN.Tx_Data can only be read in Event Mode" in log.text()
+    event, *_ = slave.doStep(0.0, 0.5 * dt)
+    assert event                   # the buffer not read ticks again at the next return
     slave.enterEventMode()
     with pytest.raises(FMICallException):
         slave.setBinary([vr["CAN.Rx_Data"]], [neighbour_frame()])   # its clock not set
     assert "CAN.Rx_Data can only be set while its clock CAN.Rx_Clock is active" in log.text()
-    # the instance still works: the Tx buffer of the first step is still there
+    # the instance still works: the Tx buffer of the first sample is still there
     assert slave.getClock([vr["CAN.Tx_Clock"]]) == [True]
-    ops = lsbus_can.decode(slave.getBinary([vr["CAN.Tx_Data"]])[0]).operations
+    ops = frames_of(slave.getBinary([vr["CAN.Tx_Data"]])[0])
     assert {op.id for op in ops} == {actuator_frame_id(VEHICLE), state_frame_id(VEHICLE)}
     slave.setClock([vr["CAN.Rx_Clock"]], [True])
     slave.setBinary([vr["CAN.Rx_Data"]], [neighbour_frame()])
     slave.updateDiscreteStates()
     slave.enterStepMode()
-    slave.doStep(dt, dt)
-    assert slave.getFloat64([vr["estimate1_time_s"]])[0] == pytest.approx(dt, abs=1e-12)
+    slave.doStep(0.5 * dt, 0.5 * dt)   # the sample at dt reads the frame of 0.5 dt
+    assert slave.getFloat64([vr["estimate1_time_s"]])[0] == pytest.approx(0.5 * dt, abs=1e-12)
     slave.freeInstance()
 
 
@@ -263,14 +284,10 @@ def test_reset_then_run_again(fmu, scenario):
     slave.reset()
     assert slave.getInt32([vr["frames_sent"]]) == [0]
     slave.enterInitializationMode(startTime=0.0)
-    slave.exitInitializationMode()
-    slave.updateDiscreteStates()
-    slave.enterStepMode()
     slave.setFloat64([vr["vx_mps"]], [12.0])
-    event, *_ = slave.doStep(0.0, dt)
-    assert event
-    clocks, buffer = take_tx(slave, vr)
-    assert clocks == [True, False] and len(lsbus_can.decode(buffer).operations) == 2
+    slave.exitInitializationMode()
+    clocks, buffer = in_event_mode_take_tx(slave, vr)
+    assert clocks == [True, False] and len(frames_of(buffer)) == 2
     slave.terminate()
     slave.freeInstance()
 
@@ -284,53 +301,41 @@ def test_under_secoc_the_terminal_carries_can_fd_frames(tmp_path, scenario):
     path = lsbus_fmu.build_ecu_fmu3(tmp_path, secoc)
     unzipped, md, vr = extracted(path, tmp_path / "unzipped")
     slave, log, vr = started((path, unzipped, md, vr), (secoc, parse_scenario(secoc, "secoc")))
-    event, *_ = slave.doStep(0.0, 0.001)
-    assert event, log.text()
-    clocks, buffer = take_tx(slave, vr)
-    decoded = lsbus_can.decode(buffer)
-    assert decoded.errors == () and clocks == [True, False]
-    ops = decoded.operations
+    assert log.first_clocks == [True, False], log.text()
+    ops = frames_of(log.first_tx)
     assert {op.id for op in ops} == {actuator_frame_id(VEHICLE), state_frame_id(VEHICLE)}
     assert all(isinstance(op, lsbus_can.CanFdTransmit) and len(op.data) == 16 for op in ops), ops
     slave.terminate()
     slave.freeInstance()
 
 
-def test_with_early_return_the_ecu_samples_on_its_grid_and_takes_frames_between_at_their_times(fmu, scenario):
-    """earlyReturnAllowed: DoStep(t, h) at a grid point samples and returns at t (its frames
-    are sent at t); the importer steps it on to a frame's delivery time, delivers it there,
-    and the ECU reads it at its next sample stamped with that time; steps that start off
-    the grid, or on a grid point already sampled, only advance."""
+def test_the_ecu_samples_on_its_grid_and_takes_frames_between_at_their_times(fmu, scenario):
+    """Even with earlyReturnAllowed, every DoStep returns at its end; the importer steps
+    the ECU to a frame's delivery time, delivers it there, and the ECU reads it at the
+    sample of the DoStep that ends on the next grid point, stamped with its delivery time;
+    a DoStep that ends off the grid only advances."""
     path, unzipped, md, vr = fmu
     _, sc = scenario
     dt = sc.step_s
-    assert md.coSimulation.mightReturnEarlyFromDoStep
-    slave = FMU3Slave(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.coSimulation.modelIdentifier,
-                      instanceName="ECU_early")
-    slave.instantiate(eventModeUsed=True, earlyReturnAllowed=True, logMessage=Log())
-    slave.enterInitializationMode(startTime=0.0)
-    slave.setInt32([vr["vehicle"]], [VEHICLE])
-    slave.exitInitializationMode()
-    slave.updateDiscreteStates()
-    slave.enterStepMode()
-    (x, y), (vx, vy) = initial_position(sc, 0), initial_velocity(sc, 0)
-    slave.setFloat64([vr[n] for n in ("x_m", "y_m", "vx_mps", "vy_mps")], [x, y, vx, vy])
-    event, terminate, early, last_s = slave.doStep(0.0, dt)
-    assert (event, terminate, early, last_s) == (True, False, True, 0.0)   # sampled at 0, frames due
-    clocks, buffer = take_tx(slave, vr)
-    assert clocks[0] and len(lsbus_can.decode(buffer).operations) == 2
+    assert not md.coSimulation.mightReturnEarlyFromDoStep
+    slave, log, vr = started(fmu, scenario, "ECU_early", earlyReturnAllowed=True)
+    assert log.first_clocks[0] and len(frames_of(log.first_tx)) == 2   # sampled at 0
     # on from 0 (already sampled) to a delivery 0.37 dt later: no second sample
     event, _, early, last_s = slave.doStep(0.0, 0.37 * dt)
     assert (event, early, last_s) == (False, False, pytest.approx(0.37 * dt))
     assert slave.getInt32([vr["updates"]]) == [1] and slave.getInt32([vr["frames_sent"]]) == [2]
     rx_event(slave, vr, neighbour_frame(x_m=9.75))
     assert slave.getFloat64([vr["last_rx_time_s"]]) == [pytest.approx(0.37 * dt, abs=1e-15)]
-    event, _, early, last_s = slave.doStep(0.37 * dt, 0.63 * dt)   # off the grid: advances
-    assert (early, last_s) == (False, pytest.approx(dt))
     assert slave.getFloat64([vr["estimate1_time_s"]])[0] == 0.0   # not read before the next sample
-    event, _, early, last_s = slave.doStep(dt, dt)
-    assert (early, last_s) == (True, dt)                            # the sample at dt
+    event, _, early, last_s = slave.doStep(0.37 * dt, 0.63 * dt)   # to the grid point dt: its sample
+    assert (early, last_s) == (False, pytest.approx(dt))
     assert slave.getFloat64([vr["estimate1_time_s"]])[0] == pytest.approx(0.37 * dt, abs=1e-15)
+    if event:
+        take_tx(slave, vr)
+    updates = slave.getInt32([vr["updates"]])
+    event, _, early, last_s = slave.doStep(dt, 0.5 * dt)            # off the grid: advances
+    assert (event, early, last_s) == (False, False, pytest.approx(1.5 * dt))
+    assert slave.getInt32([vr["updates"]]) == updates
     slave.freeInstance()
 
 

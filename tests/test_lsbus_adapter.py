@@ -310,18 +310,34 @@ def test_confirm_clears_the_oldest_awaiting_frame_of_its_id(make_bus):
 def test_bus_error_as_sender_clears_the_frame_as_not_delivered(make_bus):
     bus = make_bus(bus_notifications=True)
     bus.send(frame(0x200, b"\x01"))
-    bus.send(frame(0x201, b"\x01"))
     bus.deliver(encode(BusError(0x200, ls.ERROR_ACK, ls.ERROR_FLAG_PRIMARY, False)), 0.0)
-    assert bus.awaiting() == {0x200: 1, 0x201: 1}        # someone else's frame
+    assert bus.awaiting() == {0x200: 1}        # someone else's frame
     bus.deliver(encode_all([BusError(0x200, ls.ERROR_CRC, ls.ERROR_FLAG_PRIMARY, True),
-                            ArbitrationLost(0x201), ArbitrationLost(0x201)]), 0.0)
+                            BusError(0x200, ls.ERROR_CRC, ls.ERROR_FLAG_PRIMARY, True)]), 0.0)
     stats = bus.stats()
     assert bus.awaiting() == {} and stats["awaiting"] == 0
-    assert stats["bus_errors_by_id"] == {0x200: 2}
-    assert stats["bus_errors_by_code"] == {ls.ERROR_ACK: 1, ls.ERROR_CRC: 1}
-    assert stats["arbitration_lost_by_id"] == {0x201: 2}
-    assert stats["not_delivered"] == 2 and stats["unmatched_notifications"] == 1
+    assert stats["bus_errors_by_id"] == {0x200: 3}
+    assert stats["bus_errors_by_code"] == {ls.ERROR_ACK: 1, ls.ERROR_CRC: 2}
+    assert stats["not_delivered"] == 1 and stats["unmatched_notifications"] == 1
     assert stats["confirmed"] == 0
+
+
+def test_arbitration_lost_sends_the_frame_again_as_it_was_sent(make_bus):
+    """A bus that discarded the frame (DISCARD_AND_NOTIFY) leaves its repetition to the
+    node: the same bytes go into the next Tx buffer, and the frame awaits its answer."""
+    bus = make_bus(bus_notifications=True)
+    bus.send(frame(0x201, b"\x01\x02"))
+    bus.send(frame(0x300, b"\x03"))
+    bus.take_tx()
+    bus.deliver(encode_all([ArbitrationLost(0x201), ArbitrationLost(0x7FF)]), 0.0)
+    assert bus.tx_clock_due()
+    assert bus.take_tx() == encode(CanTransmit(0x201, False, False, b"\x01\x02"))
+    stats = bus.stats()
+    assert stats["retransmitted"] == 1 and stats["frames_sent"] == 2
+    assert stats["arbitration_lost_by_id"] == {0x201: 1, 0x7FF: 1} and stats["unmatched_notifications"] == 1
+    assert bus.awaiting() == {0x201: 1, 0x300: 1}
+    bus.deliver(encode_all([Confirm(0x201), Confirm(0x300)]), 0.001)
+    assert bus.awaiting() == {} and bus.stats()["confirmed"] == 2
 
 
 def test_without_bus_notifications_nothing_awaits_and_taken_frames_count_confirmed(make_bus):
@@ -332,23 +348,48 @@ def test_without_bus_notifications_nothing_awaits_and_taken_frames_count_confirm
     assert bus.stats()["confirmed"] == 0
     bus.take_tx()
     assert bus.stats()["confirmed"] == 2
-    bus.deliver(encode(Confirm(0x100)), 0.0)
-    assert bus.stats()["unexpected_confirms"] == 1
+    # notifications it does not expect are ignored: nothing sent again, no problem kept
+    bus.deliver(encode_all([Confirm(0x100), ArbitrationLost(0x101),
+                            BusError(0x101, ls.ERROR_CRC, ls.ERROR_FLAG_PRIMARY, True)]), 0.0)
+    stats = bus.stats()
+    assert stats["notifications_ignored"] == 3 and stats["unexpected_confirms"] == 0
+    assert stats["retransmitted"] == 0 and not bus.tx_clock_due()
+    assert stats["arbitration_lost_by_id"] == {} and stats["bus_errors_by_id"] == {}
+    assert stats["recent_problems"] == ()
 
 
-def test_status_and_configuration_are_kept(make_bus):
+def test_configuration_and_status_received_are_ignored(make_bus):
+    """They are the bus simulation's to consume (FMI-LS-BUS: a network FMU "shall ignore"
+    them): the node's own configuration and its state stay as they were."""
     bus = make_bus()
-    assert bus.state == can.BusState.ACTIVE and bus.last_status is None and bus.baud_rate_bps is None
+    bus.configure(500_000)
     bus.deliver(bytes.fromhex("400000000D00000001A0860100")
                 + encode_all([BaudRateConfiguration(ls.CONFIG_CANFD_BAUDRATE, 2_000_000),
                               ls.ArbitrationLostConfiguration(ls.ARBITRATION_LOST_DISCARD_AND_NOTIFY),
-                              Status(ls.STATUS_ERROR_PASSIVE)]), 0.0)
-    assert bus.baud_rate_bps == 100_000 and bus.fd_baud_rate_bps == 2_000_000
-    assert bus.configuration()["arbitration_lost_behavior"] == ls.ARBITRATION_LOST_DISCARD_AND_NOTIFY
-    assert bus.state == can.BusState.PASSIVE
-    bus.deliver(encode(Status(ls.STATUS_BUS_OFF)), 0.0)
-    assert bus.stats()["last_status"] == ls.STATUS_BUS_OFF and bus.state == can.BusState.ERROR
-    assert bus.stats()["frames_delivered"] == 0 and drain(bus) == []
+                              Status(ls.STATUS_BUS_OFF), ls.Wakeup()]), 0.0)
+    assert bus.configuration() == {"baud_rate_bps": 500_000, "fd_baud_rate_bps": None, "xl_baud_rate_bps": None,
+                                   "arbitration_lost_behavior": ls.ARBITRATION_LOST_BUFFER_AND_RETRANSMIT}
+    assert bus.state == can.BusState.ACTIVE
+    stats = bus.stats()
+    assert stats["ignored_ops"] == {"BaudRateConfiguration": 2, "ArbitrationLostConfiguration": 1, "Status": 1}
+    assert stats["wakeups"] == 1 and stats["decode_errors"] == 0 and stats["format_errors_sent"] == 0
+    assert stats["frames_delivered"] == 0 and drain(bus) == []
+    # nothing answered: the Tx buffer holds the node's own Configuration only
+    assert decode(bus.take_tx()).operations == (BaudRateConfiguration(ls.CONFIG_CAN_BAUDRATE, 500_000),
+                                                ls.ArbitrationLostConfiguration(
+                                                    ls.ARBITRATION_LOST_BUFFER_AND_RETRANSMIT))
+
+
+@pytest.mark.parametrize("kwargs,fd,words", [
+    ({}, True, "fd_baud_rate_bps: a CAN FD terminal"),
+    ({"fd_baud_rate_bps": 2_000_000}, False, "classic CAN"),
+    ({"arbitration_lost_behavior": 3}, False, "behavior must be in 1..2"),
+])
+def test_configure_refuses_what_the_terminal_cannot_say(make_bus, kwargs, fd, words):
+    bus = make_bus(fd=fd)
+    with pytest.raises(ValueError, match=words):
+        bus.configure(500_000, **kwargs)
+    assert not bus.tx_clock_due() and bus.configuration()["baud_rate_bps"] is None
 
 
 # ------------------------------------------------------------------------------ refused calls

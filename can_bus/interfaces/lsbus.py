@@ -328,14 +328,16 @@ class LsBusCanBus(BusABC):
                 self._problem(t_s, f"{type(op).__name__} not taken: {exc}")
                 self._decode_errors += 1
         self._decode_errors += len(decoded.errors)
+        self._skipped_ops += len(decoded.skipped)
+        corrupt = []   # (offset or None, text), answered in buffer order
         for text in decoded.errors:
             match = _FAULT_OFFSET.match(text)
-            answered = match is not None and self._answer_corrupt(buffer, int(match.group(1)))
-            self._problem(t_s, text + ("; answered with a Format Error" if answered else ""))
-        self._skipped_ops += len(decoded.skipped)
+            corrupt.append((int(match.group(1)) if match else None, text))
         for offset, op_code in decoded.skipped:
-            self._answer_corrupt(buffer, offset)
-            self._problem(t_s, f"offset {offset}: unknown opCode 0x{op_code:X} skipped; answered with a Format Error")
+            corrupt.append((offset, f"offset {offset}: unknown opCode 0x{op_code:X} skipped"))
+        for offset, text in sorted(corrupt, key=lambda c: -1 if c[0] is None else c[0]):
+            answered = offset is not None and self._answer_corrupt(buffer, offset)
+            self._problem(t_s, text + ("; answered with a Format Error" if answered else ""))
 
     def _answer_corrupt(self, buffer: bytes, offset: int) -> bool:
         """A Format Error carrying the operation at offset into the pending Tx buffer

@@ -31,7 +31,7 @@ from ..build import KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE
 from ..fmi3.slave import Variable
 
 __all__ = ["TERMINAL", "TERMINAL_KIND", "MATCHING_RULE", "MEMBERS", "TERMINALS_PATH", "MANIFEST_PATH",
-           "LS_NS", "LS_NAME", "LS_VERSION", "ECU3_FMU_NAME", "ECU3_MODEL_NAME", "KEY_RESOURCE",
+           "LS_NS", "LS_NAME", "LS_VERSION", "LS_DESCRIPTION", "ECU3_FMU_NAME", "ECU3_MODEL_NAME", "KEY_RESOURCE",
            "KEY_RESOURCE_MODE", "SCENARIO_RESOURCE", "CONFIG_TERMINAL", "CONFIG_TERMINAL_KIND",
            "CONFIG_MATCHING_RULE", "BUS_NOTIFICATIONS", "member_name", "terminal_variables",
            "terminals_and_icons_xml", "ls_manifest_xml", "build_ecu_fmu3", "network_terminal_element",
@@ -45,11 +45,15 @@ MEMBERS = ("Tx_Data", "Tx_Clock", "Rx_Data", "Rx_Clock")
 TERMINALS_PATH = "terminalsAndIcons/terminalsAndIcons.xml"
 # the optional Configuration terminal, nested in the network terminal
 CONFIG_TERMINAL = "Configuration"
-CONFIG_TERMINAL_KIND = "org.fmi-ls-bus.configuration-terminal"
+# 4____network_abstraction.adoc, "Configuration Terminal": name, kind and rule as fixed there
+CONFIG_TERMINAL_KIND = "org.fmi-ls-bus.network-terminal.configuration"
 CONFIG_MATCHING_RULE = "bus"
 BUS_NOTIFICATIONS = "BusNotifications"
 LS_NAME = "org.fmi-standard.fmi-ls-bus"
 LS_VERSION = "1.0.0"
+# fixed by the standard's schema (fmi3LayeredStandardBusManifest.xsd): any other text is invalid
+LS_DESCRIPTION = ("Layered Standard for the simulation of bus communication on a Physical Signal "
+                  "Abstraction or Network Abstraction based level.")
 LS_NS = "http://fmi-standard.org/fmi-ls-manifest"
 MANIFEST_PATH = f"extra/{LS_NAME}/fmi-ls-manifest.xml"
 ECU3_MODEL_NAME = "FmuSetmEcu3"
@@ -111,12 +115,13 @@ def terminals_and_icons_xml(terminal: str = TERMINAL, *, configuration: bool = F
     return xml_bytes(root)
 
 
-def ls_manifest_xml(description: str = "CAN network terminal of FMI-LS-BUS 1.0 (no bus simulation)", *,
-                    bus_simulation: bool = False) -> bytes:
+def ls_manifest_xml(*, bus_simulation: bool = False) -> bytes:
+    """The LS-BUS manifest: fmi-ls-name and fmi-ls-description are the schema's fixed
+    values (what an FMU is goes into its modelDescription, not here)."""
     ET.register_namespace("fmi-ls", LS_NS)
     root = ET.Element("fmiLayeredStandardManifest", {
         f"{{{LS_NS}}}fmi-ls-name": LS_NAME, f"{{{LS_NS}}}fmi-ls-version": LS_VERSION,
-        f"{{{LS_NS}}}fmi-ls-description": description,
+        f"{{{LS_NS}}}fmi-ls-description": LS_DESCRIPTION,
         "isBusSimulationFMU": "true" if bus_simulation else "false"})
     return xml_bytes(root)
 
