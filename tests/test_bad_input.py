@@ -303,7 +303,8 @@ CASES = [
     ("cosim-folder", ["cosim", "{folder}"], (2,), "not the fmi3 folder of `fmu-setm export --fmi 3`"),
     ("cosim-not-zip", ["cosim", "{not.ssp}"], (2,), "not a readable SSP"),
     ("cosim-no-ssd", ["cosim", "{empty.ssp}"], (2,), "not a readable SSP"),
-    ("cosim-text-file", ["cosim", "{short.toml}"], (2,), "not a readable SSP"),
+    # a .toml is a wiring file (fmi.fmi3.wiring) to cosim; a scenario is none
+    ("cosim-text-file", ["cosim", "{short.toml}"], (2,), "not a wiring file: no [fmus.NAME] table"),
     ("cosim-stop-negative", ["cosim", "{not.ssp}", "--stop-time", "-1"], (2,), "--stop-time"),
     ("cosim-stop-nan", ["cosim", "{not.ssp}", "--stop-time", "nan"], (2,), "--stop-time"),
     ("cosim-stop-inf", ["cosim", "{not.ssp}", "--stop-time", "inf"], (2,), "--stop-time"),

@@ -403,6 +403,7 @@ class _Unit:
         self.errors: list[str] = []
         self.outputs: list[tuple[str, list[int], list[str]]] = []   # (type, vrs, names)
         self.values: dict[str, object] = {}
+        self.last: list[list] = []    # the outputs' values as last read, per group of u.outputs
 
 
 class _Run:
@@ -557,12 +558,17 @@ class _Run:
 
     def read_outputs(self, u: _Unit):
         values = u.values
+        last = u.last = []
         if u.version == 2:
             for _, read, names in u.outputs:
-                values.update(zip(names, read()))
+                got = read()
+                last.append(got)
+                values.update(zip(names, got))
             return
         for kind, vrs, names in u.outputs:
-            values.update(zip(names, self.call(u, f"get{kind}", vrs)))
+            got = self.call(u, f"get{kind}", vrs)
+            last.append(got)
+            values.update(zip(names, got))
 
     # ---- network FMUs --------------------------------------------------------------------------
 
@@ -826,7 +832,12 @@ class _Run:
         self.instant(0.0, net, in_event_mode=True)
         for u in net:
             self.read_outputs(u)
-        rows = [self._row(0.0)]
+        # the recorded columns, one array for the run (a row of dicts would take gigabytes
+        # over a long run of many outputs)
+        columns = ["t_s"] + [f"{u.name}.{n}" for u in self.units.values() for _, _, names in u.outputs
+                             for n in names]
+        data = np.empty((n_steps + 1, len(columns)))
+        self._row(data, 0, 0.0)
         order = [u for u in net if not u.countdown] + [u for u in net if u.countdown]
         early = [u for u in net if u.early and not u.countdown]
         for step in range(n_steps):
@@ -865,20 +876,22 @@ class _Run:
             self.instant(T1, evented)
             for u in net:      # 5.
                 self.read_outputs(u)
-            rows.append(self._row(T1))
+            self._row(data, step + 1, T1)
             if self.progress is not None:
                 self.progress(step + 1, n_steps)
-        result = {key: np.array([r[key] for r in rows], dtype=float) for key in rows[0]}
+        result = {key: data[:, j].copy() for j, key in enumerate(columns)}
         result["frames"] = self.frames
         result["warnings"] = self.warnings
         return result
 
-    def _row(self, t_s: float) -> dict:
-        row = {"t_s": t_s}
+    def _row(self, data, k: int, t_s: float) -> None:
+        row = data[k]
+        row[0] = t_s
+        j = 1
         for u in self.units.values():
-            for name, v in u.values.items():
-                row[f"{u.name}.{name}"] = v
-        return row
+            for got in u.last:
+                row[j:j + len(got)] = got
+                j += len(got)
 
 
 def simulate_lsbus_system(system_or_path, stop_time_s: float | None = None, *, log_path=None,

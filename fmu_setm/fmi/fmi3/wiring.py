@@ -179,6 +179,9 @@ def load_wiring(path) -> Wiring:
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise InputError(str(path), f"not a TOML wiring file ({' '.join(str(exc).split())})") from None
     unknown = sorted(set(data) - _TOP_KEYS)
+    if "fmus" not in data:
+        raise InputError(str(path), f"not a wiring file: no [fmus.NAME] table (its keys: {', '.join(sorted(data))}); "
+                                    "a scenario file runs with fmu-setm run, or export it with fmu-setm export")
     if unknown:
         raise InputError(f"{path}: {unknown[0]}", f"unknown key; the wiring file has {', '.join(sorted(_TOP_KEYS))}")
     step_s = _number(data.get("step_s"), f"{path}: step_s")
