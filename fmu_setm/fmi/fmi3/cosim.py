@@ -661,8 +661,9 @@ class _Run:
             touched.append(u)
 
         def route(e: Endpoint, buf: bytes):
+            # to a bus simulation as it is; from one, recorded; between nodes, forwarded
             if e.to_bus:
-                (peer,) = e.peers
+                pass
             elif self.units[e.fmu].info.is_bus_simulation:
                 self._record_delivery([buf], t)   # a bus simulation's own triggered Tx clock
             else:
