@@ -155,6 +155,8 @@ def test_two_ecus_coupled_directly_exchange_state_frames(direct):
     ("application/org.fmi-standard.fmi-ls-bus.can;version=1.0.0", None),
     (CAN_MIME.format("1.2.0"), None),
     (CAN_MIME.format("1.0.0-beta.1"), "1.0.0-beta.1"),
+    (CAN_MIME.format("1.1.0-rc.2+build.5"), "1.1.0-rc.2+build.5"),
+    (CAN_MIME.format("1.0.1+build.5"), None),
 ])
 def test_mime_versions_that_run(mime, beta):
     assert check_mime("X", "CAN.Tx_Data", mime) == beta
@@ -162,6 +164,8 @@ def test_mime_versions_that_run(mime, beta):
 
 @pytest.mark.parametrize("mime,why", [
     (CAN_MIME.format("2.0.0"), "not 1.x"),
+    (CAN_MIME.format("0.9.0"), "not 1.x"),
+    (CAN_MIME.format("1.0"), "no readable version"),
     ('application/org.fmi-standard.fmi-ls-bus.lin; version="1.0.0"', "not the FMI-LS-BUS CAN type"),
     ("application/org.fmi-standard.fmi-ls-bus.can", "no readable version"),
     (CAN_MIME.format("one"), "no readable version"),

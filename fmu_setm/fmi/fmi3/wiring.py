@@ -81,6 +81,11 @@ CAN_MIME_TYPE = "application/org.fmi-standard.fmi-ls-bus.can"
 TERMINALS_PATH = "terminalsAndIcons/terminalsAndIcons.xml"
 MANIFEST_PATH = "extra/org.fmi-standard.fmi-ls-bus/fmi-ls-manifest.xml"
 _LS_NS = "http://fmi-standard.org/fmi-ls-manifest"
+# semver.org's expression of a semantic version (the standard versions itself so)
+_SEMVER = re.compile(r"^(?P<major>0|[1-9]\d*)\.(?P<minor>0|[1-9]\d*)\.(?P<patch>0|[1-9]\d*)"
+                     r"(?:-(?P<pre>(?:0|[1-9]\d*|\d*[a-zA-Z-][0-9a-zA-Z-]*)"
+                     r"(?:\.(?:0|[1-9]\d*|\d*[a-zA-Z-][0-9a-zA-Z-]*))*))?"
+                     r"(?:\+(?P<build>[0-9a-zA-Z-]+(?:\.[0-9a-zA-Z-]+)*))?$")
 _TOP_KEYS = {"step_s", "stop_time_s", "fmus", "connections", "networks"}
 
 
@@ -322,8 +327,6 @@ def check_mime(fmu: str, variable: str, mime: str | None) -> str | None:
     text); version 1.0.0 or any 1.x release runs (None); a 1.x pre-release such as
     1.0.0-beta.1 runs too and is returned, for the caller's one warning line; another
     major version, another bus type, no version: InputError."""
-    from packaging.version import InvalidVersion, Version
-
     msg = Message()
     msg["Content-Type"] = mime or ""
     kind = msg.get_content_type() if mime else None
@@ -332,14 +335,11 @@ def check_mime(fmu: str, variable: str, mime: str | None) -> str | None:
         raise InputError(where, f"its mimeType is {mime!r}, not the FMI-LS-BUS CAN type "
                                 f"'{CAN_MIME_TYPE}; version=\"1.0.0\"': only CAN terminals are connected")
     text = msg.get_param("version")
-    try:
-        version = Version(str(text)) if isinstance(text, str) else None
-    except InvalidVersion:
-        version = None
+    version = _SEMVER.match(text) if isinstance(text, str) else None
     if version is None:
-        raise InputError(where, f"its mimeType {mime!r} has no readable version parameter; "
-                                "FMI-LS-BUS CAN 1.x is version=\"1.0.0\"")
-    if version.major != 1:
+        raise InputError(where, f"its mimeType {mime!r} has no readable version parameter (a semantic "
+                                "version); FMI-LS-BUS CAN 1.x is version=\"1.0.0\"")
+    if int(version["major"]) != 1:
         raise InputError(where, f"FMI-LS-BUS CAN version {text} is not 1.x, the version this master runs: "
                                 "give it a build of the FMU for FMI-LS-BUS 1.x")
-    return text if (version.is_prerelease or version.is_devrelease) else None
+    return text if version["pre"] else None
