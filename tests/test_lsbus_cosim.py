@@ -244,6 +244,12 @@ def _edited_wiring(exp, tmp_path, edit) -> Path:
     (lambda t: t.replace('parameters = { vehicle = 2 }', 'parameters = { vehicel = 2 }'),
      r"ECU_2 has no parameter 'vehicel'; its parameters: .*vehicle"),
     (lambda t: t.replace('step_s = 0.001', 'step_s = -1'), r"step_s: must be a number of seconds > 0"),
+    (lambda t: t.replace('"Gateway.CAN", "CAN.Node5"', '"ECU_1.CAN", "CAN.Node5"'),
+     r"networks\[5\]: ECU_1.CAN is already on networks\[1\]"),
+    (lambda t: t.replace('[fmus.CAN]', '[fmus.CAN2]\npath = "CAN.fmu"\n\n[fmus.CAN]').replace(
+        '"Gateway.CAN", "CAN.Node5"', '"CAN2.Node1", "CAN.Node5"'),
+     r"CAN2.Node1, CAN.Node5: a wire with a bus simulation joins one of its terminals and one node terminal"),
+    (lambda t: t.replace('to = "ECU_2.y_m"', 'to = "ECU_2.x_m"', 1), r"ECU_2.x_m is already driven by AV2.x_m"),
 ])
 def test_bad_wiring_is_one_line_exit_2(exp, tmp_path, capsys, edit, expected):
     path = _edited_wiring(exp, tmp_path, edit)
