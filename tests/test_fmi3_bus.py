@@ -30,6 +30,9 @@ N = 3
 BITRATE = 500_000
 DATA_BITRATE = 2_000_000
 NODES = range(1, N + 1)
+# a tick announced at the event time itself (interval 0: a notification due now) is taken
+# this far after it, as an importer must step by more than 0
+HAIR_S = 1e-12
 
 
 def d(fid, data, extended=False):
@@ -115,9 +118,9 @@ class Importer:
         return event
 
     def tick(self, rx=None):
-        """Step to the announced delivery and run its event."""
+        """Step to the announced delivery (a hair on, if it is now) and run its event."""
         assert self.next_s is not None
-        assert self.step_to(self.next_s)   # the bus asks for the event
+        assert self.step_to(self.next_s if self.next_s > self.t else self.t + HAIR_S)   # the bus asks for it
         return self.event(rx, tick=True)
 
     def int32(self, name):
@@ -277,15 +280,21 @@ def test_malformed_rx_buffer_is_counted_good_operations_still_queued(fmu):
     cut = ls.encode(classic(0x102, b"\x04" * 8))
     _, intervals, qualifiers = bus.event({1: good + cut[: len(cut) // 2], 2: b"\x10\x00"})
     assert bus.int32("decode_errors") == 2
-    assert qualifiers == [INTERVAL_CHANGED] * N
-    assert intervals[0] == pytest.approx(eof(d(0x101, b"\x01\x02\x03")), abs=1e-12)
+    # the Format Errors are due now (tests/test_lsbus_bus.py), the frame at its end of frame
+    assert qualifiers == [INTERVAL_CHANGED] * N and intervals == [0.0] * N
     tx, _, qualifiers = bus.tick()
+    assert tx[1] == (ls.FormatError(cut[: len(cut) // 2]),) and tx[2] == (ls.FormatError(b"\x10\x00"),)
+    assert tx[3] == ()
+    tx, _, qualifiers = bus.tick()
+    assert bus.t == pytest.approx(eof(d(0x101, b"\x01\x02\x03")), abs=1e-12)
     assert tx[1] == (ls.Confirm(0x101),) and tx[2] == tx[3] == (classic(0x101, b"\x01\x02\x03"),)
     assert qualifiers == [INTERVAL_NOT_YET_KNOWN] * N
-    # a buffer of garbage only: counted, nothing queued, the instance goes on
+    # a buffer of garbage only: counted and answered, nothing queued, the instance goes on
     bus.step_to(bus.t + 1e-3)
     _, _, qualifiers = bus.event({3: b"\xff" * 13})
-    assert bus.int32("decode_errors") >= 3 and qualifiers == [INTERVAL_NOT_YET_KNOWN] * N
+    assert bus.int32("decode_errors") == 3
+    tx, _, qualifiers = bus.tick()
+    assert tx == {1: (), 2: (), 3: (ls.FormatError(b"\xff" * 13),)} and qualifiers == [INTERVAL_NOT_YET_KNOWN] * N
     # a frame this CAN / CAN FD bus cannot carry (CAN XL) is counted, not sent
     bus.step_to(bus.t + 1e-3)
     _, _, qualifiers = bus.event({2: [ls.CanXlTransmit(0x10, False, False, 0, 0, 0, b"\x01" * 20)]})

@@ -20,6 +20,19 @@ kind too (sent_by_kind). A data frame carries its data, and its DLC on the wire 
 that data gives (a message's dlc field that disagrees with its data is not sent): the
 receivers get the DLC the wire carried.
 
+A node's controller may be set apart from the channel's defaults (all off unless set, so
+a channel whose nodes set nothing runs as described above), for a bus simulation that
+applies what its nodes configure (FMI-LS-BUS, fmi.fmi3.fmus.fmu_setm_bus3):
+
+- `SimBus.set_rates(bitrate, data_bitrate)`: the frames this node queues from then on are
+  timed at its own rates instead of the channel's;
+- `SimBus.discard_lost_arbitration = True`: a frame of this node that loses an
+  arbitration is dropped, not kept queued, and recorded in ChannelStats.arbitration_lost
+  (LostArbitration: when the arbitration was decided, i.e. the winner's start, and the
+  frame);
+- `SimBus.error_passive = True`: in arbitration every frame of an error-active node
+  goes before this node's (its suspend transmission time, as FMI-LS-BUS simplifies it).
+
 A channel has one of two clocks, chosen by the node that opens it (`clock=`; a node that
 joins an open channel may leave it out, or must name the same one):
 
@@ -104,6 +117,15 @@ class Transmission:
                      self.brs, self.esi, self.dlc if self.remote else None)
 
 
+class LostArbitration(NamedTuple):
+    """A frame dropped because it lost arbitration (its node has discard_lost_arbitration):
+    at_s, when the arbitration was decided (the winner's start); sender, its node's name."""
+
+    at_s: float
+    sender: str
+    msg: Message
+
+
 class Wire(NamedTuple):
     """How a frame goes on a channel's wire: its kind, its bits (IFS included; of them
     data_phase_bits at the data bitrate), the bus time they take (wire_s) and the time
@@ -128,6 +150,8 @@ class ChannelStats:
     sent_by_kind: dict[str, int] = field(default_factory=dict)
     # frames refused because they cannot go on a wire, by kind (error, malformed)
     rejected_by_kind: dict[str, int] = field(default_factory=dict)
+    # frames of discard_lost_arbitration nodes dropped as they lost arbitration, in order
+    arbitration_lost: list[LostArbitration] = field(default_factory=list)
 
 
 _WIRE_KINDS = (CLASSIC, EXTENDED, REMOTE, FD)
@@ -216,6 +240,10 @@ class SimChannel:
         self.in_flight: tuple[Transmission, Message] | None = None
         self.stats = ChannelStats()
         self._seq = itertools.count()
+        # the nodes set apart from the defaults (SimBus.discard_lost_arbitration,
+        # SimBus.error_passive): with none, arbitration takes its shortest path
+        self.discarding: set[SimBus] = set()
+        self.passive: set[SimBus] = set()
         # clock="wall": the medium's state is shared by the threads that send and receive
         self._cond = threading.Condition()
         self._t0 = time.monotonic()
@@ -249,19 +277,43 @@ class SimChannel:
         with cls._lock:
             cls._channels.pop(name, None)
 
-    def _next(self):
-        """(start_s, entry, node) of the frame that wins the next arbitration, or None.
-
-        The medium is free at idle_at_s; if a frame is waiting by then, arbitration
-        happens at that instant among all waiting frames, else at the earliest queueing
-        instant after it. Lowest identifier wins; same identifier, first queued."""
+    def _start_s(self) -> float | None:
+        """When the next arbitration happens (None: nothing queued). The medium is free
+        at idle_at_s; if a frame is waiting by then, arbitration happens at that instant
+        among all waiting frames, else at the earliest queueing instant after it."""
         if not any(n.tx_heap for n in self.nodes):
             return None
         start = self.idle_at_s
         if not any(n.tx_heap[0][2] <= start for n in self.nodes if n.tx_heap):
             # nothing at the head is ready: the bus idles until the first frame arrives
             start = max(start, min(e[2] for n in self.nodes for e in n.tx_heap))
-        best = None
+        return start
+
+    @staticmethod
+    def _contender(node: "SimBus", start: float):
+        """The frame node puts into an arbitration at start (None: none ready)."""
+        heap = node.tx_heap
+        if not heap:
+            return None
+        entry = heap[0]
+        if entry[2] > start:
+            # the node's best identifier is not queued yet: its best ready one competes
+            ready = [e for e in heap if e[2] <= start]
+            if not ready:
+                return None
+            entry = min(ready)
+        return entry
+
+    def _next(self):
+        """(start_s, entry, node) of the frame that wins the next arbitration, or None.
+
+        Lowest identifier wins; same identifier, first queued; with error-passive nodes,
+        an error-active node's frame before any of theirs."""
+        start = self._start_s()
+        if start is None:
+            return None
+        passive = self.passive
+        best = best_key = None
         for node in self.nodes:
             heap = node.tx_heap
             if not heap:
@@ -273,18 +325,43 @@ class SimChannel:
                 if not ready:
                     continue
                 entry = min(ready)
-            if best is None or entry[:2] < best[0][:2]:
-                best = (entry, node)
+            key = (node in passive, entry[:2]) if passive else entry[:2]
+            if best is None or key < best_key:
+                best, best_key = (entry, node), key
         return start, best[0], best[1]
 
-    def advance(self, t_s: float) -> None:
+    def _losers(self, start: float, winner: "SimBus") -> list:
+        """(entry, node) of the discard_lost_arbitration nodes whose frame competes with
+        the winner's at start and loses."""
+        out = []
+        for node in self.discarding:
+            if node is not winner:
+                entry = self._contender(node, start)
+                if entry is not None:
+                    out.append((entry, node))
+        return out
+
+    def next_discard_s(self) -> float | None:
+        """When the next arbitration drops a frame of a discard_lost_arbitration node if
+        nothing else is queued first (None: the next one drops none, or nothing is queued)."""
+        if not self.discarding:
+            return None
+        nxt = self._next()
+        if nxt is None:
+            return None
+        start, _, winner = nxt
+        return start if self._losers(start, winner) else None
+
+    def advance(self, t_s: float, start_due: bool = False) -> None:
         """Run the medium up to simulation time t_s: deliver the frame on the wire when
         its end of frame is <= t_s, then arbitrate and transmit every frame that can start
-        before t_s; a frame still on the wire at t_s stays in flight."""
+        before t_s; a frame still on the wire at t_s stays in flight. start_due: also
+        hold the arbitration that falls at t_s itself (for a caller that has queued every
+        frame of that instant: a frame queued at t_s after it no longer competes there)."""
         if self.clock == "wall":
             raise ValueError(f"simbus channel {self.name!r} follows the wall clock: it advances by "
                              "itself on every send and recv")
-        self._run_to(t_s)
+        self._run_to(t_s, start_due)
 
     def _catch_up(self) -> None:
         """clock="wall", with _cond held: run the medium to the wall clock."""
@@ -310,7 +387,7 @@ class SimChannel:
         nxt = self._next()
         return None if nxt is None else nxt[0]
 
-    def _run_to(self, t_s: float) -> None:
+    def _run_to(self, t_s: float, start_due: bool = False) -> None:
         if t_s < self.now_s:
             raise ValueError(f"simbus time cannot go back ({t_s} < {self.now_s})")
         while True:
@@ -321,15 +398,15 @@ class SimChannel:
                 self._deliver(tr, msg)
                 self.in_flight = None
             nxt = self._next()
-            if nxt is None or nxt[0] >= t_s:
+            if nxt is None or nxt[0] > t_s or (nxt[0] == t_s and not start_due):
                 break
             start, entry, node = nxt
             _, _, queued_s, msg, w = entry
-            if entry is node.tx_heap[0]:
-                heapq.heappop(node.tx_heap)
-            else:
-                node.tx_heap.remove(entry)
-                heapq.heapify(node.tx_heap)
+            node._unqueue(entry)
+            if self.discarding:
+                for lost, loser in sorted(self._losers(start, node), key=lambda p: p[0][:2]):
+                    loser._unqueue(lost)
+                    self.stats.arbitration_lost.append(LostArbitration(start, loser.node_name, lost[3]))
             # what the wire takes was settled when the frame was queued: nothing here
             # can raise on a frame
             remote = w.kind == REMOTE
@@ -403,11 +480,55 @@ class SimBus(BusABC):
         self.tx_heap: list = []
         self.rx_queue: deque[Message] = deque()
         self._seq = self.sim._seq
+        # set_rates: this node's own rates [bit/s] (None: the channel's)
+        self._bitrate_bps = None
+        self._data_bitrate_bps = None
         # the node's acceptance filter (set_filters / can_filters), applied where the
         # channel delivers, as a CAN controller's: None admits every frame
         self._accepts = None
         self.sim.nodes.append(self)
         super().__init__(channel=channel, **kwargs)
+
+    @property
+    def discard_lost_arbitration(self) -> bool:
+        """True: a frame of this node that loses arbitration is dropped and recorded in
+        ChannelStats.arbitration_lost; False (the default): it stays queued and competes
+        again as soon as the bus is idle."""
+        return self in self.sim.discarding
+
+    @discard_lost_arbitration.setter
+    def discard_lost_arbitration(self, on: bool) -> None:
+        (self.sim.discarding.add if on else self.sim.discarding.discard)(self)
+
+    @property
+    def error_passive(self) -> bool:
+        """True: this node's controller is error passive, and in arbitration every frame
+        of an error-active node goes first; False (the default): error active."""
+        return self in self.sim.passive
+
+    @error_passive.setter
+    def error_passive(self, on: bool) -> None:
+        (self.sim.passive.add if on else self.sim.passive.discard)(self)
+
+    def set_rates(self, bitrate: int | None = None, data_bitrate: int | None = None) -> None:
+        """Time the frames this node queues from now on at its own nominal rate and CAN FD
+        data-phase rate [bit/s] (None: the channel's). Frames already queued keep the
+        timing they were queued with."""
+        self._bitrate_bps = None if bitrate is None else _check_rate("bitrate", bitrate)
+        self._data_bitrate_bps = None if data_bitrate is None else _check_rate("data_bitrate", data_bitrate)
+
+    def _unqueue(self, entry) -> None:
+        if entry is self.tx_heap[0]:
+            heapq.heappop(self.tx_heap)
+        else:
+            self.tx_heap.remove(entry)
+            heapq.heapify(self.tx_heap)
+
+    def flush_tx_buffer(self) -> None:
+        """Drop every frame this node has queued and not started on the wire (python-can's
+        call; e.g. a controller going bus-off). The frame on the wire, if it is this
+        node's, goes on."""
+        self.tx_heap.clear()
 
     def _apply_filters(self, filters) -> None:
         """python-can's filters (set_filters, can_filters), applied at delivery: a frame
@@ -441,7 +562,7 @@ class SimBus(BusABC):
     def _queue(self, msg: Message, at_s) -> None:
         sim = self.sim
         stats = sim.stats
-        w, tx = wire(msg, sim.bitrate_bps, sim.data_bitrate_bps)
+        w, tx = wire(msg, self._bitrate_bps or sim.bitrate_bps, self._data_bitrate_bps or sim.data_bitrate_bps)
         if tx is None:
             # a controller refuses what it cannot put on the wire
             stats.rejected_by_kind[w.kind] = stats.rejected_by_kind.get(w.kind, 0) + 1
@@ -496,4 +617,6 @@ class SimBus(BusABC):
     def shutdown(self) -> None:
         if self in self.sim.nodes:
             self.sim.nodes.remove(self)
+        self.sim.discarding.discard(self)
+        self.sim.passive.discard(self)
         super().shutdown()

@@ -3,7 +3,8 @@ and its build on fmi3.build.
 
     bus_terminal_variables(k, first_vr)  NodeK.Rx_Data, NodeK.Rx_Clock, NodeK.Tx_Data, NodeK.Tx_Clock
     variables(n_nodes)                   every variable of the bus FMU, value references from 0
-    terminals_and_icons_xml(n_nodes)     terminalsAndIcons/terminalsAndIcons.xml (Node1 .. NodeN)
+    terminals_and_icons_xml(n_nodes)     terminalsAndIcons/terminalsAndIcons.xml (Node1 .. NodeN, each
+                                         with its nested Configuration terminal)
     ls_manifest_xml()                    the LS manifest with isBusSimulationFMU="true"
     build_bus_fmu3(out_dir, n_nodes=3, bitrate_bps=500000, data_bitrate_bps=2000000)
 
@@ -14,6 +15,15 @@ NodeK.Tx_Clock, an input clock of intervalVariability="countdown": the bus annou
 when it next ticks through fmi3GetIntervalDecimal (fmi3IntervalChanged once per new
 announcement, fmi3IntervalUnchanged after, fmi3IntervalNotYetKnown with nothing on the
 bus); the importer sets it active at that time and reads NodeK.Tx_Data.
+
+Each NodeK terminal holds the nested Configuration terminal of FMI-LS-BUS (name
+Configuration, terminalKind terminal.CONFIG_TERMINAL_KIND, matchingRule bus) with the
+member BusNotifications, the variable NodeK.BusNotifications: Boolean, causality output,
+variability constant, true (the bus always sends Confirm and, to the nodes that configure
+DISCARD_AND_NOTIFY, Arbitration Lost; a bus simulation whose notifications cannot be
+switched off declares them so). One variable per terminal: the standard allows no
+variable in two terminals. What the bus does with each operation: the table in
+fmi/fmi3/fmus/fmu_setm_bus3.py.
 """
 
 from __future__ import annotations
@@ -27,7 +37,8 @@ from ...can_bus.interfaces.simbus import DEFAULT_BITRATE_BPS, DEFAULT_DATA_BITRA
 
 from ..fmi3.slave import Variable
 from . import terminal as lsbus_fmu
-from .terminal import MANIFEST_PATH, TERMINALS_PATH, member_name, network_terminal_element, xml_bytes
+from .terminal import (BUS_NOTIFICATIONS, CONFIG_MATCHING_RULE, CONFIG_TERMINAL, CONFIG_TERMINAL_KIND, MANIFEST_PATH,
+                       TERMINALS_PATH, member_name, network_terminal_element, xml_bytes)
 
 __all__ = ["BUS3_MODEL_NAME", "BUS3_FMU_NAME", "DEFAULT_N_NODES", "node_terminal", "bus_terminal_variables",
            "variables", "terminals_and_icons_xml", "ls_manifest_xml", "build_bus_fmu3"]
@@ -83,7 +94,14 @@ def variables(n_nodes: int, bitrate_bps: int = DEFAULT_BITRATE_BPS,
     add("decode_errors", "Int32", "output",
         description="faults in Rx buffers so far (malformed operations: dropped, never fatal)")
     add("frames_rejected", "Int32", "output",
-        description="Transmit operations not put on the wire (cannot go on a wire, CAN XL, queue full)")
+        description="Transmit operations not put on the wire (cannot go on a wire, CAN XL, queue full, "
+                    "their node BUS_OFF)")
+    add("arbitration_lost", "Int32", "output",
+        description="frames dropped as they lost arbitration (their node configured DISCARD_AND_NOTIFY)")
+    for k in range(1, n_nodes + 1):
+        add(member_name(BUS_NOTIFICATIONS, node_terminal(k)), "Boolean", "output", variability="constant",
+            start=True, description=f"this bus simulation sends node {k} bus notifications (Confirm, "
+                                    "Arbitration Lost): always")
     return tuple(out)
 
 
@@ -91,12 +109,18 @@ def terminals_and_icons_xml(n_nodes: int) -> bytes:
     root = ET.Element("fmiTerminalsAndIcons", {"fmiVersion": "3.0"})
     terminals = ET.SubElement(root, "Terminals")
     for k in range(1, n_nodes + 1):
-        network_terminal_element(terminals, node_terminal(k))
+        t = network_terminal_element(terminals, node_terminal(k))
+        c = ET.SubElement(t, "Terminal", {"name": CONFIG_TERMINAL, "terminalKind": CONFIG_TERMINAL_KIND,
+                                          "matchingRule": CONFIG_MATCHING_RULE})
+        ET.SubElement(c, "TerminalMemberVariable", {
+            "variableName": member_name(BUS_NOTIFICATIONS, node_terminal(k)), "memberName": BUS_NOTIFICATIONS,
+            "variableKind": "signal"})
     return xml_bytes(root)
 
 
-def ls_manifest_xml(description: str = "CAN bus simulation of FMI-LS-BUS 1.0") -> bytes:
-    return lsbus_fmu.ls_manifest_xml(description, bus_simulation=True)
+def ls_manifest_xml() -> bytes:
+    """The LS-BUS manifest of a bus simulation FMU (the schema's fixed texts)."""
+    return lsbus_fmu.ls_manifest_xml(bus_simulation=True)
 
 
 def build_bus_fmu3(out_dir, n_nodes: int = DEFAULT_N_NODES, *, bitrate_bps: int = DEFAULT_BITRATE_BPS,
