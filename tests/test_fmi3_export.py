@@ -82,7 +82,7 @@ def test_each_ecu_starts_as_its_vehicle_with_the_configuration_terminal(exported
     (can,) = terminals.find("Terminals")
     (config,) = can.findall("Terminal")
     assert (config.get("name"), config.get("terminalKind")) == \
-        ("Configuration", "org.fmi-ls-bus.configuration-terminal")
+        ("Configuration", "org.fmi-ls-bus.network-terminal.configuration")   # the standard's kind (D1)
     assert [(m.get("memberName"), m.get("variableName")) for m in config.findall("TerminalMemberVariable")] == \
         [("BusNotifications", "CAN.BusNotifications")]
 
