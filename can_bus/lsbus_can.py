@@ -16,9 +16,12 @@ fault, each naming the byte offset of the operation it concerns. Where the fault
 an operation's arguments its length field still frames the buffer, so that operation
 is dropped and decoding goes on after it; where the length field itself is unusable
 (shorter than the 8-byte header, or running past the end of the buffer) nothing after
-it can be located and decoding stops. Operations of an unknown opCode are not faults:
-the standard has receivers skip them by their length (a later version may add
-operations), so they are skipped and listed in Decoded.skipped.
+it can be located and decoding stops. An operation of an unknown opCode is framed by
+its length, so decoding goes on after it; it is listed in Decoded.skipped, not among
+the faults, because what to do with it is the receiver's: FMI-LS-BUS counts it as a
+corrupt operation (4____network_abstraction.adoc, Format Error), and the package's
+nodes and bus simulation answer it, and every fault, with a Format Error carrying its
+bytes.
 
 Decoding accepts exactly the buffers encode() writes, field for field: decoding and
 re-encoding a buffer without faults or skipped operations gives back its bytes.

@@ -4,13 +4,14 @@ fmi.fmi3.container.build_container puts ECU_1..4.fmu and the LS-BUS bus simulati
 (FMU3Slave, 1 s at the scenario's 0.001 s) and a spy on the FMUs' Python models (they run
 in this interpreter: the shim borrows it) records what the container hands them.
 
-Measured (paper, 1 s, plants left out so every sensor stays 0): the ECUs sent 3 + 95 + 3 +
-95 = 196 frames; the container set all 196 Transmit operations into the bus's Rx_Data,
-the bus delivered 196 frames (frames_delivered), put a Confirm of each into its sender's
-NodeK.Tx_Data and the frame into the three others' (3 x 196 = 588); the container read
-them all, 194 clock ticks per node. What works: ECU -> bus, the bus's arbitration and
-timing, the countdown clocks (per node every announced delivery ticked at its instant:
-197 of 197). With plants=True (the four FMI 2.0 plant instances in the container, 0.5 s):
+Measured (paper-published, 1 s, plants left out so every sensor stays 0): the ECUs sent
+4 + 95 + 4 + 95 = 198 frames (each samples at the full return of its last step, at 1 s,
+too: 2 of them were sent then and end after the run); the container set all 198 Transmit
+operations into the bus's Rx_Data, the bus delivered the other 196 (frames_delivered), put
+a Confirm of each into its sender's NodeK.Tx_Data and the frame into the three others';
+the container read them all. What works: ECU -> bus, the bus's arbitration and
+timing, the countdown clocks (per node every delivery announced within the run ticked at
+its instant: 197 of 197). With plants=True (the four FMI 2.0 plant instances in the container, 0.5 s):
 the vehicles move, 174 frames sent, 172 delivered and confirmed (2 on the wire), again
 none received.
 
@@ -83,7 +84,7 @@ def _spied(cls, name, calls):
 
 def _analyse(calls):
     """What the container handed the FMUs, from the spy's calls."""
-    a = dict(into_bus=collections.Counter(), out_of_bus=collections.defaultdict(collections.Counter),
+    a = dict(into_bus=collections.Counter(), into_bus_at=collections.defaultdict(list), out_of_bus=collections.defaultdict(collections.Counter),
              rx_clock_ticks=collections.Counter(), rx_data_sets=collections.Counter(),
              announced=collections.defaultdict(list), ticks=collections.defaultdict(list),
              empty_tx_reads=0, exceptions=[])
@@ -94,8 +95,9 @@ def _analyse(calls):
             if name == "_fmi3_set" and args[0] == "Binary":
                 for vr, buffer in zip(args[1], args[2]):
                     if vr in BUS_RX_DATA:
-                        a["into_bus"][BUS_RX_DATA[vr]] += sum(
-                            isinstance(op, TRANSMITS) for op in ls.decode(buffer).operations)
+                        n = sum(isinstance(op, TRANSMITS) for op in ls.decode(buffer).operations)
+                        a["into_bus"][BUS_RX_DATA[vr]] += n
+                        a["into_bus_at"][BUS_RX_DATA[vr]] += [t] * n
             elif name == "_fmi3_get" and args[0] == "Binary":
                 for vr, buffer in zip(args[1], result):
                     if vr in BUS_TX_DATA:
@@ -168,6 +170,12 @@ def _sent(run):
     return {k: run["ints"][f"ECU_{k}.frames_sent"] for k in range(1, 5)}
 
 
+def _on_the_wire(run):
+    """Per node, the frames it sent at the stop time: the ECUs sample at the full return of
+    the last step too, and those frames end after the run."""
+    return {k: sum(abs(t - STOP_S) < 1e-9 for t in run["into_bus_at"][k]) for k in range(1, 5)}
+
+
 def test_the_container_is_an_fmi3_cs_fmu_of_the_ecus_and_the_bus(run):
     md = run["md"]
     assert md.fmiVersion == "3.0" and md.coSimulation is not None
@@ -185,23 +193,30 @@ def test_every_frame_the_ecus_send_reaches_the_bus(run):
     assert sum(sent.values()) >= 100
     assert f"every frame the ECUs send reaches the bus ({sum(sent.values())})" in README     # its count
     assert dict(run["into_bus"]) == sent                      # each Transmit, into its node's Rx_Data
-    assert run["ints"]["CAN.frames_delivered"] == sum(sent.values())
+    wire = sum(_on_the_wire(run).values())
+    assert 0 < wire <= 4
+    assert f"({wire} sent at the stop time" in README
+    assert run["ints"]["CAN.frames_delivered"] == sum(sent.values()) - wire
     assert run["ints"]["CAN.frames_rejected"] == 0
     assert run["ints"]["CAN.decode_errors"] == 0
 
 
 def test_the_bus_confirms_each_frame_to_its_sender_and_sends_it_to_the_others(run):
-    sent, total = _sent(run), sum(_sent(run).values())
+    wire = _on_the_wire(run)
+    done = {k: n - wire[k] for k, n in _sent(run).items()}
+    total = sum(done.values())
     for k in range(1, 5):
         ops = run["out_of_bus"][k]
-        assert ops["Confirm"] == sent[k], (k, ops)
-        assert ops["CanTransmit"] == total - sent[k], (k, ops)
+        assert ops["Confirm"] == done[k], (k, ops)
+        assert ops["CanTransmit"] == total - done[k], (k, ops)
         assert set(ops) <= {"Confirm", "CanTransmit"}, (k, ops)
 
 
 def test_the_countdown_clocks_tick_at_the_announced_deliveries(run):
     for k in range(1, 5):
-        ticks, announced = sorted(run["ticks"][k]), run["announced"][k]
+        # a delivery announced past the stop time (a frame sent at it) cannot tick
+        ticks = sorted(run["ticks"][k])
+        announced = [due for due in run["announced"][k] if due <= STOP_S + 1e-9]
         assert len(announced) >= 100
         on_time = sum(j < len(ticks) and abs(ticks[j] - due) < 1e-9
                       for due in announced for j in [bisect.bisect_left(ticks, due - 1e-9)])

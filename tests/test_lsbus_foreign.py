@@ -875,4 +875,7 @@ terminals = ["Right.CAN", "Wire.Node2"]
     assert r["Wire.frames_dropped"][-1] == len(sent) - len(live) == 5
     assert r["Left.confirms"][-1] == sum(1 for d in expected if d[1] == 1)
     assert r["Right.rx_count"][-1] == sum(1 for d in expected if d[1] == 1)
-    assert r["warnings"] == []
+    # why the strict bus dropped them reaches the user: the bus's own fmi3Warning lines
+    silent = [w for w in r["warnings"] if w.startswith("Wire logged: ")]
+    assert silent and all("Not all nodes have configured a baud rate (Node2 has not)" in w for w in silent)
+    assert [w for w in r["warnings"] if not w.startswith("Wire logged")] == []

@@ -64,6 +64,8 @@ SNIPPETS = {
         ("reduced", "cosim with --stop-time 2 (the scenario's 50 s cost minutes)"),
     ("README.md", "ECU_n.fmu  CAN.Tx_Data"): ("text", "a diagram: the terminals and variables it names exist"),
     ("README.md", "import logging\nimport fmpy"): ("run", "test_fmi3_snippets"),
+    ("README.md", "# direct.toml: two ECUs of the export"): ("run", "test_fmi3_snippets: written as direct.toml"),
+    ("README.md", "fmu-setm cosim direct.toml"): ("run", "test_fmi3_snippets"),
     ("README.md", "import fmu_setm"):
         ("reduced", "run and compare on the scenario cut to 1 s (a Scenario, as its comment allows), "
                     "compare under the dynamic rule only, the system for 1 s"),
@@ -327,6 +329,13 @@ def test_fmi3_snippets(tmp_path):
                                                                    "--stop-time 2"))
     shell("\n".join(l.split("#")[0] for l in text.splitlines()), tmp_path)
     assert (tmp_path / "fmi3-bus.log").stat().st_size > 0
+    # the wiring file of two ECUs coupled directly, as printed, and its command
+    (tmp_path / "direct.toml").write_text(block("README.md", "# direct.toml: two ECUs of the export") + "\n")
+    out = shell(block("README.md", "fmu-setm cosim direct.toml").split("#")[0], tmp_path).stdout
+    assert "500 steps to t = 0.5 s" in out and "frames sent per node: Leader" in out, out
+    sent = [int(n) for n in re.findall(r"(?:Leader|Follower) (\d+)", out)]
+    assert len(sent) == 2 and min(sent) > 0, out
+    assert (tmp_path / "bus.log").read_text().count("\n") == sum(sent)     # every frame on the wire
     proc = python(block("README.md", "import logging\nimport fmpy"), tmp_path, "container.py")
     # only its own line: no "Input ... is not connected", no solver notes
     assert proc.stderr == "", proc.stderr

@@ -385,6 +385,10 @@ def _check_rates(w, infos, eps, where, what):
 
 # ---- running ------------------------------------------------------------------------------
 
+# an FMU's fmi3Warning messages kept for the result (the rest are counted)
+FMU_WARNINGS_KEPT = 5
+
+
 class _Unit:
     """One FMU instance of the run."""
 
@@ -401,6 +405,8 @@ class _Unit:
         self.stalls = 0
         self.early = info.might_return_early
         self.errors: list[str] = []
+        self.logged_warnings: list[str] = []   # the first FMU_WARNINGS_KEPT it logged
+        self.n_logged_warnings = 0
         self.outputs: list[tuple[str, list[int], list[str]]] = []   # (type, vrs, names)
         self.values: dict[str, object] = {}
         self.last: list[list] = []    # the outputs' values as last read, per group of u.outputs
@@ -470,8 +476,15 @@ class _Run:
                           instanceName=name)
 
             def log(env, status, category, message, u=u):
+                text = message.decode(errors="replace") if isinstance(message, bytes) else str(message)
                 if status >= 3:
-                    u.errors.append(message.decode(errors="replace") if isinstance(message, bytes) else str(message))
+                    u.errors.append(text)
+                elif status == 1:
+                    # fmi3Warning: what a foreign FMU says is wrong (a strict bus that stays
+                    # silent says why) reaches the user, the first few of each FMU
+                    u.n_logged_warnings += 1
+                    if len(u.logged_warnings) < FMU_WARNINGS_KEPT:
+                        u.logged_warnings.append(text)
             u.slave = s
             try:
                 s.instantiate(eventModeUsed=bool(u.endpoints), earlyReturnAllowed=bool(u.endpoints), logMessage=log)
@@ -882,8 +895,18 @@ class _Run:
                 self.progress(step + 1, n_steps)
         result = {key: data[:, j].copy() for j, key in enumerate(columns)}
         result["frames"] = self.frames
-        result["warnings"] = self.warnings
+        result["warnings"] = self.warnings + self.fmu_warnings()
         return result
+
+    def fmu_warnings(self) -> list[str]:
+        """What the FMUs logged as fmi3Warning: the first FMU_WARNINGS_KEPT of each, and how
+        many more."""
+        out = []
+        for u in self.units.values():
+            out += [f"{u.name} logged: {' '.join(text.split())}" for text in u.logged_warnings]
+            if u.n_logged_warnings > len(u.logged_warnings):
+                out.append(f"{u.name} logged {u.n_logged_warnings - len(u.logged_warnings)} more warnings")
+        return out
 
     def _row(self, data, k: int, t_s: float) -> None:
         row = data[k]
