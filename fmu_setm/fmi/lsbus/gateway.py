@@ -23,13 +23,11 @@ as fmi.system connects that one.
 
 from __future__ import annotations
 
-import hashlib
-import os
 from pathlib import Path
 
-from ..build import KEY_RESOURCE, KEY_RESOURCE_MODE, SCENARIO_RESOURCE
+from ..build import SCENARIO_RESOURCE
 from ..fmi3.slave import Variable
-from .terminal import MANIFEST_PATH, TERMINALS_PATH, ls_manifest_xml, terminal_variables, terminals_and_icons_xml
+from .terminal import build_node_fmu3, terminal_variables
 
 __all__ = ["GATEWAY3_MODEL_NAME", "variables", "sense_input", "force_outputs", "safe_state_output",
            "build_gateway_fmu3"]
@@ -93,22 +91,11 @@ def build_gateway_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = Non
     check of the actuator frames), carried as resources/KEY_RESOURCE (the FMU file is then
     0600). It runs only in this Python with this package importable (fmi3.build)."""
     from ...scenario import parse_scenario
-    from ..fmi3.build import build_shaped_fmu3
 
     sc = parse_scenario(scenario_toml, SCENARIO_RESOURCE)
     n = len(sc.vehicles)
     bitrate, data_bitrate = int(sc.bus.bitrate_bps), int(sc.bus.data_bitrate_bps)
-    digest = hashlib.sha256(scenario_toml.encode("utf-8")).hexdigest()
-    extra = {TERMINALS_PATH: terminals_and_icons_xml(),
-             MANIFEST_PATH: ls_manifest_xml(),
-             f"resources/{SCENARIO_RESOURCE}": scenario_toml.encode("utf-8")}
-    if key_file is not None:
-        extra[f"resources/{KEY_RESOURCE}"] = bytes(key_file)
-    path = build_shaped_fmu3(Path(out_dir) / f"{model_name}.fmu", _SLAVE_MODULE,
-                             {"n_vehicles": n, "bitrate_bps": bitrate, "data_bitrate_bps": data_bitrate},
-                             model_name=model_name, extra_files=extra,
-                             token_key=f"fmu-setm-gateway3:{digest}:{n}:{bitrate}:{data_bitrate}",
-                             doc="The FMI 3.0 actuator gateway FMU's model, shaped for its scenario")
-    if key_file is not None:
-        os.chmod(path, KEY_RESOURCE_MODE)
-    return path
+    return build_node_fmu3(Path(out_dir) / f"{model_name}.fmu", _SLAVE_MODULE, scenario_toml, key_file,
+                           {"n_vehicles": n, "bitrate_bps": bitrate, "data_bitrate_bps": data_bitrate},
+                           model_name=model_name, token_prefix="fmu-setm-gateway3", configuration=False,
+                           doc="The FMI 3.0 actuator gateway FMU's model, shaped for its scenario")

@@ -33,7 +33,7 @@ from ..fmi3.slave import Variable
 __all__ = ["TERMINAL", "TERMINAL_KIND", "MATCHING_RULE", "MEMBERS", "TERMINALS_PATH", "MANIFEST_PATH",
            "LS_NS", "LS_NAME", "LS_VERSION", "LS_DESCRIPTION", "ECU3_FMU_NAME", "ECU3_MODEL_NAME", "KEY_RESOURCE",
            "KEY_RESOURCE_MODE", "SCENARIO_RESOURCE", "CONFIG_TERMINAL", "CONFIG_TERMINAL_KIND",
-           "CONFIG_MATCHING_RULE", "BUS_NOTIFICATIONS", "member_name", "terminal_variables",
+           "CONFIG_MATCHING_RULE", "BUS_NOTIFICATIONS", "member_name", "build_node_fmu3", "terminal_value_references", "terminal_variables",
            "terminals_and_icons_xml", "ls_manifest_xml", "build_ecu_fmu3", "network_terminal_element",
            "xml_bytes"]
 
@@ -134,23 +134,40 @@ def build_ecu_fmu3(out_dir, scenario_toml: str, key_file: bytes | None = None, *
     file's bytes, carried as resources/KEY_RESOURCE (the FMU file is then 0600).
     vehicle: the start value of the parameter `vehicle` (1..the scenario's vehicles)."""
     from ...scenario import parse_scenario, slot_count
-    from ..fmi3.build import build_shaped_fmu3
     from ..system import rx_alarm_slots
 
     sc = parse_scenario(scenario_toml, SCENARIO_RESOURCE)
     n_slots, n_alarms = slot_count(sc), rx_alarm_slots(sc)
     if isinstance(vehicle, bool) or not isinstance(vehicle, int) or not 1 <= vehicle <= len(sc.vehicles):
         raise ValueError(f"vehicle must be in 1..{len(sc.vehicles)}, got {vehicle!r}")
+    return build_node_fmu3(Path(out_dir) / f"{model_name}.fmu", _SLAVE_MODULE, scenario_toml, key_file,
+                           {"n_slots": n_slots, "n_alarm_slots": n_alarms, "vehicle": vehicle},
+                           model_name=model_name, token_prefix="fmu-setm-ecu3", configuration=True,
+                           doc="The FMI 3.0 ECU FMU's model, shaped for its scenario")
+
+
+def build_node_fmu3(path: Path, slave_module: str, scenario_toml: str, key_file: bytes | None, shape: dict, *,
+                    model_name: str, token_prefix: str, configuration: bool, doc: str) -> Path:
+    """A network FMU of the package (an ECU, the gateway) with one CAN terminal, its
+    scenario (and SecOC key file, the FMU file then 0600) in its resources; shape: the
+    arguments of its slave module's model_class; configuration: the terminal carries the
+    nested Configuration terminal with BusNotifications."""
+    from ..fmi3.build import build_shaped_fmu3
+
     digest = hashlib.sha256(scenario_toml.encode("utf-8")).hexdigest()
-    extra = {TERMINALS_PATH: terminals_and_icons_xml(configuration=True), MANIFEST_PATH: ls_manifest_xml(),
+    extra = {TERMINALS_PATH: terminals_and_icons_xml(configuration=configuration), MANIFEST_PATH: ls_manifest_xml(),
              f"resources/{SCENARIO_RESOURCE}": scenario_toml.encode("utf-8")}
     if key_file is not None:
         extra[f"resources/{KEY_RESOURCE}"] = bytes(key_file)
-    path = build_shaped_fmu3(Path(out_dir) / f"{model_name}.fmu", _SLAVE_MODULE,
-                             {"n_slots": n_slots, "n_alarm_slots": n_alarms, "vehicle": vehicle},
-                             model_name=model_name, extra_files=extra,
-                             token_key=f"fmu-setm-ecu3:{digest}:{n_slots}:{n_alarms}:{vehicle}",
-                             doc="The FMI 3.0 ECU FMU's model, shaped for its scenario")
+    shape_key = ":".join(str(shape[k]) for k in sorted(shape))
+    path = build_shaped_fmu3(path, slave_module, shape, model_name=model_name, extra_files=extra,
+                             token_key=f"{token_prefix}:{digest}:{shape_key}", doc=doc)
     if key_file is not None:
         os.chmod(path, KEY_RESOURCE_MODE)
     return path
+
+
+def terminal_value_references(vr: dict[str, int], terminal: str = TERMINAL) -> tuple[int, int, int, int]:
+    """The value references of a terminal's Rx_Data, Rx_Clock, Tx_Data, Tx_Clock, from a
+    name -> value reference map of the model's variables."""
+    return tuple(vr[member_name(m, terminal)] for m in ("Rx_Data", "Rx_Clock", "Tx_Data", "Tx_Clock"))

@@ -65,7 +65,7 @@ from fmu_setm.can_bus.interfaces.lsbus import LsBusCanBus
 from fmu_setm.fmi.fmi3.slave import EVENT, Fmi3Error, Fmi3Slave, Variable
 from fmu_setm.fmi.build import with_bundled_keys
 from fmu_setm.fmi.lsbus.terminal import (BUS_NOTIFICATIONS, KEY_RESOURCE, SCENARIO_RESOURCE, TERMINAL, member_name,
-                                    terminal_variables)
+                                         terminal_value_references, terminal_variables)
 from fmu_setm.fmi.system import (GRID_TOLERANCE_S, RX_ALARM_COUNT, grid_step, rx_alarm_names, rx_alarm_slot_values,
                                  rx_alarm_slots)
 
@@ -172,10 +172,7 @@ class EcuFmi3(Fmi3Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         self.vr = {v.name: v.value_reference for v in self.VARIABLES}
-        self.rx_data_vr = self.vr[member_name("Rx_Data")]
-        self.rx_clock_vr = self.vr[member_name("Rx_Clock")]
-        self.tx_data_vr = self.vr[member_name("Tx_Data")]
-        self.tx_clock_vr = self.vr[member_name("Tx_Clock")]
+        self.rx_data_vr, self.rx_clock_vr, self.tx_data_vr, self.tx_clock_vr = terminal_value_references(self.vr)
         from fmu_setm.scenario import parse_scenario, slot_count
         text = (Path(self.resource_dir) / SCENARIO_RESOURCE).read_text(encoding="utf-8")
         self.scenario = sc = parse_scenario(text, SCENARIO_RESOURCE)

@@ -29,7 +29,7 @@ from fmu_setm.can_bus import lsbus_can as ls
 from fmu_setm.fmi.build import KEY_RESOURCE, SCENARIO_RESOURCE, with_bundled_keys
 from fmu_setm.fmi.fmi3.slave import EVENT, Fmi3Error, Fmi3Slave
 from fmu_setm.fmi.lsbus.gateway import force_outputs, safe_state_output, sense_input, variables
-from fmu_setm.fmi.lsbus.terminal import member_name
+from fmu_setm.fmi.lsbus.terminal import member_name, terminal_value_references
 from fmu_setm.fmi.system import GRID_TOLERANCE_S, grid_step
 
 _INT32_SPAN = 1 << 32
@@ -53,10 +53,7 @@ class GatewayFmi3(Fmi3Slave):
 
         super().__init__(**kwargs)
         self.vr = {v.name: v.value_reference for v in self.VARIABLES}
-        self.rx_data_vr = self.vr[member_name("Rx_Data")]
-        self.rx_clock_vr = self.vr[member_name("Rx_Clock")]
-        self.tx_data_vr = self.vr[member_name("Tx_Data")]
-        self.tx_clock_vr = self.vr[member_name("Tx_Clock")]
+        self.rx_data_vr, self.rx_clock_vr, self.tx_data_vr, self.tx_clock_vr = terminal_value_references(self.vr)
         text = (Path(self.resource_dir) / SCENARIO_RESOURCE).read_text(encoding="utf-8")
         self.scenario = sc = parse_scenario(text, SCENARIO_RESOURCE)
         if len(sc.vehicles) != self.N_VEHICLES:
