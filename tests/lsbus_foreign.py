@@ -86,6 +86,8 @@ def _node_vars() -> list[Var]:
         ("corrupt_time_s", "Float64", -1.0, "when it sends a corrupt operation [s]; < 0: never"),
         ("corrupt_kind", "Int32", 1, "1: unknown opCode; 2: Transmit whose data length exceeds its length"),
         ("log_path", "String", "", "file of every operation received and sent, with its time"),
+        ("fail_time_s", "Float64", -1.0, "a DoStep past it fails [s]; < 0: never"),
+        ("fail_status", "Int32", 3, "what that DoStep returns: 3 fmi3Error, 4 fmi3Fatal"),
     ]
     out += [Var(n, 10 + i, t, "parameter", "fixed", start=s, description=d) for i, (n, t, s, d) in enumerate(params)]
     outputs = [

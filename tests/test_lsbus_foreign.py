@@ -879,3 +879,45 @@ terminals = ["Right.CAN", "Wire.Node2"]
     silent = [w for w in r["warnings"] if w.startswith("Wire logged: ")]
     assert silent and all("Not all nodes have configured a baud rate (Node2 has not)" in w for w in silent)
     assert [w for w in r["warnings"] if not w.startswith("Wire logged")] == []
+
+
+@pytest.mark.parametrize("status, name", [(3, "error"), (4, "fatal")])
+def test_a_foreign_node_that_fails_ends_the_run_naming_it_and_the_call(fmus, tmp_path, capsys, status, name):
+    """A C node answers fmi3Error or fmi3Fatal from its DoStep at 12 ms: fmu-setm cosim ends
+    with exit 1 and one line naming the node, the call, the time and what the node logged,
+    and leaves no log of the run that looks complete."""
+    from fmu_setm import cli
+    from cli_text import one_message
+
+    folder = tmp_path / "system"
+    folder.mkdir()
+    shutil.copy(fmus.node(), folder / "node.fmu")
+    shutil.copy(fmus.bus(2), folder / "wire.fmu")
+    (folder / "wiring.toml").write_text(f"""
+step_s = 0.001
+
+[fmus.Steady]
+path = "node.fmu"
+parameters = {{ frame_id = 256 }}
+
+[fmus.Quitter]
+path = "node.fmu"
+parameters = {{ frame_id = 512, fail_time_s = 0.0115, fail_status = {status} }}
+
+[fmus.Wire]
+path = "wire.fmu"
+
+[[networks]]
+terminals = ["Steady.CAN", "Wire.Node1"]
+
+[[networks]]
+terminals = ["Quitter.CAN", "Wire.Node2"]
+""", encoding="utf-8")
+    log = tmp_path / "run.log"
+    code = cli.main(["cosim", str(folder / "wiring.toml"), "--stop-time", "0.05", "--log", str(log)])
+    line = one_message(capsys.readouterr().err)
+    assert code == 1, line
+    # it fails on its first step past 11.5 ms: from a delivery at 11.14 ms to the grid's 12 ms
+    assert line.startswith(f"fmu-setm: error: Quitter at t = 0.01114 s: fmi3DoStep failed with status {status} "
+                           f"({name}): t=0.012: the node gives up"), line
+    assert not log.exists()

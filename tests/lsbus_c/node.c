@@ -17,6 +17,7 @@
  *   - Status BUS_OFF at bus_off_time_s (and no frame after it), a Wakeup at wakeup_time_s,
  *     a corrupt operation at corrupt_time_s (corrupt_kind 1: unknown opCode 0x99; 2: a
  *     CAN Transmit whose data length, 6, does not fit its length, 4 data bytes).
+ * A DoStep past fail_time_s returns fail_status (3 fmi3Error, 4 fmi3Fatal) instead.
  * A negative time means never. Tx_Data is handed over in the Event Mode that follows
  * (fmi3DoStep says eventHandlingNeeded; Tx_Clock reads active once).
  *
@@ -45,7 +46,7 @@ enum {
     VR_RX_DATA = 1, VR_RX_CLOCK = 2, VR_TX_DATA = 3, VR_TX_CLOCK = 4, VR_BUS_NOTIFICATIONS = 5,
     VR_BAUD_RATE = 10, VR_ARBITRATION_LOST_BEHAVIOR, VR_CONFIG_TIME, VR_FRAME_ID, VR_FRAME_EXTENDED,
     VR_FRAME_LENGTH, VR_FRAME_PERIOD, VR_FIRST_FRAME, VR_MAX_FRAMES, VR_BUS_OFF_TIME, VR_WAKEUP_TIME,
-    VR_CORRUPT_TIME, VR_CORRUPT_KIND, VR_LOG_PATH,
+    VR_CORRUPT_TIME, VR_CORRUPT_KIND, VR_LOG_PATH, VR_FAIL_TIME, VR_FAIL_STATUS,
     VR_TX_COUNT = 30, VR_RX_COUNT, VR_LAST_RX_TIME, VR_LAST_RX_ID, VR_CONFIRMS, VR_ARBITRATION_LOST,
     VR_FORMAT_ERRORS, VR_BUS_ERRORS, VR_WAKEUPS, VR_CORRUPT_RX, VR_LAST_CONFIRM_TIME,
 };
@@ -64,6 +65,8 @@ typedef struct {
     double bus_off_time_s, wakeup_time_s, corrupt_time_s;
     int corrupt_kind;
     char *log_path;
+    double fail_time_s;
+    int fail_status;
     /* outputs */
     int tx_count, rx_count, last_rx_id, confirms, arbitration_lost, format_errors, bus_errors, wakeups,
         corrupt_rx;
@@ -96,6 +99,8 @@ static const ScalarVar SCALARS[] = {
     {VR_CORRUPT_TIME, VT_FLOAT64, P(corrupt_time_s), SET_PARAMETER},
     {VR_CORRUPT_KIND, VT_INT32, P(corrupt_kind), SET_PARAMETER},
     {VR_LOG_PATH, VT_STRING, P(log_path), SET_PARAMETER},
+    {VR_FAIL_TIME, VT_FLOAT64, P(fail_time_s), SET_PARAMETER},
+    {VR_FAIL_STATUS, VT_INT32, P(fail_status), SET_PARAMETER},
     {VR_TX_COUNT, VT_INT32, P(tx_count), SET_NEVER},
     {VR_RX_COUNT, VT_INT32, P(rx_count), SET_NEVER},
     {VR_LAST_RX_TIME, VT_FLOAT64, P(last_rx_time_s), SET_NEVER},
@@ -126,6 +131,8 @@ void *model_new(Core *c)
     m->frame_period_s = 0.01;
     m->bus_off_time_s = m->wakeup_time_s = m->corrupt_time_s = -1.0;
     m->corrupt_kind = 1;
+    m->fail_time_s = -1.0;
+    m->fail_status = 3;
     m->last_rx_id = -1;
     m->last_rx_time_s = m->last_confirm_time_s = -1.0;
     m->log_path = strdup("");
@@ -260,6 +267,12 @@ fmi3Status model_exit_init(Core *c)
 fmi3Status model_do_step(Core *c, double t_s, double h_s, fmi3Boolean *event_needed)
 {
     Node *m = c->model;
+    if (m->fail_time_s >= 0.0 && t_s + h_s > m->fail_time_s) {
+        /* a foreign FMU that gives up: its importer must end the run and say who and where */
+        core_log(c, (fmi3Status)m->fail_status, "logStatusError", "t=%.17g: the node gives up (fail_time_s)",
+                 t_s + h_s);
+        return (fmi3Status)m->fail_status;
+    }
     c->time_s = t_s + h_s;
     sample(c, m, c->time_s);
     *event_needed = m->tx_clock ? fmi3True : fmi3False;

@@ -429,7 +429,8 @@ class _Run:
 
     def _fail(self, u: _Unit, call: str, exc: Exception):
         from fmpy.fmi1 import FMICallException
-        text = str(exc) if isinstance(exc, FMICallException) else f"{call} failed ({type(exc).__name__}: {exc})"
+        text = str(exc).rstrip(".") if isinstance(exc, FMICallException) else \
+            f"{call} failed ({type(exc).__name__}: {exc})"
         why = f": {u.errors[-1]}" if u.errors else ""
         raise SimulationError(f"{u.name} at t = {u.t:g} s", f"{text}{why}") from None
 
