@@ -23,18 +23,25 @@ this module and is a no-op otherwise.
 
 from __future__ import annotations
 
+import _thread
 import contextlib
 import signal
+import sys
 import threading
+import time
 
 from .errors import Interrupted
 
 SIGNALS = (signal.SIGINT, signal.SIGTERM)
+# a signal dropped inside a callback is delivered again after this long [s]: time for the
+# callback to return
+REDELIVERY_DELAY_S = 0.001
 
 _pending: int | None = None      # the first signal noted, until reset()
 _depth = 0                       # nesting of deferred()
 _installed: dict[int, object] = {}   # signal -> the handler that was there before
 _held = False                    # hold(): one deferral of its own, released by release()
+_previous_unraisablehook = None  # sys.unraisablehook before install()
 
 
 def _handler(signum, frame) -> None:
@@ -44,6 +51,29 @@ def _handler(signum, frame) -> None:
         _pending = signum
     if first and _depth == 0:
         raise Interrupted(signum)
+
+
+def _unraisable(unraisable) -> None:
+    """sys.unraisablehook while installed. A signal's handler runs wherever the main
+    thread is, and that can be a callback whose exceptions Python only prints and drops
+    (the garbage collector's callbacks, which Dask's distributed registers; a __del__):
+    there Interrupted would end in an "Exception ignored in" traceback and nowhere else.
+    It is delivered again instead, from another thread a moment later, so the handler
+    runs again once the callback has returned (delivered from here, it would run inside
+    this hook, whose exceptions are dropped too)."""
+    global _pending
+    exc = unraisable.exc_value
+    if isinstance(exc, Interrupted) and exc.signum in SIGNALS and _installed:
+        if _pending == exc.signum:
+            _pending = None
+        threading.Thread(target=_deliver, args=(exc.signum,), name="fmu-setm-signal", daemon=True).start()
+        return
+    (_previous_unraisablehook or sys.__unraisablehook__)(unraisable)
+
+
+def _deliver(signum: int) -> None:
+    time.sleep(REDELIVERY_DELAY_S)
+    _thread.interrupt_main(signum)
 
 
 def pending() -> int | None:
@@ -121,6 +151,10 @@ def install() -> bool:
             continue
         _installed[sig] = current
         signal.signal(sig, _handler)
+    global _previous_unraisablehook
+    if _installed and sys.unraisablehook is not _unraisable:
+        _previous_unraisablehook = sys.unraisablehook
+        sys.unraisablehook = _unraisable
     return True
 
 
@@ -144,6 +178,10 @@ def uninstall() -> None:
         if signal.getsignal(sig) is _handler:
             signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
         del _installed[sig]
+    global _previous_unraisablehook
+    if sys.unraisablehook is _unraisable:
+        sys.unraisablehook = _previous_unraisablehook or sys.__unraisablehook__
+    _previous_unraisablehook = None
 
 
 @contextlib.contextmanager

@@ -221,6 +221,38 @@ def test_the_handler_only_notes_inside_deferred_and_raises_outside():
     assert signal.getsignal(signal.SIGTERM) is not signals._handler   # put back
 
 
+def test_a_signal_that_lands_in_a_gc_callback_is_delivered_after_it(capfd):
+    """The handler can run inside a garbage collector callback (Dask's distributed has one),
+    where Python prints a raised exception as "Exception ignored in" with its traceback and
+    drops it: the interruption is delivered again once the callback has returned, and
+    nothing is printed."""
+    import gc
+
+    landed = []
+
+    def callback(phase, info):
+        if phase == "start" and not landed:
+            landed.append(True)
+            signal.raise_signal(signal.SIGINT)
+            sum(range(1000))   # the handler runs here, inside the callback
+
+    hook = sys.unraisablehook
+    signals.reset()
+    with signals.handling():
+        gc.callbacks.append(callback)
+        try:
+            with pytest.raises(Interrupted) as info:
+                gc.collect()
+                for _ in range(200):    # delivered again from another thread, a moment later
+                    time.sleep(0.01)
+        finally:
+            gc.callbacks.remove(callback)
+            signals.reset()
+    assert landed and info.value.signum == signal.SIGINT
+    assert "Traceback" not in capfd.readouterr().err
+    assert sys.unraisablehook is hook                          # put back with the handlers
+
+
 def test_the_stepper_stops_between_steps(tmp_path, fmu_dir):
     """run_steps on real plants: a signal noted during step k ends the loop before step
     k + 1 begins, never inside an FMU call, with the last step completed."""
